@@ -1,0 +1,6 @@
+"""rdm_jax: Adaptive Online Replanning with Diffusion Models, in JAX/Flax.
+
+The public API is pure functions over explicit pytrees; see README.md.
+"""
+
+__version__ = "0.1.0"

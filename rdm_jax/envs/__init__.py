@@ -1,0 +1,60 @@
+"""Environments: MJX Hopper / Walker2d and the Maze2D family behind brax's `Env` API.
+
+`make(name, **kwargs)` is the one entry point; it returns a `brax.envs.base.Env`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+LOCOMOTION_ENVS = ("hopper", "walker2d")
+MAZE_ENVS = (
+    "maze2d-umaze",
+    "maze2d-medium",
+    "maze2d-large",
+    "multi2d-umaze",
+    "multi2d-medium",
+    "multi2d-large",
+)
+ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS
+
+
+def make(name: str, **kwargs: Any):
+    """Builds an environment by name.
+
+    Args:
+      name: one of `ENV_NAMES` ("hopper", "walker2d", "maze2d-umaze", ...). A D4RL dataset
+        name such as "hopper-medium-expert" also works: the part before the first
+        dataset suffix selects the env.
+      **kwargs: passed to the env constructor (e.g. `physics="gym"|"fast"` for locomotion).
+
+    Returns:
+      A `brax.envs.base.Env` with pure `reset(rng)` / `step(state, action)`.
+
+    Raises:
+      ValueError: for an unknown name; the message lists the known ones.
+    """
+    base = env_name_from_dataset(name)
+    if base in LOCOMOTION_ENVS:
+        from rdm_jax.envs import locomotion
+
+        return locomotion.make_locomotion(base, **kwargs)
+    if base in MAZE_ENVS:
+        from rdm_jax.envs import maze2d
+
+        return maze2d.make_maze(base, **kwargs)
+    raise ValueError(f"Unknown environment {name!r}; expected one of {list(ENV_NAMES)}.")
+
+
+def env_name_from_dataset(name: str) -> str:
+    """Maps a dataset name ("hopper-medium-expert", "maze2d-umaze-v1") to its env name.
+
+    Names that are already env names are returned unchanged; unknown names are returned
+    unchanged too (the caller decides whether that is an error).
+    """
+    if name in ENV_NAMES:
+        return name
+    for env in sorted(ENV_NAMES, key=len, reverse=True):
+        if name.startswith(env + "-"):
+            return env
+    return name
