@@ -1,0 +1,464 @@
+"""D4RL-layout HDF5 datasets: validated loading (D4RL, Minari, ours) and atomic writing.
+
+Layout (D4RL): top-level datasets `observations [N, obs]`, `actions [N, act]`,
+`rewards [N]`, `terminals [N]`, `timeouts [N]` (bool or 0/1 float), optional
+`next_observations [N, obs]`, a group `infos/*` of per-step arrays (e.g. `infos/goal
+[N, 2]` in Maze2D) and a group `metadata`. Real D4RL files (v1+) also have a `metadata`
+group (scalar datasets such as `metadata/algorithm` plus policy weights), so our own files
+are recognised by root attributes instead: `rdm_jax_format` is written when the file is
+created and `rdm_jax_complete` last; a file with the first and not the second is rejected.
+
+Writes go to `.<name>.tmp-<pid>` in the target directory (a name `load_d4rl` refuses),
+are flushed and fsynced, then `os.replace`d onto the final path, so a killed run never
+leaves a loadable partial file at the final path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import os
+import re
+
+import h5py
+import numpy as np
+
+_LOG = logging.getLogger(__name__)
+
+FORMAT_ATTR = "rdm_jax_format"  # Root attribute written first; marks our own files.
+FORMAT_VERSION = 1
+COMPLETE_ATTR = "rdm_jax_complete"  # Root attribute written last (value 1).
+REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
+_TMP_NAME = re.compile(r"^\..+\.tmp-\d+$")
+_MINARI_EPISODE = re.compile(r"^episode_(\d+)$")
+
+
+class InvalidDatasetError(ValueError):
+    """A dataset file or array set that does not satisfy the D4RL layout."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TransitionData:
+    """A flat transition dataset in the D4RL layout (numpy, host memory).
+
+    Construction validates shapes, dtypes and finiteness and casts to the stored dtypes.
+    """
+
+    observations: np.ndarray  # [N, obs_dim] float32
+    actions: np.ndarray  # [N, act_dim] float32
+    rewards: np.ndarray  # [N] float32
+    terminals: np.ndarray  # [N] bool: true environment terminations.
+    timeouts: np.ndarray  # [N] bool: time-limit truncations.
+    next_observations: np.ndarray | None = None  # [N, obs_dim] float32, optional.
+    infos: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # each [N, ...]
+    metadata: dict[str, str | int | float] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        fields = validate_arrays(
+            "TransitionData",
+            observations=self.observations,
+            actions=self.actions,
+            rewards=self.rewards,
+            terminals=self.terminals,
+            timeouts=self.timeouts,
+            next_observations=self.next_observations,
+            infos=self.infos,
+        )
+        for name, value in fields.items():
+            object.__setattr__(self, name, value)
+        for key, value in self.metadata.items():
+            if not isinstance(value, str | int | float):
+                raise InvalidDatasetError(
+                    f"TransitionData: metadata[{key!r}] = {value!r} has type "
+                    f"{type(value).__name__}; expected str, int or float."
+                )
+        object.__setattr__(self, "metadata", dict(self.metadata))
+
+    @property
+    def num_transitions(self) -> int:
+        """N, the number of transitions."""
+        return int(self.observations.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation dimension."""
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        """Action dimension."""
+        return int(self.actions.shape[1])
+
+
+def _as_flags(source: str, key: str, x: np.ndarray) -> np.ndarray:
+    """Bool or 0/1-valued numeric [N] array -> bool [N]."""
+    x = np.asarray(x)
+    if x.ndim == 2 and x.shape[1] == 1:
+        x = x[:, 0]
+    if x.ndim != 1:
+        raise InvalidDatasetError(f"{source}: '{key}' has shape {x.shape}; expected [N].")
+    if x.dtype == np.bool_:
+        return x
+    bad = np.flatnonzero((x != 0) & (x != 1))
+    if bad.size:
+        raise InvalidDatasetError(
+            f"{source}: '{key}' must be bool or 0/1, found {x[bad[0]].item()!r} at index {bad[0]}."
+        )
+    return x != 0
+
+
+def _check_finite(source: str, key: str, x: np.ndarray) -> None:
+    if np.issubdtype(x.dtype, np.floating):
+        bad = ~np.isfinite(x)
+        if bad.any():
+            index = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise InvalidDatasetError(
+                f"{source}: '{key}' contains {x[index].item()!r} at index {index}; "
+                "expected finite values."
+            )
+
+
+def validate_arrays(
+    source: str,
+    *,
+    observations,
+    actions,
+    rewards,
+    terminals,
+    timeouts,
+    next_observations=None,
+    infos=None,
+    obs_dim: int | None = None,
+    act_dim: int | None = None,
+) -> dict:
+    """Checks and casts D4RL arrays; errors name `source`, the key and the bad value.
+
+    Returns:
+      dict with the `TransitionData` array fields: observations/actions/rewards/
+      next_observations float32, terminals/timeouts bool, infos dict.
+
+    Raises:
+      InvalidDatasetError (a ValueError): wrong rank, mismatched lengths, empty, NaN/inf,
+        non-0/1 flags, or dims different from `obs_dim` / `act_dim` when given.
+    """
+    obs = np.asarray(observations, dtype=np.float32)
+    act = np.asarray(actions, dtype=np.float32)
+    rew = np.asarray(rewards, dtype=np.float32)
+    if rew.ndim == 2 and rew.shape[1] == 1:
+        rew = rew[:, 0]
+    for key, x, ndim in (("observations", obs, 2), ("actions", act, 2), ("rewards", rew, 1)):
+        if x.ndim != ndim:
+            raise InvalidDatasetError(
+                f"{source}: '{key}' has shape {x.shape}; expected {ndim} dims "
+                f"({'[N, dim]' if ndim == 2 else '[N]'})."
+            )
+    arrays = {"observations": obs, "actions": act, "rewards": rew}
+    arrays["terminals"] = _as_flags(source, "terminals", terminals)
+    arrays["timeouts"] = _as_flags(source, "timeouts", timeouts)
+    nxt = None
+    if next_observations is not None:
+        nxt = np.asarray(next_observations, dtype=np.float32)
+        arrays["next_observations"] = nxt
+    infos = {k: np.asarray(v) for k, v in (infos or {}).items()}
+    for k, v in infos.items():
+        if v.ndim == 0:
+            raise InvalidDatasetError(f"{source}: 'infos/{k}' is a scalar; expected [N, ...].")
+        arrays[f"infos/{k}"] = v
+    lengths = {k: int(v.shape[0]) for k, v in arrays.items()}
+    if len(set(lengths.values())) > 1:
+        listing = ", ".join(f"{k}={n}" for k, n in lengths.items())
+        raise InvalidDatasetError(
+            f"{source}: arrays have different lengths ({listing}); expected one length N."
+        )
+    if lengths["observations"] == 0:
+        raise InvalidDatasetError(f"{source}: dataset is empty (0 transitions).")
+    if nxt is not None and nxt.shape[1:] != obs.shape[1:]:
+        raise InvalidDatasetError(
+            f"{source}: 'next_observations' has shape {nxt.shape}; expected {obs.shape}."
+        )
+    for key, want, got in (
+        ("observations", obs_dim, obs.shape[1]),
+        ("actions", act_dim, act.shape[1]),
+    ):
+        if want is not None and got != want:
+            raise InvalidDatasetError(
+                f"{source}: '{key}' has dim {got}; expected {want} (shape {arrays[key].shape})."
+            )
+    for key, x in arrays.items():
+        _check_finite(source, key, x)
+    return {
+        "observations": obs,
+        "actions": act,
+        "rewards": rew,
+        "terminals": arrays["terminals"],
+        "timeouts": arrays["timeouts"],
+        "next_observations": nxt,
+        "infos": infos,
+    }
+
+
+def episode_bounds(terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
+    """Episode [start, end) index pairs; an episode ends at a terminal or a timeout.
+
+    Args:
+      terminals: [N] bool (or 0/1).
+      timeouts: [N] bool (or 0/1).
+
+    Returns:
+      [E, 2] int64 (start, end exclusive), covering 0..N in order. The last index always
+      ends an episode, even if neither flag is set there.
+    """
+    terminals, timeouts = np.asarray(terminals), np.asarray(timeouts)
+    if terminals.ndim != 1 or terminals.shape != timeouts.shape or terminals.size == 0:
+        raise ValueError(
+            f"terminals {terminals.shape} and timeouts {timeouts.shape}: expected the same "
+            "non-empty [N] shape."
+        )
+    done = (terminals != 0) | (timeouts != 0)
+    done[-1] = True
+    ends = np.flatnonzero(done) + 1
+    starts = np.concatenate([[0], ends[:-1]])
+    return np.stack([starts, ends], axis=1).astype(np.int64)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _write_array(f: h5py.File, key: str, x: np.ndarray) -> None:
+    """One dataset (a seam: tests make it fail midway to simulate an interrupted write)."""
+    f.create_dataset(key, data=x)
+
+
+def _fsync_path(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:  # Some filesystems cannot fsync a directory; the data is still there.
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_d4rl(path: str | os.PathLike, data: TransitionData) -> None:
+    """Writes `data` to `path` in the D4RL layout, atomically.
+
+    The file is built as `.<name>.tmp-<pid>` next to `path` (removed on any exception,
+    KeyboardInterrupt included), fsynced, and moved onto `path` with `os.replace`. An
+    existing file at `path` stays intact until the replace.
+
+    Raises:
+      FileNotFoundError: the target directory does not exist.
+    """
+    path = os.path.abspath(os.fspath(path))
+    directory, name = os.path.split(path)
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"write_d4rl: directory {directory!r} does not exist.")
+    tmp = os.path.join(directory, f".{name}.tmp-{os.getpid()}")
+    arrays = {
+        "observations": data.observations,
+        "actions": data.actions,
+        "rewards": data.rewards,
+        "terminals": data.terminals,
+        "timeouts": data.timeouts,
+    }
+    if data.next_observations is not None:
+        arrays["next_observations"] = data.next_observations
+    arrays.update({f"infos/{k}": v for k, v in data.infos.items()})
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs[FORMAT_ATTR] = FORMAT_VERSION
+            for key, x in arrays.items():
+                _write_array(f, key, x)
+            meta = f.create_group("metadata")
+            for key, value in data.metadata.items():
+                meta.attrs[key] = value
+            f.flush()
+            f.attrs[COMPLETE_ATTR] = 1
+        _fsync_path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+        raise
+    _fsync_path(directory)
+
+
+# ---------------------------------------------------------------- reading
+
+
+def _scalar(value):
+    """HDF5 attribute / scalar dataset value -> str | int | float, or None if not scalar."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", errors="replace")
+    if isinstance(value, str):
+        return value
+    value = np.asarray(value)
+    if value.shape != ():
+        return None
+    if value.dtype.kind in "SO":
+        item = value.item()
+        return item.decode("utf-8", errors="replace") if isinstance(item, bytes) else str(item)
+    if value.dtype.kind in "biuf":
+        return value.item()
+    return None
+
+
+def _scalar_items(items) -> dict:
+    """(key, value) pairs -> {key: str | int | float}, dropping non-scalar values."""
+    out = {}
+    for key, value in items:
+        if (v := _scalar(value)) is not None:
+            out[key] = v
+    return out
+
+
+def _read_metadata(f: h5py.File, root_attrs: bool) -> dict:
+    """Scalar attrs/datasets of `metadata` (arrays such as D4RL's policy weights skipped).
+
+    With `root_attrs`, the file's root attributes are included (Minari keeps its dataset
+    metadata there).
+    """
+    meta = _scalar_items(f.attrs.items()) if root_attrs else {}
+    group = f.get("metadata")
+    if isinstance(group, h5py.Group):
+        meta.update(_scalar_items(group.attrs.items()))
+        scalars = [
+            (k, v[()]) for k, v in group.items() if isinstance(v, h5py.Dataset) and v.shape == ()
+        ]
+        meta.update(_scalar_items(scalars))
+    return meta
+
+
+def _leaves(group: h5py.Group) -> dict[str, np.ndarray]:
+    """All datasets below `group`, keyed by their path relative to it ('a/b')."""
+    out = {}
+    group.visititems(
+        lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else None
+    )
+    return out
+
+
+def _get_dataset(f: h5py.Group, key: str, path: str) -> np.ndarray:
+    item = f.get(key)
+    if not isinstance(item, h5py.Dataset):
+        present = sorted(f.keys())
+        raise InvalidDatasetError(
+            f"{path}: missing dataset '{key}' (present keys: {present}); expected the D4RL "
+            f"keys {list(REQUIRED_KEYS)} + 'timeouts'."
+        )
+    return item[()]
+
+
+def _read_d4rl_layout(f: h5py.File, path: str) -> dict:
+    arrays = {key: _get_dataset(f, key, path) for key in REQUIRED_KEYS}
+    if "timeouts" in f:
+        arrays["timeouts"] = _get_dataset(f, "timeouts", path)
+    else:  # D4RL v0 files have no timeouts; episodes then end only at terminals.
+        _LOG.warning("%s: no 'timeouts' dataset; treating every step as not timed out.", path)
+        arrays["timeouts"] = np.zeros(arrays["terminals"].shape[0], dtype=bool)
+    if "next_observations" in f:
+        arrays["next_observations"] = _get_dataset(f, "next_observations", path)
+    infos = f.get("infos")
+    arrays["infos"] = _leaves(infos) if isinstance(infos, h5py.Group) else {}
+    return arrays
+
+
+def _read_minari_layout(f: h5py.File, path: str, names: list[str]) -> dict:
+    """Minari `episode_{i}` groups (observations T+1, actions/rewards/flags T) -> flat."""
+    parts = {k: [] for k in ("observations", "next_observations", "actions", "rewards")}
+    parts.update(terminals=[], timeouts=[], infos=[])
+    for name in sorted(names, key=lambda n: int(_MINARI_EPISODE.match(n).group(1))):
+        ep, where = f[name], f"{path}:{name}"
+        obs, infos = ep.get("observations"), {}
+        if isinstance(obs, h5py.Group):  # Dict observation space (e.g. PointMaze).
+            if "observation" not in obs:
+                raise InvalidDatasetError(
+                    f"{where}: dict observations with keys {sorted(obs.keys())}; expected an "
+                    "'observation' key."
+                )
+            if "desired_goal" in obs:
+                infos["goal"] = obs["desired_goal"][()]
+            obs = obs["observation"]
+        obs = _get_dataset(ep, "observations", where) if obs is None else obs[()]
+        act = _get_dataset(ep, "actions", where)
+        steps = act.shape[0]
+        if obs.shape[0] != steps + 1:
+            raise InvalidDatasetError(
+                f"{where}: observations has length {obs.shape[0]}, actions {steps}; expected "
+                "len(observations) = len(actions) + 1 (Minari stores the final observation)."
+            )
+        term = _as_flags(where, "terminations", _get_dataset(ep, "terminations", where))
+        trunc = _as_flags(where, "truncations", _get_dataset(ep, "truncations", where)).copy()
+        if steps and not (term[-1] or trunc[-1]):
+            trunc[-1] = True  # Keep the episode boundary in the flat layout.
+        if isinstance(ep.get("infos"), h5py.Group):
+            infos.update(_leaves(ep["infos"]))
+        for key, v in list(infos.items()):
+            if v.ndim == 0 or v.shape[0] not in (steps, steps + 1):
+                del infos[key]  # Not a per-step array.
+            else:
+                infos[key] = v[:steps]
+        parts["observations"].append(obs[:-1])
+        parts["next_observations"].append(obs[1:])
+        parts["actions"].append(act)
+        parts["rewards"].append(_get_dataset(ep, "rewards", where))
+        parts["terminals"].append(term)
+        parts["timeouts"].append(trunc)
+        parts["infos"].append(infos)
+    ep_infos = parts.pop("infos")
+    common = set.intersection(*(set(i) for i in ep_infos))  # Keys every episode has.
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    arrays["infos"] = {k: np.concatenate([i[k] for i in ep_infos]) for k in sorted(common)}
+    return arrays
+
+
+def load_d4rl(
+    path: str | os.PathLike, obs_dim: int | None = None, act_dim: int | None = None
+) -> TransitionData:
+    """Loads and validates a D4RL-layout HDF5 file (D4RL, Minari `main_data.hdf5`, or ours).
+
+    Args:
+      path: the `.hdf5` file (a Minari dataset directory holding `data/main_data.hdf5` or
+        `main_data.hdf5` also works).
+      obs_dim: expected observation dimension, checked when given.
+      act_dim: expected action dimension, checked when given.
+
+    Returns:
+      TransitionData with float32 arrays and bool flags.
+
+    Raises:
+      FileNotFoundError: no such file.
+      InvalidDatasetError (a ValueError): a temporary or incomplete file, not HDF5, a
+        missing key, mismatched lengths, NaN/inf, wrong dims or an empty dataset.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        for candidate in ("data/main_data.hdf5", "main_data.hdf5"):
+            if os.path.isfile(os.path.join(path, candidate)):
+                path = os.path.join(path, candidate)
+                break
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"load_d4rl: dataset file {path!r} does not exist.")
+    if _TMP_NAME.match(os.path.basename(path)):
+        raise InvalidDatasetError(
+            f"{path}: this is an unfinished temporary file of write_d4rl; expected the final "
+            "file name (the write that made it was interrupted)."
+        )
+    if not h5py.is_hdf5(path):
+        raise InvalidDatasetError(f"{path}: not an HDF5 file; expected a D4RL-layout .hdf5 file.")
+    with h5py.File(path, "r") as f:
+        if FORMAT_ATTR in f.attrs and f.attrs.get(COMPLETE_ATTR, 0) != 1:
+            raise InvalidDatasetError(
+                f"{path}: incomplete rdm_jax dataset (attribute '{COMPLETE_ATTR}' missing); "
+                "expected a file finished by write_d4rl. Regenerate it."
+            )
+        episodes = [k for k in f if _MINARI_EPISODE.match(k)]
+        minari = bool(episodes) and "observations" not in f
+        if minari:
+            arrays = _read_minari_layout(f, path, episodes)
+        else:
+            arrays = _read_d4rl_layout(f, path)
+        meta = _read_metadata(f, root_attrs=minari)
+    fields = validate_arrays(path, obs_dim=obs_dim, act_dim=act_dim, **arrays)
+    return TransitionData(**fields, metadata=meta)
