@@ -1,0 +1,272 @@
+"""Orbax checkpoints of planners: save, resume, load for planning, export for shipping.
+
+Layout (`<workdir>/checkpoints/<step>/`, written by `orbax.checkpoint.CheckpointManager`):
+
+* `state/` — the TrainState (params, EMA params, optimizer state, step); exported
+  (shipped) checkpoints hold `params/` (the EMA parameters only) instead.
+* `normalizers/` — the arrays of the fitted normalizers.
+* `meta/` — JSON: format tag, package version, ModelConfig, TrainConfig, normalizer kinds
+  and any extra fields (dataset name, env physics, ...).
+
+A checkpoint alone is enough to rebuild the planner (`load_planner`).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import serialization
+
+import rdm_jax
+from rdm_jax import model as model_lib
+from rdm_jax import training
+from rdm_jax.data import normalizers as norm_lib
+
+FORMAT = "rdm_jax.planner/v1"
+CHECKPOINT_SUBDIR = "checkpoints"
+
+
+def checkpoint_root(path: str) -> str:
+    """The folder holding step folders: `path/checkpoints` if it exists, else `path`."""
+    sub = os.path.join(path, CHECKPOINT_SUBDIR)
+    return sub if os.path.isdir(sub) else path
+
+
+def _manager(root: str, create: bool = False, max_to_keep: int | None = 3):
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, create=create, enable_async_checkpointing=False
+    )
+    return ocp.CheckpointManager(os.path.abspath(root), options=options)
+
+
+def _split_normalizers(normalizers: dict[str, Any]) -> tuple[dict, dict]:
+    kinds, arrays = {}, {}
+    for name, norm in normalizers.items():
+        d = norm.to_dict()
+        kinds[name] = {k: v for k, v in d.items() if not isinstance(v, np.ndarray | list)}
+        arrays[name] = {k: np.asarray(v) for k, v in d.items() if isinstance(v, np.ndarray | list)}
+    return kinds, arrays
+
+
+def save_checkpoint(
+    workdir: str,
+    state: training.TrainState,
+    *,
+    model_config: model_lib.ModelConfig,
+    train_config: training.TrainConfig,
+    normalizers: dict[str, Any],
+    extra: dict[str, Any] | None = None,
+    max_to_keep: int | None = 3,
+) -> str:
+    """Saves `state` at its step under `<workdir>/checkpoints/`.
+
+    Args:
+      normalizers: name ("observations", "actions", ...) → fitted normalizer.
+      extra: JSON-serializable fields stored in the meta (dataset, physics, ...).
+
+    Returns:
+      The step folder written.
+    """
+    root = os.path.join(workdir, CHECKPOINT_SUBDIR)
+    kinds, arrays = _split_normalizers(normalizers)
+    meta = {
+        "format": FORMAT,
+        "version": rdm_jax.__version__,
+        "model_config": model_config.to_dict(),
+        "train_config": train_config.to_dict(),
+        "normalizers": kinds,
+        "extra": extra or {},
+        "kind": "train_state",
+    }
+    step = int(state.step)
+    with _manager(root, create=True, max_to_keep=max_to_keep) as mgr:
+        mgr.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(serialization.to_state_dict(state)),
+                normalizers=ocp.args.StandardSave(arrays),
+                meta=ocp.args.JsonSave(meta),
+            ),
+            force=True,
+        )
+        mgr.wait_until_finished()
+    return os.path.join(root, str(step))
+
+
+def latest_step(path: str) -> int | None:
+    """The newest complete step under `path` (a workdir or checkpoints folder), or None."""
+    root = checkpoint_root(path)
+    if not os.path.isdir(root):
+        return None
+    with _manager(root) as mgr:
+        return mgr.latest_step()
+
+
+def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"No checkpoint at {path!r}: the path does not exist.")
+    root = checkpoint_root(path)
+    with _manager(root) as mgr:
+        steps = mgr.all_steps()
+    if not steps:
+        raise FileNotFoundError(
+            f"{root!r} holds no checkpoint: expected numbered step folders written by "
+            "rdm_jax (e.g. <workdir>/checkpoints/1000/)."
+        )
+    if step is None:
+        step = max(steps)
+    elif step not in steps:
+        raise FileNotFoundError(f"No step {step} in {root!r}; available steps: {sorted(steps)}.")
+    return root, int(step)
+
+
+def read_meta(path: str, step: int | None = None) -> dict[str, Any]:
+    """Reads and validates the meta JSON of a checkpoint (latest step by default)."""
+    root, step = _resolve_step(path, step)
+    step_dir = os.path.join(root, str(step))
+    items = set(os.listdir(step_dir))
+    if "meta" not in items:
+        raise ValueError(
+            f"{step_dir!r} is not an rdm_jax planner checkpoint: it has no 'meta' item "
+            f"(found {sorted(items)})."
+        )
+    with _manager(root) as mgr:
+        try:
+            meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        except Exception as e:  # orbax raises many types for damaged folders.
+            raise ValueError(f"Could not read the meta of {step_dir!r}: {e}") from e
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(
+            f"{step_dir!r} is not an rdm_jax planner checkpoint: format {got!r}, expected "
+            f"{FORMAT!r}."
+        )
+    meta["step"] = step
+    return meta
+
+
+def _restore_items(root: str, step: int, names: tuple[str, ...]) -> dict[str, Any]:
+    step_dir = os.path.join(root, str(step))
+    present = set(os.listdir(step_dir))
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise ValueError(
+            f"Checkpoint {step_dir!r} is truncated: items {missing} are missing "
+            f"(found {sorted(present)})."
+        )
+    args = ocp.args.Composite(**{n: ocp.args.StandardRestore() for n in names})
+    with _manager(root) as mgr:
+        try:
+            return mgr.restore(step, args=args)
+        except Exception as e:  # orbax raises many types for damaged folders.
+            raise ValueError(f"Checkpoint {step_dir!r} is damaged or truncated: {e}") from e
+
+
+def _normalizers_from(meta: dict[str, Any], arrays: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for name, kind in meta["normalizers"].items():
+        d = dict(kind)
+        d.update({k: np.asarray(v) for k, v in arrays.get(name, {}).items()})
+        out[name] = norm_lib.normalizer_from_dict(d)
+    return out
+
+
+def restore_train_state(
+    path: str, template: training.TrainState, step: int | None = None
+) -> tuple[training.TrainState, dict[str, Any]]:
+    """Restores a TrainState (structure from `template`) and the meta, for resuming."""
+    meta = read_meta(path, step)
+    root, step = _resolve_step(path, meta["step"])
+    if meta.get("kind") != "train_state":
+        raise ValueError(
+            f"Checkpoint {root}/{step} is an exported planner (parameters only); it cannot "
+            "resume training. Expected a checkpoint written by save_checkpoint."
+        )
+    items = _restore_items(root, step, ("state",))
+    try:
+        state = serialization.from_state_dict(template, items["state"])
+    except (ValueError, KeyError) as e:
+        raise ValueError(
+            f"Checkpoint {root}/{step} does not match the model being trained: {e}"
+        ) from e
+    want = jax.tree_util.tree_flatten_with_path(template)[0]
+    got = jax.tree.leaves(state)
+    for (path_, a), b in zip(want, got, strict=True):
+        if np.shape(a) != np.shape(b):
+            raise ValueError(
+                f"Checkpoint {root}/{step} does not match the model being trained: "
+                f"{jax.tree_util.keystr(path_)} has shape {np.shape(b)} in the checkpoint, "
+                f"expected {np.shape(a)}."
+            )
+    return state, meta
+
+
+class LoadedPlanner(NamedTuple):
+    """A planner restored from a checkpoint.
+
+    Attributes:
+      config: the ModelConfig.
+      params: the EMA parameters {"denoiser": ..., "inverse_dynamics": ...}.
+      normalizers: name → normalizer.
+      meta: the checkpoint's meta dict (train_config, extra, step, ...).
+    """
+
+    config: model_lib.ModelConfig
+    params: Any
+    normalizers: dict[str, Any]
+    meta: dict[str, Any]
+
+
+def load_planner(path: str, step: int | None = None) -> LoadedPlanner:
+    """Loads the EMA parameters, config and normalizers of a checkpoint for planning.
+
+    Args:
+      path: a workdir, its `checkpoints/` folder, or an exported planner folder.
+      step: a specific step (default: the latest).
+    """
+    meta = read_meta(path, step)
+    root, step = _resolve_step(path, meta["step"])
+    weights = "state" if meta.get("kind") == "train_state" else "params"
+    items = _restore_items(root, step, (weights, "normalizers"))
+    params = items["state"]["ema_params"] if weights == "state" else items["params"]
+    config = model_lib.ModelConfig.from_dict(meta["model_config"])
+    return LoadedPlanner(config, params, _normalizers_from(meta, items["normalizers"]), meta)
+
+
+def export_planner(path: str, out_dir: str, step: int | None = None) -> str:
+    """Writes a small, parameters-only copy (EMA weights + normalizers + meta) for shipping."""
+    loaded = load_planner(path, step)
+    meta = {k: v for k, v in loaded.meta.items() if k != "step"}
+    meta["kind"] = "planner"
+    _, arrays = _split_normalizers(loaded.normalizers)
+    with _manager(out_dir, create=True, max_to_keep=1) as mgr:
+        mgr.save(
+            loaded.meta["step"],
+            args=ocp.args.Composite(
+                params=ocp.args.StandardSave(loaded.params),
+                normalizers=ocp.args.StandardSave(arrays),
+                meta=ocp.args.JsonSave(meta),
+            ),
+            force=True,
+        )
+        mgr.wait_until_finished()
+    return os.path.join(out_dir, str(loaded.meta["step"]))
+
+
+def check_workdir_config(workdir: str, model_config: model_lib.ModelConfig) -> None:
+    """Raises ValueError if `workdir` holds a checkpoint of a different ModelConfig."""
+    if latest_step(workdir) is None:
+        return
+    saved = read_meta(workdir)["model_config"]
+    want = model_config.to_dict()
+    diffs = {k: (saved.get(k), v) for k, v in want.items() if saved.get(k) != v}
+    if diffs:
+        detail = ", ".join(f"{k}: saved {a!r} vs requested {b!r}" for k, (a, b) in diffs.items())
+        raise ValueError(
+            f"{workdir!r} holds a checkpoint of another model config ({detail}). Use another "
+            "workdir, or --overwrite to replace it."
+        )

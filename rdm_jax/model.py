@@ -1,0 +1,179 @@
+"""The planner model: its typed config, construction and parameter initialization.
+
+A `ModelConfig` is everything needed to rebuild the networks of a checkpoint. It is a
+frozen dataclass (the library boundary); experiment scripts convert their
+`ml_collections` configs to it with `ModelConfig.from_dict`.
+
+Trajectory layout: `[batch, horizon, transition_dim]` where the channels are
+`concat(actions, observations)` when `include_actions` (Diffuser) and `observations`
+otherwise (Decision Diffuser, which gets actions from the inverse-dynamics model).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rdm_jax import diffusion as diff
+from rdm_jax import networks
+
+CONDITIONS = ("none", "returns", "goal")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Architecture and diffusion settings of a planner (saved in every checkpoint)."""
+
+    env_name: str  # env the model plans for, e.g. "hopper" or "maze2d-umaze".
+    obs_dim: int  # observation size of that env.
+    act_dim: int  # action size of that env.
+    horizon: int = 64  # plan length H (must divide by 2**(len(dim_mults)-1)).
+    n_diffusion_steps: int = 200  # N.
+    predict_epsilon: bool = True  # True: ε-prediction (DD); False: τ⁰-prediction (Diffuser).
+    clip_denoised: bool = True  # clip predicted τ⁰ to [-1, 1] (normalized space).
+    include_actions: bool = False  # plan actions too (Diffuser) or states only (DD).
+    dim: int = 32  # U-Net base channels.
+    dim_mults: tuple[int, ...] = (1, 2, 4, 8)  # channel multipliers per U-Net level.
+    # What the plan is conditioned on besides the current state (always inpainted at
+    # position 0): "none"; "returns" (DD: a returns embedding with classifier-free
+    # guidance); "goal" (Diffuser Maze2D: the goal state inpainted at the last position).
+    condition: str = "none"
+    use_inverse_dynamics: bool = True  # train an inverse-dynamics model (s_t, s_t+1) -> a_t.
+    inv_hidden_dim: int = 256  # hidden width of the inverse-dynamics MLP.
+
+    def __post_init__(self):
+        object.__setattr__(self, "dim_mults", tuple(int(m) for m in self.dim_mults))
+        if self.condition not in CONDITIONS:
+            raise ValueError(
+                f"condition {self.condition!r} is unknown; expected one of {CONDITIONS}."
+            )
+        for name in ("obs_dim", "act_dim", "horizon", "n_diffusion_steps", "dim"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be a positive integer; got {v!r}.")
+        if not self.include_actions and not self.use_inverse_dynamics:
+            raise ValueError(
+                "A states-only planner (include_actions=False) needs use_inverse_dynamics=True "
+                "to produce actions."
+            )
+        networks.check_horizon(self.horizon, self.dim_mults)
+
+    @property
+    def transition_dim(self) -> int:
+        """Channels D of a planned trajectory."""
+        return self.obs_dim + (self.act_dim if self.include_actions else 0)
+
+    @property
+    def obs_offset(self) -> int:
+        """First channel of the observation inside a trajectory."""
+        return self.act_dim if self.include_actions else 0
+
+    @property
+    def cond_dim(self) -> int:
+        """Size of the condition vector fed to the U-Net (0 = unconditional)."""
+        return 1 if self.condition == "returns" else 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serializable dict."""
+        d = dataclasses.asdict(self)
+        d["dim_mults"] = list(self.dim_mults)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """Inverse of `to_dict`; unknown keys are an error (they name the bad key)."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(
+                f"Unknown ModelConfig keys {unknown}; expected a subset of {sorted(fields)}."
+            )
+        return cls(**d)
+
+
+@struct.dataclass
+class Planner:
+    """Networks of a planner bound to its diffusion schedule (a pytree; functions static).
+
+    Attributes:
+      config: the ModelConfig (static).
+      diffusion: `Diffusion` whose apply_fn takes the denoiser's variables.
+      inv_apply: `(inv_variables, s_t [B, obs], s_next [B, obs]) -> a [B, act]` or None.
+    """
+
+    config: ModelConfig = struct.field(pytree_node=False)
+    diffusion: diff.Diffusion
+    inv_apply: Any = struct.field(pytree_node=False, default=None)
+
+
+def condition_mask(config: ModelConfig) -> jax.Array:
+    """[H, D] bool: the trajectory entries fixed by inpainting during training and planning.
+
+    The observation channels at position 0 (the current state) and, for goal-conditioned
+    planners, at position H-1 (the goal).
+    """
+    h, d, o = config.horizon, config.transition_dim, config.obs_offset
+    mask = jnp.zeros((h, d), bool).at[0, o : o + config.obs_dim].set(True)
+    if config.condition == "goal":
+        mask = mask.at[h - 1, o : o + config.obs_dim].set(True)
+    return mask
+
+
+def _unet(config: ModelConfig) -> networks.TemporalUnet:
+    return networks.TemporalUnet(
+        horizon=config.horizon,
+        transition_dim=config.transition_dim,
+        dim=config.dim,
+        dim_mults=config.dim_mults,
+        cond_dim=config.cond_dim,
+    )
+
+
+def build_planner(config: ModelConfig) -> Planner:
+    """Constructs the U-Net, inverse-dynamics model and schedule described by `config`."""
+    unet = _unet(config)
+    diffusion = diff.Diffusion(
+        schedule=diff.cosine_schedule(config.n_diffusion_steps),
+        apply_fn=unet.apply,
+        predict_epsilon=config.predict_epsilon,
+        clip_value=1.0 if config.clip_denoised else None,
+    )
+    inv_apply = None
+    if config.use_inverse_dynamics:
+        inv = networks.InverseDynamics(action_dim=config.act_dim, hidden_dim=config.inv_hidden_dim)
+        inv_apply = inv.apply
+    return Planner(config=config, diffusion=diffusion, inv_apply=inv_apply)
+
+
+def init_params(config: ModelConfig, key: jax.Array) -> dict[str, Any]:
+    """Initial parameters `{"denoiser": variables, "inverse_dynamics": variables | {}}`."""
+    unet_key, inv_key = jax.random.split(key)
+    unet = _unet(config)
+    x = jnp.zeros((1, config.horizon, config.transition_dim), jnp.float32)
+    t = jnp.zeros((1,), jnp.int32)
+    cond = jnp.zeros((1, config.cond_dim), jnp.float32) if config.cond_dim else None
+    mask = jnp.ones((1,), jnp.float32) if config.cond_dim else None
+    params = {"denoiser": unet.init(unet_key, x, t, cond, mask), "inverse_dynamics": {}}
+    if config.use_inverse_dynamics:
+        inv = networks.InverseDynamics(action_dim=config.act_dim, hidden_dim=config.inv_hidden_dim)
+        s = jnp.zeros((1, config.obs_dim), jnp.float32)
+        params["inverse_dynamics"] = inv.init(inv_key, s, s)
+    return params
+
+
+def check_env_dims(config: ModelConfig, obs_dim: int, act_dim: int) -> None:
+    """Raises ValueError if an environment's dims do not match a planner's config."""
+    if obs_dim != config.obs_dim:
+        raise ValueError(
+            f"The planner (env {config.env_name!r}) expects obs_dim={config.obs_dim}; the "
+            f"environment has obs_dim={obs_dim}."
+        )
+    if act_dim != config.act_dim:
+        raise ValueError(
+            f"The planner (env {config.env_name!r}) expects act_dim={config.act_dim}; the "
+            f"environment has act_dim={act_dim}."
+        )

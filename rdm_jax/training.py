@@ -1,0 +1,247 @@
+"""Training: diffusion + inverse-dynamics losses, EMA, a jitted train step and a resumable loop.
+
+Determinism and exact resume: the key of step s is `fold_in(step_root, s)` (step_root is
+split from `PRNGKey(seed)`) and the batch of step s is drawn from it, so training N steps
+straight equals K steps, save, restore, N − K steps — the state carries no key and the data
+order depends only on s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from absl import logging
+from flax import struct
+
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+from rdm_jax.data import sequence
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimization settings (saved in every checkpoint)."""
+
+    learning_rate: float = 2e-4  # Adam step size (paper: 2e-4).
+    batch_size: int = 64  # trajectories per step (paper: 64).
+    num_steps: int = 100_000  # total training steps.
+    ema_decay: float = 0.995  # EMA decay per step once EMA has started.
+    ema_start: int = 1000  # before this step the EMA copies the parameters.
+    action_weight: float = 10.0  # loss weight of the first action (Diffuser; include_actions).
+    cond_dropout: float = 0.25  # probability of dropping the returns condition (CFG).
+    inv_loss_weight: float = 1.0  # weight of the inverse-dynamics loss.
+    grad_clip_norm: float = 0.0  # global-norm gradient clipping; 0 disables.
+    seed: int = 0  # root seed of parameter init, batches and diffusion noise.
+    log_every: int = 100  # steps between progress logs.
+    save_every: int = 5000  # steps between checkpoints (and at the end).
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serializable dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of `to_dict`; unknown keys are an error."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(
+                f"Unknown TrainConfig keys {unknown}; expected a subset of {sorted(fields)}."
+            )
+        return cls(**d)
+
+
+@struct.dataclass
+class TrainState:
+    """Everything that changes during training.
+
+    Attributes:
+      step: int32 scalar, number of completed steps.
+      params: {"denoiser": ..., "inverse_dynamics": ...}.
+      ema_params: EMA of `params` (used for planning).
+      opt_state: optax state.
+    """
+
+    step: jax.Array
+    params: Any
+    ema_params: Any
+    opt_state: Any
+
+
+def _root_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """(init key, step root key): step s uses fold_in(step root, s)."""
+    init_key, step_root = jax.random.split(jax.random.PRNGKey(seed))
+    return init_key, step_root
+
+
+def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+    """Adam, optionally behind global-norm clipping."""
+    adam = optax.adam(config.learning_rate)
+    if config.grad_clip_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(config.grad_clip_norm), adam)
+    return adam
+
+
+def init_train_state(
+    model_config: model_lib.ModelConfig, config: TrainConfig, optimizer=None
+) -> TrainState:
+    """Initial TrainState from `PRNGKey(config.seed)` (step 0, EMA = params)."""
+    optimizer = optimizer or make_optimizer(config)
+    init_key, _ = _root_keys(config.seed)
+    params = jax.jit(functools.partial(model_lib.init_params, model_config))(init_key)
+    return TrainState(
+        step=jnp.zeros((), jnp.int32),
+        params=params,
+        ema_params=jax.tree.map(jnp.copy, params),
+        opt_state=optimizer.init(params),
+    )
+
+
+def loss_weights(model_config: model_lib.ModelConfig, config: TrainConfig) -> jax.Array:
+    """[H, D] per-entry loss weights: 0 on inpainted entries, `action_weight` on a_0."""
+    w = jnp.ones((model_config.horizon, model_config.transition_dim), jnp.float32)
+    if model_config.include_actions:
+        w = w.at[0, : model_config.act_dim].set(config.action_weight)
+    return jnp.where(model_lib.condition_mask(model_config), 0.0, w)
+
+
+def compute_losses(
+    planner: model_lib.Planner,
+    params: Any,
+    key: jax.Array,
+    batch: sequence.Batch,
+    config: TrainConfig,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Total loss and its parts for one batch.
+
+    Diffusion loss: t ~ U{0..N-1}, τ^t = q_sample(τ⁰, t, ε) with the conditioned entries
+    inpainted (as at sampling time), target ε (or τ⁰), weighted MSE over the entries that
+    are not inpainted. Inverse-dynamics loss: MSE of a_t from (s_t, s_t+1) over valid,
+    unpadded transitions (normalized space).
+
+    Args:
+      batch: a `sequence.Batch` with trajectories [B, H, D].
+
+    Returns:
+      (loss scalar, {"diffusion_loss", "inv_loss", "loss"}).
+    """
+    mc = planner.config
+    dif = planner.diffusion
+    x0 = batch.trajectories
+    b = x0.shape[0]
+    t_key, noise_key, drop_key = jax.random.split(key, 3)
+    t = jax.random.randint(t_key, (b,), 0, dif.n_steps)
+    noise = jax.random.normal(noise_key, x0.shape, jnp.float32)
+    cmask = model_lib.condition_mask(mc)[None]
+    xt = diff.Inpaint(values=x0, mask=cmask).apply(diff.q_sample(dif.schedule, x0, t, noise))
+    cond = cond_mask = None
+    if mc.condition == "returns":
+        cond = batch.returns.reshape(b, 1)
+        cond_mask = jax.random.bernoulli(drop_key, 1.0 - config.cond_dropout, (b,)).astype(
+            jnp.float32
+        )
+    out = dif.apply_fn(params["denoiser"], xt, t, cond, cond_mask)
+    target = noise if dif.predict_epsilon else x0
+    w = loss_weights(mc, config)[None]
+    diffusion_loss = jnp.sum(w * jnp.square(out - target)) / (b * jnp.sum(w))
+    inv_loss = jnp.zeros((), jnp.float32)
+    if mc.use_inverse_dynamics:
+        s = batch.observations  # [B, H, obs]
+        flat = lambda x: x.reshape(-1, x.shape[-1])  # [B*(H-1), k]
+        a_pred = planner.inv_apply(params["inverse_dynamics"], flat(s[:, :-1]), flat(s[:, 1:]))
+        pair_ok = (batch.valid[:, :-1] & batch.valid[:, 1:]).reshape(-1, 1).astype(jnp.float32)
+        err = jnp.square(a_pred - flat(batch.actions[:, :-1])) * pair_ok
+        inv_loss = jnp.sum(err) / jnp.maximum(jnp.sum(pair_ok) * mc.act_dim, 1.0)
+    loss = diffusion_loss + config.inv_loss_weight * inv_loss
+    return loss, {"loss": loss, "diffusion_loss": diffusion_loss, "inv_loss": inv_loss}
+
+
+def make_train_step(
+    planner: model_lib.Planner, config: TrainConfig, optimizer=None
+) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
+    """Returns a jitted `train_step(state, dataset) -> (state, metrics)`.
+
+    The step draws its own batch and noise from `fold_in(step_root, state.step)`.
+    The input state's buffers are donated.
+    """
+    optimizer = optimizer or make_optimizer(config)
+    _, root = _root_keys(config.seed)
+
+    def train_step(state: TrainState, dataset: sequence.SequenceDataset):
+        key = jax.random.fold_in(root, state.step)
+        batch_key, loss_key = jax.random.split(key)
+        batch = sequence.sample_batch(dataset, batch_key, config.batch_size)
+        grad_fn = jax.value_and_grad(compute_losses, argnums=1, has_aux=True)
+        (_, metrics), grads = grad_fn(planner, state.params, loss_key, batch, config)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        decay = jnp.where(state.step >= config.ema_start, config.ema_decay, 0.0)
+        ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
+        metrics["grad_norm"] = optax.tree.norm(grads)
+        new_state = TrainState(
+            step=state.step + 1, params=params, ema_params=ema, opt_state=opt_state
+        )
+        return new_state, metrics
+
+    return jax.jit(train_step, donate_argnums=0)
+
+
+def run_training(
+    train_step: Callable,
+    state: TrainState,
+    dataset: sequence.SequenceDataset,
+    num_steps: int,
+    *,
+    log_every: int = 100,
+    save_every: int = 0,
+    save_fn: Callable[[TrainState], None] | None = None,
+) -> tuple[TrainState, list[dict[str, float]]]:
+    """Runs `train_step` until `state.step == num_steps`, logging progress through absl.
+
+    Args:
+      train_step: from `make_train_step`.
+      state: the state to continue from (step may be > 0 after a restore).
+      dataset: the SequenceDataset.
+      num_steps: the total step count to reach.
+      log_every: steps between logs (loss, steps/s, ETA).
+      save_every: steps between `save_fn` calls (0: only at the end).
+      save_fn: called with the state at save points and at the end.
+
+    Returns:
+      (final state, list of logged metric dicts with "step").
+    """
+    history: list[dict[str, float]] = []
+    start = int(state.step)
+    t0 = time.perf_counter()
+    for s in range(start, num_steps):
+        state, metrics = train_step(state, dataset)
+        done = s + 1
+        if done % log_every == 0 or done == num_steps:
+            m = {k: float(v) for k, v in metrics.items()}
+            m["step"] = done
+            elapsed = time.perf_counter() - t0
+            rate = (done - start) / max(elapsed, 1e-9)
+            m["steps_per_s"] = rate
+            history.append(m)
+            logging.info(
+                "step %d/%d loss %.4f (diff %.4f inv %.4f) %.1f steps/s ETA %.0f s",
+                done,
+                num_steps,
+                m["loss"],
+                m["diffusion_loss"],
+                m["inv_loss"],
+                rate,
+                (num_steps - done) / max(rate, 1e-9),
+            )
+        if save_fn is not None and save_every and done % save_every == 0 and done != num_steps:
+            save_fn(state)
+    if save_fn is not None and int(state.step) > start:
+        save_fn(state)
+    return state, history

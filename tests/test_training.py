@@ -1,0 +1,252 @@
+"""Training converges on a toy dataset; checkpoints round-trip and resume exactly."""
+
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import toys
+
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+from rdm_jax import training
+from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
+
+HORIZON = 8
+# One small train config shared by the resume/seed/checkpoint tests, so they share one
+# compiled train step (through the persistent compilation cache).
+TC_SMALL = training.TrainConfig(batch_size=8, num_steps=6, ema_start=2, ema_decay=0.5)
+
+
+def tiny_model(**overrides):
+    kw = dict(
+        env_name="toy",
+        obs_dim=2,
+        act_dim=2,
+        horizon=HORIZON,
+        n_diffusion_steps=10,
+        predict_epsilon=True,
+        clip_denoised=True,
+        include_actions=False,
+        dim=8,
+        dim_mults=(1, 2),
+        condition="returns",
+        use_inverse_dynamics=True,
+        inv_hidden_dim=16,
+    )
+    kw.update(overrides)
+    return model_lib.ModelConfig(**kw)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    data = toys.line_dataset(n_episodes=16, length=24)
+    return make_sequence_dataset(
+        data, SequenceConfig(horizon=HORIZON, max_path_length=24, normalizer="limits")
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(dataset):
+    mc = tiny_model()
+    tc = training.TrainConfig(
+        learning_rate=2e-3, batch_size=32, num_steps=300, ema_decay=0.9, ema_start=50
+    )
+    planner = model_lib.build_planner(mc)
+    step = training.make_train_step(planner, tc)
+    state = training.init_train_state(mc, tc)
+    state, history = training.run_training(step, state, dataset, tc.num_steps, log_every=25)
+    return mc, tc, planner, state, history
+
+
+def test_training_lowers_loss_clearly(trained):
+    *_, history = trained
+    first, last = history[0]["diffusion_loss"], np.mean([h["diffusion_loss"] for h in history[-3:]])
+    assert last < 0.6 * first, (first, last)
+    inv_first, inv_last = history[0]["inv_loss"], history[-1]["inv_loss"]
+    assert inv_last < 0.65 * inv_first, (inv_first, inv_last)
+    assert all(np.isfinite(h["loss"]) for h in history)
+
+
+def test_samples_are_closer_to_data_than_noise(trained, dataset):
+    # Data windows are straight lines: their second differences are exactly 0 (up to the
+    # affine normalizer). Gaussian noise has second differences of variance 6. Samples of
+    # a trained model must be far straighter than noise.
+    mc, _, planner, state, _ = trained
+    b = 64
+    start = sample_batch(dataset, jax.random.PRNGKey(2), b).observations[:, 0]  # [B, obs]
+    inp = diff.inpaint_states(b, HORIZON, mc.transition_dim, {0: start})
+    cond = jnp.full((b, 1), 0.0)
+    out = diff.sample_from_scratch(
+        planner.diffusion,
+        state.ema_params["denoiser"],
+        jax.random.PRNGKey(0),
+        (b, HORIZON, mc.transition_dim),
+        cond=cond,
+        inpaint=inp,
+        guidance_w=1.2,
+        temperature=0.5,
+    )
+    second = lambda x: jnp.mean(jnp.square(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]))
+    noise = jax.random.normal(jax.random.PRNGKey(1), out.x0.shape)
+    assert float(second(out.x0)) < 0.1 * float(second(noise))
+    np.testing.assert_array_equal(out.x0[:, 0], start)
+
+
+def test_loss_weights_zero_on_inpainted_and_action_weight():
+    mc = tiny_model(include_actions=True, condition="goal")
+    w = training.loss_weights(mc, training.TrainConfig(action_weight=10.0))
+    assert w.shape == (HORIZON, 4)
+    np.testing.assert_array_equal(w[0], [10.0, 10.0, 0.0, 0.0])  # a_0 weighted, s_0 known
+    np.testing.assert_array_equal(w[-1], [1.0, 1.0, 0.0, 0.0])  # goal state known
+    np.testing.assert_array_equal(w[1:-1], 1.0)
+
+
+def _fresh(mc, tc):
+    return training.init_train_state(mc, tc)
+
+
+def _leaves_equal(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(la) == len(lb)
+    for x, y in zip(la, lb, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_exact_resume(tmp_path, dataset):
+    mc = tiny_model()
+    tc = TC_SMALL
+    planner = model_lib.build_planner(mc)
+    step = training.make_train_step(planner, tc)
+    straight, _ = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=100)
+
+    def save(s):
+        ckpt.save_checkpoint(
+            str(tmp_path),
+            s,
+            model_config=mc,
+            train_config=tc,
+            normalizers={"observations": dataset.obs_normalizer},
+        )
+
+    training.run_training(step, _fresh(mc, tc), dataset, 3, save_fn=save)
+    assert ckpt.latest_step(str(tmp_path)) == 3
+    restored, meta = ckpt.restore_train_state(str(tmp_path), _fresh(mc, tc))
+    assert int(restored.step) == 3
+    assert meta["model_config"] == mc.to_dict()
+    resumed, _ = training.run_training(step, restored, dataset, 6)
+    _leaves_equal(straight.params, resumed.params)
+    _leaves_equal(straight.ema_params, resumed.ema_params)
+    _leaves_equal(straight.opt_state, resumed.opt_state)
+
+
+def test_same_seed_same_training(dataset):
+    mc = tiny_model()
+    tc = TC_SMALL
+    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    a, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
+    b, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
+    _leaves_equal(a.params, b.params)
+    tc2 = training.TrainConfig(batch_size=8, num_steps=6, ema_start=2, ema_decay=0.5, seed=1)
+    c = _fresh(mc, tc2)
+    assert not np.allclose(jax.tree.leaves(c.params)[0], jax.tree.leaves(_fresh(mc, tc).params)[0])
+
+
+@pytest.fixture(scope="module")
+def saved_workdir(tmp_path_factory, dataset):
+    workdir = str(tmp_path_factory.mktemp("ckpt"))
+    mc = tiny_model()
+    tc = TC_SMALL
+    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    state, _ = training.run_training(step, _fresh(mc, tc), dataset, 1)
+    ckpt.save_checkpoint(
+        workdir,
+        state,
+        model_config=mc,
+        train_config=tc,
+        normalizers={"observations": dataset.obs_normalizer, "actions": dataset.act_normalizer},
+        extra={"dataset": "toy-lines"},
+    )
+    return workdir, mc, state, dataset
+
+
+def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
+    workdir, mc, state, dataset = saved_workdir
+    loaded = ckpt.load_planner(workdir)
+    assert loaded.config == mc
+    assert loaded.meta["extra"] == {"dataset": "toy-lines"}
+    _leaves_equal(loaded.params, state.ema_params)
+    x = jnp.linspace(-1, 1, 6).reshape(3, 2)
+    np.testing.assert_allclose(
+        loaded.normalizers["observations"].normalize(x), dataset.obs_normalizer.normalize(x)
+    )
+    # Exported (parameters-only) checkpoints load the same way but cannot resume.
+    out = str(tmp_path / "export")
+    ckpt.export_planner(workdir, out)
+    exported = ckpt.load_planner(out)
+    _leaves_equal(exported.params, state.ema_params)
+    with pytest.raises(ValueError, match="cannot resume"):
+        ckpt.restore_train_state(out, _fresh(mc, training.TrainConfig()))
+
+
+def test_missing_and_empty_checkpoint_dirs(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        ckpt.load_planner(str(tmp_path / "nope"))
+    with pytest.raises(FileNotFoundError, match="holds no checkpoint"):
+        ckpt.load_planner(str(tmp_path))
+
+
+def test_truncated_checkpoint(saved_workdir, tmp_path):
+    workdir, *_ = saved_workdir
+    broken = str(tmp_path / "broken")
+    shutil.copytree(workdir, broken)
+    step_dir = os.path.join(broken, "checkpoints", str(ckpt.latest_step(broken)))
+    shutil.rmtree(os.path.join(step_dir, "state"))
+    with pytest.raises(ValueError, match="truncated"):
+        ckpt.load_planner(broken)
+    shutil.rmtree(os.path.join(step_dir, "meta"))
+    with pytest.raises(ValueError, match="not an rdm_jax planner checkpoint"):
+        ckpt.load_planner(broken)
+
+
+def test_foreign_checkpoint(tmp_path):
+    # An orbax checkpoint written by someone else: a step folder with other items.
+    import orbax.checkpoint as ocp
+
+    root = str(tmp_path / "foreign")
+    with ocp.CheckpointManager(
+        root, options=ocp.CheckpointManagerOptions(create=True, enable_async_checkpointing=False)
+    ) as mgr:
+        mgr.save(1, args=ocp.args.Composite(meta=ocp.args.JsonSave({"format": "other/v9"})))
+        mgr.wait_until_finished()
+    with pytest.raises(ValueError, match="format 'other/v9'"):
+        ckpt.load_planner(root)
+
+
+def test_restore_into_other_model_fails_clearly(saved_workdir):
+    workdir, *_ = saved_workdir
+    other = tiny_model(dim=16)
+    with pytest.raises(ValueError, match="does not match"):
+        ckpt.restore_train_state(workdir, _fresh(other, training.TrainConfig()))
+    with pytest.raises(ValueError, match=r"dim: saved 8 vs requested 16"):
+        ckpt.check_workdir_config(workdir, other)
+
+
+def test_model_config_errors():
+    with pytest.raises(ValueError, match="horizon"):
+        tiny_model(horizon=7)
+    with pytest.raises(ValueError, match="condition 'reward' is unknown"):
+        tiny_model(condition="reward")
+    with pytest.raises(ValueError, match="use_inverse_dynamics"):
+        tiny_model(use_inverse_dynamics=False)
+    with pytest.raises(ValueError, match="Unknown ModelConfig keys"):
+        model_lib.ModelConfig.from_dict({**tiny_model().to_dict(), "bogus": 1})
+    mc = tiny_model()
+    with pytest.raises(ValueError, match="obs_dim"):
+        model_lib.check_env_dims(mc, obs_dim=11, act_dim=2)
+    with pytest.raises(ValueError, match="act_dim"):
+        model_lib.check_env_dims(mc, obs_dim=2, act_dim=3)
+    model_lib.check_env_dims(mc, obs_dim=2, act_dim=2)
