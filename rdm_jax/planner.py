@@ -1,0 +1,350 @@
+"""A diffusion planner for one (unbatched) environment: pure `init` / `step`.
+
+At every env step the planner
+
+1. writes the observed state s̄_t into its plan at the current position (and measures the
+   state error ‖s̄_t − s_t‖ to the planned state, normalized space);
+2. for likelihood methods, computes L_t = mean over I of the plan KL (one batched forward);
+3. decides keep / future / scratch / past (`replan.decide`) and applies it with ONE
+   `lax.switch` whose branches are the method's plan updates;
+4. turns the plan into an action: inverse dynamics on (s_t, s_t+1) (Decision Diffuser),
+   the planned action (Diffuser), or a PD tracker of the next waypoint (Maze2D).
+
+Plans live in normalized space, shape [H, D]; the batch dimension of the diffusion calls
+is 1. Batch over episodes with `rollout` (vmap / lax.map), not here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+from rdm_jax import replan as rp
+
+CONTROLLERS = ("auto", "inverse_dynamics", "actions", "pd")
+
+
+@struct.dataclass
+class PlannerState:
+    """Everything the planner carries between env steps (one environment).
+
+    Attributes:
+      plan: [H, D] current plan (normalized); executed positions hold observed states.
+      index: int32, plan position of the current state.
+      has_plan: bool, False until the first plan.
+      kl: float32, last plan likelihood L_t (NaN where not computed).
+      since_scratch: int32, env steps since the last plan from scratch.
+      since_replan: int32, env steps since the last plan update of any kind.
+      forwards: int32, cumulative per-sample denoiser forwards (what decisions asked for).
+      counts: [4] int32, how often each `Decision` was taken.
+      t: int32, env steps taken.
+      key: PRNG key of this episode's planner (per-step keys are fold_in(key, t)).
+    """
+
+    plan: jax.Array
+    index: jax.Array
+    has_plan: jax.Array
+    kl: jax.Array
+    since_scratch: jax.Array
+    since_replan: jax.Array
+    forwards: jax.Array
+    counts: jax.Array
+    t: jax.Array
+    key: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """Per-step log of a planner step.
+
+    Attributes:
+      decision: int32 `Decision` taken.
+      kl: float32 L_t (NaN if not computed this step).
+      distance: float32 ‖s̄_t − s_t‖ (normalized; NaN before the first plan).
+      forwards: int32 per-sample denoiser forwards spent this step.
+      plan: [H, D] the plan after the update (only if `log_plans`, else [0, 0]).
+      index: int32 plan position of the current state after the update.
+    """
+
+    decision: jax.Array
+    kl: jax.Array
+    distance: jax.Array
+    forwards: jax.Array
+    plan: jax.Array
+    index: jax.Array
+
+
+class PlannerFns(NamedTuple):
+    """A planner as pure functions.
+
+    Attributes:
+      init: `init(key) -> PlannerState`.
+      step: `step(params, state, obs [obs_dim], goal [obs_dim] | None)
+        -> (action [act_dim], state, StepInfo)`, with params
+        `{"denoiser": ..., "inverse_dynamics": ...}` (as trained).
+      replan_config: the ReplanConfig.
+      model: the model_lib.Planner.
+      kl_forwards: per-sample forwards of one likelihood check (0 if unused).
+      branch_forwards: [n_branches] int forwards of each switch branch, in
+        `replan_config.branches` order.
+    """
+
+    init: Callable[[jax.Array], PlannerState]
+    step: Callable[..., tuple[jax.Array, PlannerState, StepInfo]]
+    replan_config: rp.ReplanConfig
+    model: model_lib.Planner
+    kl_forwards: int
+    branch_forwards: np.ndarray
+
+
+def _resolve_controller(controller: str, mc: model_lib.ModelConfig) -> str:
+    if controller not in CONTROLLERS:
+        raise ValueError(f"Unknown controller {controller!r}; expected one of {CONTROLLERS}.")
+    if controller == "auto":
+        if mc.env_name.startswith(("maze2d", "multi2d")):
+            return "pd"
+        return "actions" if mc.include_actions else "inverse_dynamics"
+    if controller == "actions" and not mc.include_actions:
+        raise ValueError("controller='actions' needs a model with include_actions=True.")
+    if controller == "inverse_dynamics" and not mc.use_inverse_dynamics:
+        raise ValueError("controller='inverse_dynamics' needs use_inverse_dynamics=True.")
+    return controller
+
+
+def make_planner(
+    model: model_lib.Planner,
+    normalizers: dict[str, Any],
+    config: rp.ReplanConfig,
+    *,
+    controller: str = "auto",
+    log_plans: bool = False,
+) -> PlannerFns:
+    """Builds `init` / `step` for one environment.
+
+    Args:
+      model: networks + diffusion (`model_lib.build_planner`, or hand-set functions).
+      normalizers: {"observations": ..., "actions": ...} fitted on the training data.
+      config: when/how to replan.
+      controller: "auto" (PD for Maze2D, planned actions for Diffuser-style models,
+        inverse dynamics otherwise), or one of those explicitly.
+      log_plans: put the [H, D] plan into every StepInfo (for plots; memory grows with T).
+
+    Returns:
+      PlannerFns.
+    """
+    mc = model.config
+    config.validate_for(mc.n_diffusion_steps, mc.horizon)
+    controller = _resolve_controller(controller, mc)
+    dif = model.diffusion
+    h, d, o, n_obs = mc.horizon, mc.transition_dim, mc.obs_offset, mc.obs_dim
+    obs_norm = normalizers["observations"]
+    act_norm = normalizers.get("actions")
+    if controller in ("inverse_dynamics", "actions") and act_norm is None:
+        raise ValueError("normalizers must include 'actions' for this controller.")
+    guided = mc.condition == "returns" and config.guidance_w is not None
+    w = config.guidance_w if guided else None
+    passes = 2 if guided else 1
+    cmask = model_lib.condition_mask(mc)  # [H, D]
+    kl_mask = (~cmask).astype(jnp.float32)
+    branches = config.branches
+    branch_of = np.zeros(len(rp.Decision), np.int32)
+    for i, b in enumerate(branches):
+        branch_of[int(b)] = i
+    table = rp.forwards_table(config, passes)
+    kl_forwards = len(config.kl_steps) * passes if config.uses_likelihood else 0
+    obs_slice = slice(o, o + n_obs)
+
+    def cond_vec():
+        if mc.condition == "returns":
+            return jnp.full((1, 1), config.target_return, jnp.float32)
+        return None
+
+    def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array | None):
+        """Inpaint [1, H, D]: obs channels of positions <= fixed_until, and the goal."""
+        pos = jnp.arange(h)[:, None]
+        chan = (jnp.arange(d) >= o) & (jnp.arange(d) < o + n_obs)
+        mask = (pos <= fixed_until) & chan[None, :]
+        values = x
+        if mc.condition == "goal":
+            values = values.at[h - 1, obs_slice].set(goal)
+            mask = mask | cmask
+        return diff.Inpaint(values=values[None], mask=mask[None])
+
+    def init(key: jax.Array) -> PlannerState:
+        return PlannerState(
+            plan=jnp.zeros((h, d), jnp.float32),
+            index=jnp.zeros((), jnp.int32),
+            has_plan=jnp.zeros((), bool),
+            kl=jnp.full((), jnp.nan, jnp.float32),
+            since_scratch=jnp.zeros((), jnp.int32),
+            since_replan=jnp.zeros((), jnp.int32),
+            forwards=jnp.zeros((), jnp.int32),
+            counts=jnp.zeros((len(rp.Decision),), jnp.int32),
+            t=jnp.zeros((), jnp.int32),
+            key=key,
+        )
+
+    def step(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None = None):
+        if obs.shape != (n_obs,):
+            raise ValueError(f"obs has shape {obs.shape}; expected ({n_obs},) (one env).")
+        if mc.condition == "goal" and goal is None:
+            raise ValueError("This planner is goal-conditioned: pass goal [obs_dim].")
+        dparams = params["denoiser"]
+        s = obs_norm.normalize(obs.astype(jnp.float32))  # [obs]
+        g = None if goal is None else obs_norm.normalize(goal.astype(jnp.float32))
+        kl_key, plan_key = jax.random.split(jax.random.fold_in(state.key, state.t))
+        planned = state.plan[state.index, obs_slice]
+        distance = jnp.where(state.has_plan, jnp.linalg.norm(s - planned), jnp.nan)
+        plan = state.plan.at[state.index, obs_slice].set(s)
+        exhausted = state.index >= h - 1
+        cond = cond_vec()
+
+        kl = jnp.full((), jnp.nan, jnp.float32)
+        kl_fw = jnp.zeros((), jnp.int32)
+        if config.uses_likelihood:
+            check = state.has_plan & ~exhausted
+
+            def likelihood(_):
+                out = diff.plan_kl(
+                    dif,
+                    dparams,
+                    kl_key,
+                    plan[None],
+                    config.kl_steps,
+                    cond=cond,
+                    inpaint=inpaint_for(plan, 0, g),
+                    guidance_w=w,
+                    mask=kl_mask,
+                )
+                return out.mean[0]
+
+            kl = jax.lax.cond(check, likelihood, lambda _: jnp.float32(jnp.nan), None)
+            kl_fw = jnp.where(check, kl_forwards, 0).astype(jnp.int32)
+
+        decision = rp.decide(
+            config,
+            has_plan=state.has_plan,
+            exhausted=exhausted,
+            kl=kl,
+            distance=distance,
+            since_scratch=state.since_scratch,
+            since_replan=state.since_replan,
+        )
+
+        def keep(_):
+            return plan, state.index
+
+        def future(_):
+            x = shift_plan_with_state(plan, state.index, s)
+            out = diff.sample_from_trajectory(
+                dif,
+                dparams,
+                plan_key,
+                x[None],
+                config.n_future,
+                cond=cond,
+                inpaint=inpaint_for(x, 0, g),
+                temperature=config.temperature,
+                renoise_scale=config.renoise_scale,
+                guidance_w=w,
+            )
+            return out.x0[0], jnp.zeros((), jnp.int32)
+
+        def scratch(_):
+            x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(s)
+            init_key, loop_key = jax.random.split(plan_key)
+            xn = config.temperature * jax.random.normal(init_key, (1, h, d), jnp.float32)
+            out = diff.denoise(
+                dif,
+                dparams,
+                loop_key,
+                xn,
+                config.n_scratch,
+                cond=cond,
+                inpaint=inpaint_for(x, 0, g),
+                temperature=config.temperature,
+                guidance_w=w,
+            )
+            return out.x0[0], jnp.zeros((), jnp.int32)
+
+        def past(_):
+            p = jnp.minimum(state.index, config.past_context)
+            x = rp.shift_plan(plan, state.index, p)
+            out = diff.sample_from_trajectory(
+                dif,
+                dparams,
+                plan_key,
+                x[None],
+                config.n_past,
+                cond=cond,
+                inpaint=inpaint_for(x, p, g),
+                temperature=config.temperature,
+                renoise_scale=config.renoise_scale,
+                guidance_w=w,
+            )
+            return out.x0[0], p.astype(jnp.int32)
+
+        fns = {rp.Decision.KEEP: keep, rp.Decision.FUTURE: future}
+        fns.update({rp.Decision.SCRATCH: scratch, rp.Decision.PAST: past})
+        new_plan, index = jax.lax.switch(
+            jnp.asarray(branch_of)[decision], [fns[b] for b in branches], None
+        )
+        action = _action(new_plan, index, obs, params)
+        replanned = decision != int(rp.Decision.KEEP)
+        fw = kl_fw + jnp.asarray(table)[decision]
+        new_state = PlannerState(
+            plan=new_plan,
+            index=jnp.minimum(index + 1, h - 1),
+            has_plan=jnp.ones((), bool),
+            kl=kl,
+            since_scratch=jnp.where(decision == int(rp.Decision.SCRATCH), 0, state.since_scratch)
+            + 1,
+            since_replan=jnp.where(replanned, 0, state.since_replan) + 1,
+            forwards=state.forwards + fw,
+            counts=state.counts.at[decision].add(1),
+            t=state.t + 1,
+            key=state.key,
+        )
+        info = StepInfo(
+            decision=decision,
+            kl=kl,
+            distance=distance,
+            forwards=fw,
+            plan=new_plan if log_plans else jnp.zeros((0, 0), jnp.float32),
+            index=index,
+        )
+        return action, new_state, info
+
+    def _action(plan: jax.Array, index: jax.Array, obs: jax.Array, params) -> jax.Array:
+        nxt = jnp.minimum(index + 1, h - 1)
+        if controller == "actions":
+            return act_norm.unnormalize(plan[index, : mc.act_dim])
+        if controller == "inverse_dynamics":
+            a = model.inv_apply(
+                params["inverse_dynamics"], plan[index, obs_slice][None], plan[nxt, obs_slice][None]
+            )
+            return act_norm.unnormalize(a[0])
+        # PD tracker of the next waypoint (Diffuser's Maze2D controller):
+        # a = (wp_xy − s_xy) + (wp_v − s_v), clipped to the action range.
+        wp = obs_norm.unnormalize(plan[nxt, obs_slice])
+        a = (wp[:2] - obs[:2]) + (wp[2:4] - obs[2:4])
+        return jnp.clip(a, -1.0, 1.0)
+
+    def shift_plan_with_state(plan, index, s):
+        x = rp.shift_plan(plan, index)
+        return x.at[0, obs_slice].set(s)
+
+    return PlannerFns(
+        init=init,
+        step=step,
+        replan_config=config,
+        model=model,
+        kl_forwards=kl_forwards,
+        branch_forwards=np.array([table[int(b)] for b in branches], np.int32),
+    )

@@ -1,0 +1,202 @@
+"""When and how to replan: RDM and the baselines (DD, Diffuser, SDM, RPDM).
+
+*When* is a pure function of the planner's counters, the plan likelihood and the state
+error (`decide`). *How* is one of four plan updates (`Decision`): keep the plan, repair it
+with future context, replan from scratch, or repair it with past context.
+
+Methods (DESIGN.md §3), all with the same model and the same accounting:
+
+| method     | trigger                                               | repair        |
+| ---------- | ----------------------------------------------------- | ------------- |
+| `rdm`      | L_t > scratch_threshold → scratch; > future_threshold | future        |
+| `dd`       | every scratch_interval steps; every future_interval   | scratch/future|
+| `diffuser` | every scratch_interval steps (0 = open loop)          | scratch       |
+| `sdm`      | ‖s̄_t − s_t‖ > distance_threshold                      | future        |
+| `rpdm`     | L_t > future_threshold (scratch above scratch_thr.)   | past          |
+
+Every method also replans from scratch when the plan is exhausted (no planned next state)
+and at the first step of an episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+METHODS = ("rdm", "dd", "diffuser", "sdm", "rpdm")
+
+
+class Decision(enum.IntEnum):
+    """Branch index of the replanning `lax.switch`."""
+
+    KEEP = 0
+    FUTURE = 1
+    SCRATCH = 2
+    PAST = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplanConfig:
+    """How a planner decides to replan (static; one config per method setting)."""
+
+    method: str = "rdm"  # one of METHODS.
+    n_scratch: int = 200  # N_s: denoising steps of a plan from scratch (<= N).
+    n_future: int = 40  # N_f: noise level / steps of a future-context repair.
+    n_past: int = 40  # N_p: noise level / steps of a past-context repair (RPDM).
+    kl_steps: tuple[int, ...] = (5, 10, 15)  # I: diffusion steps of the likelihood check.
+    future_threshold: float = 0.5  # RDM: L_t above this → future-context repair (nats).
+    scratch_threshold: float = 0.7  # RDM/RPDM: L_t above this → scratch (nats).
+    scratch_interval: int = 0  # DD/Diffuser: scratch every k steps; 0 = only when exhausted.
+    future_interval: int = 0  # DD: future-context repair every k steps; 0 = never.
+    distance_threshold: float = 0.1  # SDM: normalized state error that triggers a repair.
+    past_context: int = 8  # RPDM: executed states kept fixed in a past-context repair.
+    temperature: float = 0.5  # noise scale of sampling (DD 0.5, RDM release 0.1).
+    renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
+    guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
+    target_return: float = 0.9  # returns condition, in the dataset's scaled units.
+
+    def __post_init__(self):
+        object.__setattr__(self, "kl_steps", tuple(int(s) for s in self.kl_steps))
+        if self.method not in METHODS:
+            raise ValueError(
+                f"Unknown replanning method {self.method!r}; expected one of {METHODS}."
+            )
+        for name in ("n_scratch", "n_future", "n_past"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}.")
+        if self.n_future > self.n_scratch:
+            raise ValueError(
+                f"n_future (N_f={self.n_future}) > n_scratch (N_s={self.n_scratch}); a repair "
+                "must cost fewer steps than a plan from scratch."
+            )
+        if self.n_past > self.n_scratch:
+            raise ValueError(f"n_past (N_p={self.n_past}) > n_scratch (N_s={self.n_scratch}).")
+        if self.uses_likelihood:
+            if self.scratch_threshold < self.future_threshold:
+                raise ValueError(
+                    f"scratch_threshold ({self.scratch_threshold}) < future_threshold "
+                    f"({self.future_threshold}); expected scratch >= future (higher KL = "
+                    "less likely plan = bigger repair)."
+                )
+            if not self.kl_steps:
+                raise ValueError("kl_steps (I) must name at least one diffusion step.")
+        for name in ("scratch_interval", "future_interval", "past_context"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}.")
+        if self.temperature < 0 or self.renoise_scale < 0:
+            raise ValueError(
+                f"temperature ({self.temperature}) and renoise_scale ({self.renoise_scale}) "
+                "must be >= 0."
+            )
+
+    @property
+    def uses_likelihood(self) -> bool:
+        """Whether the method computes the plan KL every step."""
+        return self.method in ("rdm", "rpdm")
+
+    @property
+    def branches(self) -> tuple[Decision, ...]:
+        """The decisions this method can take (the branches of its `lax.switch`)."""
+        return {
+            "rdm": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+            "dd": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+            "diffuser": (Decision.KEEP, Decision.SCRATCH),
+            "sdm": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+            "rpdm": (Decision.KEEP, Decision.PAST, Decision.SCRATCH),
+        }[self.method]
+
+    def validate_for(self, n_diffusion_steps: int, horizon: int) -> None:
+        """Checks the config against a model (N and H); raises ValueError."""
+        if self.n_scratch > n_diffusion_steps:
+            raise ValueError(
+                f"n_scratch (N_s={self.n_scratch}) exceeds the model's N={n_diffusion_steps}."
+            )
+        if self.uses_likelihood:
+            bad = [s for s in self.kl_steps if not 0 < s <= n_diffusion_steps]
+            if bad:
+                raise ValueError(f"kl_steps {bad} are outside (0, N] with N={n_diffusion_steps}.")
+        if self.method == "rpdm" and self.past_context >= horizon - 1:
+            raise ValueError(
+                f"past_context={self.past_context} leaves no future to replan in a horizon of "
+                f"{horizon}; expected past_context < horizon - 1 = {horizon - 1}."
+            )
+
+
+def decide(
+    config: ReplanConfig,
+    *,
+    has_plan: jax.Array,
+    exhausted: jax.Array,
+    kl: jax.Array,
+    distance: jax.Array,
+    since_scratch: jax.Array,
+    since_replan: jax.Array,
+) -> jax.Array:
+    """The replanning decision (an int32 `Decision`) for one step.
+
+    Args:
+      has_plan: bool scalar, False before the first plan.
+      exhausted: bool scalar, the plan has no next state to follow.
+      kl: float scalar, the plan likelihood L_t (ignored by non-likelihood methods).
+      distance: float scalar, ‖s̄_t − s_t‖ between observed and planned state (normalized).
+      since_scratch: int scalar, env steps since the last plan from scratch.
+      since_replan: int scalar, env steps since the last plan update of any kind.
+
+    Returns:
+      int32 scalar in `Decision`.
+    """
+    keep, future, scratch, past = (jnp.int32(d) for d in Decision)
+    m = config.method
+    if m == "rdm":
+        d = jnp.where(kl > config.scratch_threshold, scratch, keep)
+        d = jnp.where((kl > config.future_threshold) & (d == keep), future, d)
+    elif m == "rpdm":
+        d = jnp.where(kl > config.scratch_threshold, scratch, keep)
+        d = jnp.where((kl > config.future_threshold) & (d == keep), past, d)
+    elif m == "sdm":
+        d = jnp.where(distance > config.distance_threshold, future, keep)
+    else:  # dd, diffuser: fixed intervals
+        d = keep
+        if config.future_interval and m == "dd":
+            d = jnp.where(since_replan >= config.future_interval, future, d)
+        if config.scratch_interval:
+            d = jnp.where(since_scratch >= config.scratch_interval, scratch, d)
+    return jnp.where(~has_plan | exhausted, scratch, d).astype(jnp.int32)
+
+
+def shift_plan(plan: jax.Array, index: jax.Array, keep_before: jax.Array | int = 0) -> jax.Array:
+    """Moves position `index − keep_before` of a plan to position 0 and repeats the last state.
+
+    τ̃ = (s_{k−p}, …, s_k, s_{k+1}, …, s_{H−1}, s_{H−1}, …, s_{H−1}) with k = index and
+    p = keep_before: executed states before k−p are dropped and the final plan state
+    fills the end (RDM's future context; with p > 0, RPDM's past context).
+
+    Args:
+      plan: [H, D]; index: int scalar in [0, H-1]; keep_before: int scalar <= index.
+
+    Returns:
+      [H, D] shifted plan.
+    """
+    h = plan.shape[0]
+    src = jnp.minimum(jnp.arange(h) + index - keep_before, h - 1)
+    return plan[src]
+
+
+def forwards_of(config: ReplanConfig, decision: Decision, passes: int) -> int:
+    """Per-sample denoiser forwards of one plan update (`passes` = 2 with guidance)."""
+    steps = {
+        Decision.KEEP: 0,
+        Decision.FUTURE: config.n_future,
+        Decision.SCRATCH: config.n_scratch,
+        Decision.PAST: config.n_past,
+    }[decision]
+    return steps * passes
+
+
+def forwards_table(config: ReplanConfig, passes: int) -> np.ndarray:
+    """[4] int: forwards of each `Decision` (index = decision)."""
+    return np.array([forwards_of(config, d, passes) for d in Decision], np.int32)

@@ -1,0 +1,196 @@
+"""Episodes as one `lax.scan` over env steps, and batched runners over episodes.
+
+`make_episode_fn(env, planner, T)` returns a pure `run(params, key) -> EpisodeLog`. After
+`done`, the remaining steps are skipped with a `lax.cond` (no work, no reward counted).
+
+Batching (DESIGN.md §4): under `vmap`, every `lax.cond`/`lax.switch` whose predicate differs
+per episode runs ALL its branches for every episode. So:
+
+* `run_map` (`lax.map` over episodes): executes exactly what the decisions ask for —
+  forwards executed == forwards needed — but processes one episode at a time.
+* `run_vmap`: processes all episodes in lock-step; per env step every episode pays for the
+  likelihood check and every replan branch of its method, including after `done`.
+
+Both return identical episodes for the same keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdm_jax import planner as planner_lib
+
+
+class EpisodeLog(NamedTuple):
+    """Per-step logs of one episode ([T, ...]; batched runners add a leading [B]).
+
+    Attributes:
+      obs: [T, obs_dim] observation at each step (before acting).
+      action: [T, act_dim] executed planner action.
+      reward: [T] reward (0 after the episode ended).
+      done: [T] env done flag after the step.
+      alive: [T] bool, the step was taken (the episode had not ended before it).
+      decision: [T] int32 replanning decision (`replan.Decision`).
+      kl: [T] plan likelihood L_t (NaN where not computed).
+      distance: [T] ‖s̄_t − s_t‖ to the planned state (normalized).
+      forwards: [T] per-sample denoiser forwards the decisions asked for.
+      plan: [T, H, D] plans after each update (if the planner logs plans, else [T, 0, 0]).
+      plan_index: [T] plan position of the current state.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    alive: jax.Array
+    decision: jax.Array
+    kl: jax.Array
+    distance: jax.Array
+    forwards: jax.Array
+    plan: jax.Array
+    plan_index: jax.Array
+
+
+def maze_goal(env_state) -> jax.Array:
+    """Goal state for a Maze2D planner: (goal_x, goal_y, 0, 0) from `state.info["goal"]`."""
+    g = env_state.info["goal"]
+    return jnp.concatenate([g, jnp.zeros((2,), g.dtype)])
+
+
+def make_episode_fn(
+    env,
+    planner: planner_lib.PlannerFns,
+    episode_length: int,
+    goal_fn: Callable[[Any], jax.Array] | None = None,
+) -> Callable[[Any, jax.Array], EpisodeLog]:
+    """Returns `run(params, key) -> EpisodeLog` for one episode of `episode_length` steps.
+
+    Args:
+      env: a brax-style env (reset(rng), step(state, action)); wrap it for stochastic
+        actions or interventions first.
+      planner: from `planner.make_planner`.
+      episode_length: T, env steps of the scan.
+      goal_fn: env_state -> goal state [obs_dim] for goal-conditioned planners.
+    """
+    if episode_length < 1:
+        raise ValueError(f"episode_length must be >= 1; got {episode_length}.")
+
+    def run(params, key: jax.Array) -> EpisodeLog:
+        env_key, plan_key = jax.random.split(key)
+        env_state = env.reset(env_key)
+        pstate = planner.init(plan_key)
+
+        def live(args):
+            env_state, pstate = args
+            goal = goal_fn(env_state) if goal_fn is not None else None
+            action, pstate, info = planner.step(params, pstate, env_state.obs, goal)
+            return env.step(env_state, action), pstate, info, action
+
+        shapes = jax.eval_shape(live, (env_state, pstate))
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), (shapes[2], shapes[3]))
+
+        def dead(args):
+            env_state, pstate = args
+            return (env_state, pstate, *zeros)
+
+        def body(carry, _):
+            env_state, pstate, alive = carry
+            obs = env_state.obs
+            new_env, new_p, info, action = jax.lax.cond(alive, live, dead, (env_state, pstate))
+            reward = jnp.where(alive, new_env.reward, 0.0)
+            log = EpisodeLog(
+                obs=obs,
+                action=action,
+                reward=reward,
+                done=new_env.done,
+                alive=alive,
+                decision=info.decision,
+                kl=info.kl,
+                distance=info.distance,
+                forwards=info.forwards,
+                plan=info.plan,
+                plan_index=info.index,
+            )
+            return (new_env, new_p, alive & (new_env.done == 0)), log
+
+        _, log = jax.lax.scan(body, (env_state, pstate, jnp.ones((), bool)), None, episode_length)
+        return log
+
+    return run
+
+
+def run_map(episode_fn, params, keys: jax.Array) -> EpisodeLog:
+    """Runs episodes one after another with `lax.map` (exact branch skipping).
+
+    Args:
+      keys: [B] episode keys. Returns EpisodeLog with leading [B].
+    """
+    return jax.lax.map(lambda k: episode_fn(params, k), keys)
+
+
+def run_vmap(episode_fn, params, keys: jax.Array) -> EpisodeLog:
+    """Runs episodes in lock-step with `vmap` (every branch executes for every episode)."""
+    return jax.vmap(episode_fn, in_axes=(None, 0))(params, keys)
+
+
+RUNNERS = {"map": run_map, "vmap": run_vmap}
+
+
+def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
+    """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once)."""
+    if mode not in RUNNERS:
+        raise ValueError(f"Unknown runner mode {mode!r}; expected one of {sorted(RUNNERS)}.")
+    episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
+    batched = RUNNERS[mode]
+    return jax.jit(lambda params, keys: batched(episode_fn, params, keys))
+
+
+class EpisodeSummary(NamedTuple):
+    """Per-episode totals (numpy, [B] unless noted).
+
+    Attributes:
+      returns: sum of rewards.
+      lengths: steps taken.
+      forwards_needed: denoiser forwards the decisions asked for.
+      forwards_executed: forwards the hardware ran under the given runner mode.
+      counts: [B, 4] decisions of each kind (keep, future, scratch, past).
+    """
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    forwards_needed: np.ndarray
+    forwards_executed: np.ndarray
+    counts: np.ndarray
+
+
+def summarize(log: EpisodeLog, planner: planner_lib.PlannerFns, mode: str) -> EpisodeSummary:
+    """Totals of a batched EpisodeLog [B, T, ...].
+
+    Executed forwards under "map" equal the needed ones (conds skip untaken branches and
+    ended episodes). Under "vmap" every step of every episode runs the likelihood check
+    and all of the method's replan branches: T × (kl + Σ branches) per episode.
+    """
+    alive = np.asarray(log.alive)
+    needed = np.asarray(log.forwards).sum(axis=1)
+    if mode == "map":
+        executed = needed.copy()
+    elif mode == "vmap":
+        t = alive.shape[1]
+        per_step = planner.kl_forwards + int(planner.branch_forwards.sum())
+        executed = np.full_like(needed, t * per_step)
+    else:
+        raise ValueError(f"Unknown runner mode {mode!r}; expected 'map' or 'vmap'.")
+    decisions = np.asarray(log.decision)
+    counts = np.stack([((decisions == d) & alive).sum(axis=1) for d in range(4)], axis=1)
+    return EpisodeSummary(
+        returns=np.asarray(log.reward).sum(axis=1),
+        lengths=alive.sum(axis=1),
+        forwards_needed=needed,
+        forwards_executed=executed,
+        counts=counts,
+    )

@@ -1,0 +1,223 @@
+"""Planner, replanning rules and episode runners on a toy env with a hand-set model.
+
+The hand-set "network" is an oracle that knows one straight-line trajectory x*: it returns
+the ε that makes its τ⁰ estimate exactly x*. Sampling then returns x* (inpainted), its KL
+is 0 for x* and positive for any plan that deviates, and the inverse dynamics
+a = s_{t+1} − s_t of the point env follow the plan exactly.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax import rollout
+from rdm_jax.data import LimitsNormalizer
+from rdm_jax.envs import toy
+from rdm_jax.envs.wrappers import InterventionWrapper
+
+H, DIM, N = 8, 2, 10
+X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
+KL_STEPS = (2, 4, 6)
+
+
+def oracle_model():
+    sched = diff.cosine_schedule(N)
+
+    def apply(params, x, t, cond, cond_mask):
+        del params, cond, cond_mask
+        ac = sched.alphas_cumprod[t][:, None, None]
+        return (x - jnp.sqrt(ac) * X_STAR[None]) / jnp.sqrt(1 - ac)
+
+    mc = model_lib.ModelConfig(
+        env_name="point",
+        obs_dim=DIM,
+        act_dim=DIM,
+        horizon=H,
+        n_diffusion_steps=N,
+        dim=8,
+        dim_mults=(1, 2),
+        condition="none",
+    )
+    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
+    inv = lambda params, s, s_next: s_next - s
+    return model_lib.Planner(config=mc, diffusion=dif, inv_apply=inv)
+
+
+P = {"denoiser": {}, "inverse_dynamics": {}}  # the oracle has no parameters
+IDENTITY = {
+    "observations": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+    "actions": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+}
+
+
+def make(method="rdm", **kw):
+    cfg = dict(
+        method=method,
+        n_scratch=N,
+        n_future=3,
+        n_past=3,
+        kl_steps=KL_STEPS,
+        future_threshold=0.05,
+        scratch_threshold=50.0,
+        temperature=0.5,
+        guidance_w=None,
+        past_context=2,
+    )
+    cfg.update(kw)
+    return planner_lib.make_planner(oracle_model(), IDENTITY, rp.ReplanConfig(**cfg))
+
+
+def run_episode(planner, env, steps, key=0):
+    fn = jax.jit(rollout.make_episode_fn(env, planner, steps))
+    return jax.tree.map(np.asarray, fn(P, jax.random.PRNGKey(key)))
+
+
+POINT = toy.PointEnv(dim=DIM)
+TELEPORT_AT = 3
+
+
+def teleport_env(delta):
+    target = tuple(float(v) for v in X_STAR[TELEPORT_AT] + jnp.asarray(delta))
+    return InterventionWrapper(POINT, schedule=((TELEPORT_AT, "teleport", target),))
+
+
+def test_perfect_execution_never_replans_after_first_plan():
+    log = run_episode(make("rdm"), POINT, H - 1)
+    assert log.decision[0] == rp.Decision.SCRATCH
+    np.testing.assert_array_equal(log.decision[1:], rp.Decision.KEEP)
+    assert np.all(log.kl[1:] < 1e-6)
+    np.testing.assert_allclose(log.obs, X_STAR[: H - 1], atol=1e-6)  # plan followed exactly
+    # Only the first plan and the likelihood checks cost forwards.
+    np.testing.assert_array_equal(log.forwards, [N] + [len(KL_STEPS)] * (H - 2))
+
+
+def test_exhausted_plan_replans_from_scratch():
+    log = run_episode(make("rdm"), POINT, H + 2)
+    assert log.decision[H - 1] == rp.Decision.SCRATCH  # index reached H-1: nothing to follow
+    assert np.isnan(log.kl[H - 1])
+
+
+def test_teleport_raises_kl_and_triggers_replan_same_step():
+    log = run_episode(make("rdm"), teleport_env([0.3, 0.3]), 6)
+    step = TELEPORT_AT  # observed at the start of planner step 3
+    assert log.kl[step] > 100 * max(log.kl[1:step].max(), 1e-9)
+    assert log.decision[step] == rp.Decision.FUTURE
+    np.testing.assert_array_equal(log.decision[1:step], rp.Decision.KEEP)
+    big = run_episode(
+        make("rdm", future_threshold=0.01, scratch_threshold=0.03), teleport_env([0.3, 0.3]), 6
+    )
+    assert big.decision[step] == rp.Decision.SCRATCH
+
+
+def test_future_context_plan_shift_and_current_state_exact():
+    plan = jnp.arange(H * DIM, dtype=jnp.float32).reshape(H, DIM)
+    shifted = rp.shift_plan(plan, 3)
+    np.testing.assert_array_equal(shifted[: H - 3], plan[3:])
+    np.testing.assert_array_equal(shifted[H - 3 :], jnp.tile(plan[-1], (3, 1)))  # repeat s_H
+    past = rp.shift_plan(plan, 5, keep_before=2)
+    np.testing.assert_array_equal(past[:3], plan[3:6])
+    # The repaired plan of the future branch keeps the observed state exactly at index 0.
+    cfg = make("rdm").replan_config
+    planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
+    log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
+    s = TELEPORT_AT
+    assert log.decision[s] == rp.Decision.FUTURE
+    assert log.plan_index[s] == 0
+    np.testing.assert_array_equal(log.plan[s, 0], log.obs[s])
+
+
+def test_dd_interval_rule_replans_exactly_every_k():
+    log = run_episode(make("dd", scratch_interval=4, future_interval=2), POINT, 7)
+    s, f, k = rp.Decision.SCRATCH, rp.Decision.FUTURE, rp.Decision.KEEP
+    np.testing.assert_array_equal(log.decision, [s, k, f, k, s, k, f])
+    np.testing.assert_array_equal(log.forwards, [N, 0, 3, 0, N, 0, 3])
+    log = run_episode(make("diffuser", scratch_interval=3), POINT, 7)
+    np.testing.assert_array_equal(log.decision, [s, k, k, s, k, k, s])
+
+
+def test_sdm_fires_exactly_when_distance_crosses_threshold():
+    small = run_episode(make("sdm", distance_threshold=0.1), teleport_env([0.05, 0.0]), 5)
+    big = run_episode(make("sdm", distance_threshold=0.1), teleport_env([0.15, 0.0]), 5)
+    np.testing.assert_allclose(small.distance[TELEPORT_AT], 0.05, atol=1e-6)
+    assert small.decision[TELEPORT_AT] == rp.Decision.KEEP
+    np.testing.assert_allclose(big.distance[TELEPORT_AT], 0.15, atol=1e-6)
+    assert big.decision[TELEPORT_AT] == rp.Decision.FUTURE
+
+
+def test_rpdm_past_context_keeps_executed_prefix():
+    cfg = make("rpdm").replan_config
+    planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
+    log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
+    s = TELEPORT_AT
+    assert log.decision[s] == rp.Decision.PAST
+    assert log.plan_index[s] == 2  # min(index 3, past_context 2)
+    np.testing.assert_array_equal(log.plan[s, :3], log.obs[s - 2 : s + 1])  # exact prefix
+
+
+def test_branch_not_taken_does_not_change_state():
+    planner = make("rdm")
+    state = planner.init(jax.random.PRNGKey(0))
+    step = jax.jit(planner.step)
+    _, state1, _ = step(P, state, X_STAR[0])
+    _, state2, info = step(P, state1, X_STAR[1])
+    assert info.decision == rp.Decision.KEEP
+    np.testing.assert_array_equal(state2.plan, state1.plan.at[1].set(X_STAR[1]))
+    assert int(state2.index) == int(state1.index) + 1
+    assert int(state2.forwards) == int(state1.forwards) + len(KL_STEPS)
+    np.testing.assert_array_equal(state2.counts, state1.counts.at[0].add(1))
+
+
+def test_runners_agree_with_python_loop_and_count_forwards():
+    env = InterventionWrapper(POINT, random=(0.3, "shift", 0.2))
+    planner = make("rdm")
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    by_map = jax.tree.map(np.asarray, rollout.make_runner(env, planner, 9, mode="map")(P, keys))
+    by_vmap = jax.tree.map(np.asarray, rollout.make_runner(env, planner, 9, mode="vmap")(P, keys))
+    single = jax.jit(rollout.make_episode_fn(env, planner, 9))
+    loop = [jax.tree.map(np.asarray, single(P, k)) for k in keys]
+    for field in ("obs", "reward", "decision", "forwards", "alive"):
+        np.testing.assert_allclose(getattr(by_map, field), getattr(by_vmap, field), atol=1e-5)
+        np.testing.assert_allclose(
+            getattr(by_map, field), np.stack([getattr(x, field) for x in loop]), atol=1e-5
+        )
+    assert len(set(by_map.decision.ravel().tolist())) > 1  # the shifts did cause replans
+    s_map = rollout.summarize(by_map, planner, "map")
+    s_vmap = rollout.summarize(by_vmap, planner, "vmap")
+    np.testing.assert_array_equal(s_map.forwards_needed, s_map.forwards_executed)
+    assert np.all(s_vmap.forwards_needed <= s_vmap.forwards_executed)
+    assert np.all(s_vmap.forwards_needed < s_vmap.forwards_executed)  # vmap pays all branches
+    again = jax.tree.map(np.asarray, rollout.make_runner(env, planner, 9, mode="map")(P, keys))
+    np.testing.assert_array_equal(again.obs, by_map.obs)  # same keys => identical episodes
+
+
+def test_done_masks_later_steps():
+    env = toy.PointEnv(dim=DIM, bound=0.2)  # x* leaves |s| <= 0.2 after two steps
+    log = run_episode(make("rdm"), env, 6)
+    first_done = int(np.argmax(log.done > 0))
+    assert log.alive[first_done] and not log.alive[first_done + 1 :].any()
+    assert np.all(log.reward[first_done + 1 :] == 0)
+    assert np.all(log.forwards[first_done + 1 :] == 0)
+
+
+def test_bad_replan_configs():
+    with pytest.raises(ValueError, match="scratch_threshold"):
+        rp.ReplanConfig(future_threshold=0.7, scratch_threshold=0.5)
+    with pytest.raises(ValueError, match=r"n_future \(N_f=300\) > n_scratch"):
+        rp.ReplanConfig(n_future=300, n_scratch=200)
+    with pytest.raises(ValueError, match="Unknown replanning method 'rdn'"):
+        rp.ReplanConfig(method="rdn")
+    with pytest.raises(ValueError, match=r"kl_steps \[11\] are outside \(0, N\]"):
+        make("rdm", kl_steps=(2, 11))
+    with pytest.raises(ValueError, match=r"kl_steps \[0\]"):
+        make("rdm", kl_steps=(0, 2))
+    with pytest.raises(ValueError, match="past_context=7 leaves no future"):
+        make("rpdm", past_context=7)
+    with pytest.raises(ValueError, match="exceeds the model's N=10"):
+        make("dd", n_scratch=20, n_future=3)
+    with pytest.raises(ValueError, match="obs has shape"):
+        make("rdm").step(P, make("rdm").init(jax.random.PRNGKey(0)), jnp.zeros(3))
