@@ -93,6 +93,7 @@ class PlannerFns(NamedTuple):
       kl_forwards: per-sample forwards of one likelihood check (0 if unused).
       branch_forwards: [n_branches] int forwards of each switch branch, in
         `replan_config.branches` order.
+      obs_normalizer: the observation normalizer (plans are in its normalized space).
     """
 
     init: Callable[[jax.Array], PlannerState]
@@ -101,6 +102,7 @@ class PlannerFns(NamedTuple):
     model: model_lib.Planner
     kl_forwards: int
     branch_forwards: np.ndarray
+    obs_normalizer: Any = None
 
 
 def _resolve_controller(controller: str, mc: model_lib.ModelConfig) -> str:
@@ -347,4 +349,54 @@ def make_planner(
         model=model,
         kl_forwards=kl_forwards,
         branch_forwards=np.array([table[int(b)] for b in branches], np.int32),
+        obs_normalizer=obs_norm,
     )
+
+
+def fresh_plan_kl(
+    planner: PlannerFns,
+    params,
+    obs: jax.Array,
+    key: jax.Array,
+    goals: jax.Array | None = None,
+) -> jax.Array:
+    """Plan likelihoods L_1 of fresh plans whose first step went exactly as planned.
+
+    For each start state: plan from scratch, then observe exactly the planned next state
+    and compute the KL the planner would use to decide (the "nothing went wrong"
+    distribution). Episodes run one by one (`lax.map`), so only the branches taken cost.
+
+    Args:
+      planner: a likelihood method's PlannerFns (`rdm` or `rpdm`).
+      obs: [M, obs_dim] start states (e.g. dataset states or env resets).
+      key: PRNG key; goals: [M, obs_dim] for goal-conditioned planners.
+
+    Returns:
+      [M] KL values (nats per element).
+    """
+    if not planner.replan_config.uses_likelihood:
+        raise ValueError(
+            f"method {planner.replan_config.method!r} computes no likelihood; calibrate with "
+            "an 'rdm' or 'rpdm' ReplanConfig."
+        )
+    mc = planner.model.config
+    o, n = mc.obs_offset, mc.obs_dim
+    m = obs.shape[0]
+    keys = jax.random.split(key, m)
+    goals = jnp.zeros_like(obs) if goals is None else goals
+
+    def one(args):
+        s, g, k = args
+        goal = g if mc.condition == "goal" else None
+        _, state, _ = planner.step(params, planner.init(k), s, goal)
+        planned_next = state.plan[state.index, o : o + n]
+        next_obs = planner_obs_unnormalize(planner, planned_next)
+        _, _, info = planner.step(params, state, next_obs, goal)
+        return info.kl
+
+    return jax.jit(lambda a: jax.lax.map(one, a))((obs, goals, keys))
+
+
+def planner_obs_unnormalize(planner: PlannerFns, s: jax.Array) -> jax.Array:
+    """Unnormalizes a planned state [obs_dim] with the planner's observation normalizer."""
+    return planner.obs_normalizer.unnormalize(s)

@@ -200,3 +200,37 @@ def forwards_of(config: ReplanConfig, decision: Decision, passes: int) -> int:
 def forwards_table(config: ReplanConfig, passes: int) -> np.ndarray:
     """[4] int: forwards of each `Decision` (index = decision)."""
     return np.array([forwards_of(config, d, passes) for d in Decision], np.int32)
+
+
+def thresholds_from_kl(
+    kl: np.ndarray,
+    future_quantile: float = 0.9,
+    scratch_quantile: float = 0.99,
+    scratch_margin: float = 1.0,
+) -> tuple[float, float]:
+    """RDM thresholds from the KL distribution of fresh, correctly executed plans.
+
+    A plan that went as planned has a KL like a fresh plan's; a KL above most fresh-plan
+    values means the execution left what the model finds likely. So:
+    future_threshold = quantile(kl, future_quantile) and
+    scratch_threshold = scratch_margin × quantile(kl, scratch_quantile) (>= future).
+    The quantiles are the knobs a budget sweep tunes (on tuning seeds).
+
+    Args:
+      kl: [M] KL values from `planner.fresh_plan_kl`.
+
+    Returns:
+      (future_threshold, scratch_threshold) as floats.
+    """
+    kl = np.asarray(kl, np.float64)
+    kl = kl[np.isfinite(kl)]
+    if kl.size == 0:
+        raise ValueError("No finite KL values to calibrate from; expected [M] finite values.")
+    for name, q in (("future_quantile", future_quantile), ("scratch_quantile", scratch_quantile)):
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f"{name}={q}; expected a quantile in [0, 1].")
+    if scratch_margin < 1.0:
+        raise ValueError(f"scratch_margin={scratch_margin}; expected >= 1.")
+    future = float(np.quantile(kl, future_quantile))
+    scratch = max(float(np.quantile(kl, scratch_quantile)) * scratch_margin, future)
+    return future, scratch

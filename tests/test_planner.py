@@ -221,3 +221,24 @@ def test_bad_replan_configs():
         make("dd", n_scratch=20, n_future=3)
     with pytest.raises(ValueError, match="obs has shape"):
         make("rdm").step(P, make("rdm").init(jax.random.PRNGKey(0)), jnp.zeros(3))
+
+
+def test_calibration_from_fresh_plans():
+    planner = make("rdm")
+    starts = jnp.zeros((3, DIM))  # the oracle's x* starts at 0: plans are exact
+    kl = planner_lib.fresh_plan_kl(planner, P, starts, jax.random.PRNGKey(0))
+    assert kl.shape == (3,)
+    assert np.all(np.asarray(kl) < 1e-6)
+    with pytest.raises(ValueError, match="computes no likelihood"):
+        planner_lib.fresh_plan_kl(make("dd"), P, starts, jax.random.PRNGKey(0))
+
+
+def test_thresholds_from_kl_quantiles():
+    # kl = 0, 1, ..., 100: the q-quantile (linear interpolation) is 100 q.
+    f, s = rp.thresholds_from_kl(np.arange(101.0), 0.9, 0.99, scratch_margin=2.0)
+    assert f == pytest.approx(90.0)
+    assert s == pytest.approx(198.0)
+    with pytest.raises(ValueError, match="No finite KL"):
+        rp.thresholds_from_kl(np.array([np.nan]))
+    with pytest.raises(ValueError, match=r"future_quantile=1\.5"):
+        rp.thresholds_from_kl(np.ones(3), future_quantile=1.5)
