@@ -3,6 +3,8 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# MuJoCo picks its GL backend at first import: off-screen OSMesa on CPU machines.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import jax  # noqa: E402
 
