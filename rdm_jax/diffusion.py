@@ -307,6 +307,35 @@ def p_mean_variance(
     return mean, log_var
 
 
+def reverse_step(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    x: jax.Array,
+    ti: jax.Array,
+    temperature: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> jax.Array:
+    """One ancestral step τ^t → τ^{t−1} given the model's estimate of τ⁰.
+
+    x_{t−1} = μ̃(x0, x_t) + 1[t > 0] · temperature · √β̃_t · z with z drawn from
+    `fold_in(key, t)`, then the inpainting. Used by `denoise` and by schedulers that batch
+    the network call of many episodes themselves.
+
+    Args:
+      x0: [B, H, D] estimate of τ⁰; x: [B, H, D] current τ^t; ti: int scalar index t.
+
+    Returns:
+      [B, H, D] τ^{t−1}.
+    """
+    t = jnp.full((x.shape[0],), ti, jnp.int32)
+    mean, _, log_var = q_posterior(schedule, x0, x, t)
+    noise = jax.random.normal(jax.random.fold_in(key, ti), x.shape, x.dtype)
+    nonzero = (ti > 0).astype(x.dtype)
+    x = mean + nonzero * temperature * jnp.exp(0.5 * log_var) * noise
+    return _maybe_inpaint(x, inpaint)
+
+
 class SampleOutput(NamedTuple):
     """Result of a denoising loop.
 
@@ -355,11 +384,8 @@ def denoise(
     def body(j, x):
         ti = jnp.asarray(n, jnp.int32) - 1 - j
         t = jnp.full((b,), ti, jnp.int32)
-        mean, log_var = p_mean_variance(diffusion, params, x, t, cond, guidance_w)
-        noise = jax.random.normal(jax.random.fold_in(key, ti), x.shape, x.dtype)
-        nonzero = (ti > 0).astype(x.dtype)
-        x = mean + nonzero * temperature * jnp.exp(0.5 * log_var) * noise
-        return _maybe_inpaint(x, inpaint)
+        x0 = model_x0(diffusion, params, x, t, cond, guidance_w)
+        return reverse_step(diffusion.schedule, key, x0, x, ti, temperature, inpaint)
 
     x = jax.lax.fori_loop(0, n, body, x)
     n_fw = jnp.asarray(n, jnp.int32) * forwards_per_step(cond, guidance_w)
@@ -459,6 +485,35 @@ def sample_from_trajectory(
     )
 
 
+def step_kl(
+    schedule: Schedule,
+    x0: jax.Array,
+    xt: jax.Array,
+    t: jax.Array,
+    x0_hat: jax.Array,
+    mask: jax.Array | None = None,
+) -> jax.Array:
+    """KL(q(τ^{t−1}|τ^t, τ⁰) ‖ p_θ(τ^{t−1}|τ^t)) per row, averaged over (masked) elements.
+
+    Both Gaussians have the variance β̃_t, so per element KL = (μ̃ − μ_θ)² / (2 β̃_t) with
+    μ̃ = μ(τ⁰, τ^t) and μ_θ = μ(x0_hat, τ^t) (nats).
+
+    Args:
+      x0: [R, H, D] the plan; xt: [R, H, D] its noised version; t: [R] indices;
+      x0_hat: [R, H, D] the model's τ⁰ estimate from xt; mask: optional [R, H, D] weights.
+
+    Returns:
+      [R] KL per row.
+    """
+    true_mean, var, _ = q_posterior(schedule, x0, xt, t)
+    model_mean, _, _ = q_posterior(schedule, x0_hat, xt, t)
+    kl = jnp.square(true_mean - model_mean) / (2.0 * jnp.maximum(var, 1e-20))
+    if mask is None:
+        return kl.mean(axis=(1, 2))
+    w = jnp.asarray(mask, jnp.float32)
+    return (kl * w).sum(axis=(1, 2)) / jnp.maximum(w.sum(axis=(1, 2)), 1.0)
+
+
 class PlanKL(NamedTuple):
     """Per-step and mean plan KL, in nats per trajectory element.
 
@@ -518,23 +573,19 @@ def plan_kl(
     sched = diffusion.schedule
     t = jnp.repeat(jnp.asarray(steps, jnp.int32) - 1, b)  # [K*B], step-major
     xk = jnp.tile(x0, (k, 1, 1))  # [K*B, H, D]
-    noise = jax.random.normal(key, xk.shape, jnp.float32)
+    # Level j's noise comes from fold_in(key, j), so one level can be recomputed alone.
+    noise = jnp.concatenate(
+        [jax.random.normal(jax.random.fold_in(key, j), x0.shape, jnp.float32) for j in range(k)]
+    )
     xt = q_sample(sched, xk, t, noise)
     ck = None if cond is None else jnp.tile(cond, (k, 1))
     if inpaint is not None:
         values = jnp.tile(jnp.broadcast_to(inpaint.values, x0.shape), (k, 1, 1))
         known = jnp.tile(jnp.broadcast_to(inpaint.mask, x0.shape), (k, 1, 1))
         xt = Inpaint(values, known).apply(xt)
-    model_mean, _ = p_mean_variance(diffusion, params, xt, t, ck, guidance_w)
-    true_mean, var, _ = q_posterior(sched, xk, xt, t)
-    var = jnp.maximum(var, 1e-20)
-    kl = jnp.square(true_mean - model_mean) / (2.0 * var)  # [K*B, H, D]
-    if mask is None:
-        kl = kl.mean(axis=(1, 2))
-    else:
-        w = jnp.broadcast_to(jnp.asarray(mask, jnp.float32), (b, h, d))
-        w = jnp.tile(w, (k, 1, 1))
-        kl = (kl * w).sum(axis=(1, 2)) / jnp.maximum(w.sum(axis=(1, 2)), 1.0)
+    x0_hat = model_x0(diffusion, params, xt, t, ck, guidance_w)
+    w = None if mask is None else jnp.tile(jnp.broadcast_to(mask, (b, h, d)), (k, 1, 1))
+    kl = step_kl(sched, xk, xt, t, x0_hat, w)  # [K*B]
     per_step = kl.reshape(k, b).T  # [B, K]
     n_fw = jnp.asarray(k * forwards_per_step(cond, guidance_w), jnp.int32)
     return PlanKL(per_step=per_step, mean=per_step.mean(axis=1), n_forwards=n_fw)

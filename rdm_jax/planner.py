@@ -80,6 +80,58 @@ class StepInfo(NamedTuple):
     index: jax.Array
 
 
+class Observed(NamedTuple):
+    """What a planner step derives from the observation before deciding.
+
+    Attributes:
+      obs: [obs_dim] raw observation; s: [obs_dim] normalized; g: [obs_dim] normalized goal
+        (zeros if none); plan: [H, D] the plan with s written at the current position;
+      distance: ‖s − planned state‖ (NaN before the first plan); exhausted: bool;
+      check: bool, the likelihood is computed this step; kl_key, plan_key: this step's keys.
+    """
+
+    obs: jax.Array
+    s: jax.Array
+    g: jax.Array
+    plan: jax.Array
+    distance: jax.Array
+    exhausted: jax.Array
+    check: jax.Array
+    kl_key: jax.Array
+    plan_key: jax.Array
+
+
+class ReplanStart(NamedTuple):
+    """The start of a plan update: denoise `x` [1, H, D] for `n` steps with `inpaint`.
+
+    `index` is the plan position of the current state once the update is done.
+    """
+
+    x: jax.Array
+    n: jax.Array
+    inpaint: diff.Inpaint
+    loop_key: jax.Array
+    index: jax.Array
+
+
+class PlannerCore(NamedTuple):
+    """The pieces `step` is made of, for runners that batch the network call themselves.
+
+    `step` = observe → (likelihood) → decide → start + denoise → finish. A scheduler can run
+    the same pieces with one network call per tick (`model_x0`) shared by many episodes and
+    `diffusion.reverse_step` / `kl_value` applied per episode.
+    """
+
+    observe: Callable
+    kl_input: Callable
+    kl_value: Callable
+    decide: Callable
+    start: Callable
+    model_x0: Callable
+    finish: Callable
+    temperature: float
+
+
 class PlannerFns(NamedTuple):
     """A planner as pure functions.
 
@@ -94,6 +146,7 @@ class PlannerFns(NamedTuple):
       branch_forwards: [n_branches] int forwards of each switch branch, in
         `replan_config.branches` order.
       obs_normalizer: the observation normalizer (plans are in its normalized space).
+      core: the step's pieces (`PlannerCore`), for batched schedulers.
     """
 
     init: Callable[[jax.Array], PlannerState]
@@ -103,6 +156,7 @@ class PlannerFns(NamedTuple):
     kl_forwards: int
     branch_forwards: np.ndarray
     obs_normalizer: Any = None
+    core: PlannerCore | None = None
 
 
 def _resolve_controller(controller: str, mc: model_lib.ModelConfig) -> str:
@@ -162,12 +216,11 @@ def make_planner(
     kl_forwards = len(config.kl_steps) * passes if config.uses_likelihood else 0
     obs_slice = slice(o, o + n_obs)
 
-    def cond_vec():
-        if mc.condition == "returns":
-            return jnp.full((1, 1), config.target_return, jnp.float32)
-        return None
+    cond1 = (
+        jnp.full((1, 1), config.target_return, jnp.float32) if mc.condition == "returns" else None
+    )
 
-    def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array | None):
+    def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array):
         """Inpaint [1, H, D]: obs channels of positions <= fixed_until, and the goal."""
         pos = jnp.arange(h)[:, None]
         chan = (jnp.arange(d) >= o) & (jnp.arange(d) < o + n_obs)
@@ -192,121 +245,90 @@ def make_planner(
             key=key,
         )
 
-    def step(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None = None):
+    def observe(state: PlannerState, obs: jax.Array, goal: jax.Array | None) -> Observed:
         if obs.shape != (n_obs,):
             raise ValueError(f"obs has shape {obs.shape}; expected ({n_obs},) (one env).")
         if mc.condition == "goal" and goal is None:
             raise ValueError("This planner is goal-conditioned: pass goal [obs_dim].")
-        dparams = params["denoiser"]
         s = obs_norm.normalize(obs.astype(jnp.float32))  # [obs]
-        g = None if goal is None else obs_norm.normalize(goal.astype(jnp.float32))
+        g = jnp.zeros_like(s) if goal is None else obs_norm.normalize(goal.astype(jnp.float32))
         kl_key, plan_key = jax.random.split(jax.random.fold_in(state.key, state.t))
         planned = state.plan[state.index, obs_slice]
-        distance = jnp.where(state.has_plan, jnp.linalg.norm(s - planned), jnp.nan)
-        plan = state.plan.at[state.index, obs_slice].set(s)
         exhausted = state.index >= h - 1
-        cond = cond_vec()
+        return Observed(
+            obs=obs.astype(jnp.float32),
+            s=s,
+            g=g,
+            plan=state.plan.at[state.index, obs_slice].set(s),
+            distance=jnp.where(state.has_plan, jnp.linalg.norm(s - planned), jnp.nan),
+            exhausted=exhausted,
+            check=state.has_plan & ~exhausted & config.uses_likelihood,
+            kl_key=kl_key,
+            plan_key=plan_key,
+        )
 
-        kl = jnp.full((), jnp.nan, jnp.float32)
-        kl_fw = jnp.zeros((), jnp.int32)
-        if config.uses_likelihood:
-            check = state.has_plan & ~exhausted
+    def kl_input(ob: Observed, j: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Noised plan [1, H, D] and index [1] of likelihood level j (one row of plan_kl)."""
+        t = jnp.asarray(config.kl_steps, jnp.int32)[j][None] - 1
+        noise = jax.random.normal(jax.random.fold_in(ob.kl_key, j), (1, h, d), jnp.float32)
+        xt = diff.q_sample(dif.schedule, ob.plan[None], t, noise)
+        return inpaint_for(ob.plan, 0, ob.g).apply(xt), t
 
-            def likelihood(_):
-                out = diff.plan_kl(
-                    dif,
-                    dparams,
-                    kl_key,
-                    plan[None],
-                    config.kl_steps,
-                    cond=cond,
-                    inpaint=inpaint_for(plan, 0, g),
-                    guidance_w=w,
-                    mask=kl_mask,
-                )
-                return out.mean[0]
+    def kl_value(ob: Observed, xt: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
+        """KL of one likelihood level (scalar) from the model's τ⁰ estimate [1, H, D]."""
+        return diff.step_kl(dif.schedule, ob.plan[None], xt, t, x0_hat, kl_mask[None])[0]
 
-            kl = jax.lax.cond(check, likelihood, lambda _: jnp.float32(jnp.nan), None)
-            kl_fw = jnp.where(check, kl_forwards, 0).astype(jnp.int32)
-
-        decision = rp.decide(
+    def decide(state: PlannerState, ob: Observed, kl: jax.Array) -> jax.Array:
+        return rp.decide(
             config,
             has_plan=state.has_plan,
-            exhausted=exhausted,
+            exhausted=ob.exhausted,
             kl=kl,
-            distance=distance,
+            distance=ob.distance,
             since_scratch=state.since_scratch,
             since_replan=state.since_replan,
         )
 
-        def keep(_):
-            return plan, state.index
-
-        def future(_):
-            x = shift_plan_with_state(plan, state.index, s)
-            out = diff.sample_from_trajectory(
-                dif,
-                dparams,
-                plan_key,
-                x[None],
-                config.n_future,
-                cond=cond,
-                inpaint=inpaint_for(x, 0, g),
-                temperature=config.temperature,
-                renoise_scale=config.renoise_scale,
-                guidance_w=w,
-            )
-            return out.x0[0], jnp.zeros((), jnp.int32)
-
-        def scratch(_):
-            x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(s)
-            init_key, loop_key = jax.random.split(plan_key)
+    def start(kind: rp.Decision, state: PlannerState, ob: Observed) -> ReplanStart:
+        """Initial iterate of a plan update of `kind` (FUTURE, SCRATCH or PAST)."""
+        zero = jnp.zeros((), jnp.int32)
+        if kind == rp.Decision.SCRATCH:
+            x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
+            init_key, loop_key = jax.random.split(ob.plan_key)
             xn = config.temperature * jax.random.normal(init_key, (1, h, d), jnp.float32)
-            out = diff.denoise(
-                dif,
-                dparams,
-                loop_key,
-                xn,
-                config.n_scratch,
-                cond=cond,
-                inpaint=inpaint_for(x, 0, g),
-                temperature=config.temperature,
-                guidance_w=w,
+            return ReplanStart(
+                xn, jnp.int32(config.n_scratch), inpaint_for(x, 0, ob.g), loop_key, zero
             )
-            return out.x0[0], jnp.zeros((), jnp.int32)
+        if kind == rp.Decision.FUTURE:
+            x = rp.shift_plan(ob.plan, state.index).at[0, obs_slice].set(ob.s)
+            p, n = zero, config.n_future
+        elif kind == rp.Decision.PAST:
+            p = jnp.minimum(state.index, config.past_context).astype(jnp.int32)
+            x = rp.shift_plan(ob.plan, state.index, p)
+            n = config.n_past
+        else:
+            raise ValueError(f"No plan update starts for decision {kind!r}.")
+        noise_key, loop_key = jax.random.split(ob.plan_key)
+        xn = diff.noise_to_step(dif.schedule, noise_key, x[None], n, config.renoise_scale)
+        return ReplanStart(xn, jnp.int32(n), inpaint_for(x, p, ob.g), loop_key, p)
 
-        def past(_):
-            p = jnp.minimum(state.index, config.past_context)
-            x = rp.shift_plan(plan, state.index, p)
-            out = diff.sample_from_trajectory(
-                dif,
-                dparams,
-                plan_key,
-                x[None],
-                config.n_past,
-                cond=cond,
-                inpaint=inpaint_for(x, p, g),
-                temperature=config.temperature,
-                renoise_scale=config.renoise_scale,
-                guidance_w=w,
-            )
-            return out.x0[0], p.astype(jnp.int32)
+    def model_x0(params, x: jax.Array, t: jax.Array) -> jax.Array:
+        """Guided τ⁰ estimates for rows x [R, H, D] at indices t [R] (one batched forward)."""
+        c = None if cond1 is None else jnp.tile(cond1, (x.shape[0], 1))
+        return diff.model_x0(dif, params["denoiser"], x, t, c, w)
 
-        fns = {rp.Decision.KEEP: keep, rp.Decision.FUTURE: future}
-        fns.update({rp.Decision.SCRATCH: scratch, rp.Decision.PAST: past})
-        new_plan, index = jax.lax.switch(
-            jnp.asarray(branch_of)[decision], [fns[b] for b in branches], None
-        )
-        action = _action(new_plan, index, obs, params)
+    def finish(params, state: PlannerState, ob: Observed, kl, decision, new_plan, index):
+        action = _action(new_plan, index, ob.obs, params)
         replanned = decision != int(rp.Decision.KEEP)
+        kl_fw = jnp.where(ob.check, kl_forwards, 0).astype(jnp.int32)
         fw = kl_fw + jnp.asarray(table)[decision]
+        is_scratch = decision == int(rp.Decision.SCRATCH)
         new_state = PlannerState(
             plan=new_plan,
             index=jnp.minimum(index + 1, h - 1),
             has_plan=jnp.ones((), bool),
             kl=kl,
-            since_scratch=jnp.where(decision == int(rp.Decision.SCRATCH), 0, state.since_scratch)
-            + 1,
+            since_scratch=jnp.where(is_scratch, 0, state.since_scratch) + 1,
             since_replan=jnp.where(replanned, 0, state.since_replan) + 1,
             forwards=state.forwards + fw,
             counts=state.counts.at[decision].add(1),
@@ -316,12 +338,59 @@ def make_planner(
         info = StepInfo(
             decision=decision,
             kl=kl,
-            distance=distance,
+            distance=ob.distance,
             forwards=fw,
             plan=new_plan if log_plans else jnp.zeros((0, 0), jnp.float32),
             index=index,
         )
         return action, new_state, info
+
+    def step(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None = None):
+        ob = observe(state, obs, goal)
+        kl = jnp.full((), jnp.nan, jnp.float32)
+        if config.uses_likelihood:
+
+            def likelihood(_):
+                out = diff.plan_kl(
+                    dif,
+                    params["denoiser"],
+                    ob.kl_key,
+                    ob.plan[None],
+                    config.kl_steps,
+                    cond=cond1,
+                    inpaint=inpaint_for(ob.plan, 0, ob.g),
+                    guidance_w=w,
+                    mask=kl_mask,
+                )
+                return out.mean[0]
+
+            kl = jax.lax.cond(ob.check, likelihood, lambda _: jnp.float32(jnp.nan), None)
+        decision = decide(state, ob, kl)
+
+        def keep(_):
+            return ob.plan, state.index
+
+        def update(kind):
+            def run(_):
+                rs = start(kind, state, ob)
+                out = diff.denoise(
+                    dif,
+                    params["denoiser"],
+                    rs.loop_key,
+                    rs.x,
+                    rs.n,
+                    cond=cond1,
+                    inpaint=rs.inpaint,
+                    temperature=config.temperature,
+                    guidance_w=w,
+                )
+                return out.x0[0], rs.index
+
+            return run
+
+        fns = [keep if b == rp.Decision.KEEP else update(b) for b in branches]
+        new_plan, index = jax.lax.switch(jnp.asarray(branch_of)[decision], fns, None)
+        return finish(params, state, ob, kl, decision, new_plan, index)
 
     def _action(plan: jax.Array, index: jax.Array, obs: jax.Array, params) -> jax.Array:
         nxt = jnp.minimum(index + 1, h - 1)
@@ -338,10 +407,6 @@ def make_planner(
         a = (wp[:2] - obs[:2]) + (wp[2:4] - obs[2:4])
         return jnp.clip(a, -1.0, 1.0)
 
-    def shift_plan_with_state(plan, index, s):
-        x = rp.shift_plan(plan, index)
-        return x.at[0, obs_slice].set(s)
-
     return PlannerFns(
         init=init,
         step=step,
@@ -350,6 +415,16 @@ def make_planner(
         kl_forwards=kl_forwards,
         branch_forwards=np.array([table[int(b)] for b in branches], np.int32),
         obs_normalizer=obs_norm,
+        core=PlannerCore(
+            observe=observe,
+            kl_input=kl_input,
+            kl_value=kl_value,
+            decide=decide,
+            start=start,
+            model_x0=model_x0,
+            finish=finish,
+            temperature=config.temperature,
+        ),
     )
 
 
