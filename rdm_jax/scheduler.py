@@ -1,0 +1,231 @@
+"""A batched scheduler: B episodes in flight, one useful denoiser row per episode per tick.
+
+`vmap` over whole episodes makes every episode pay for every replan branch at every step
+(DESIGN.md §4). Here each episode is a small state machine and a *tick* is one batched
+network call of B rows (2B with guidance) in which every episode advances by one unit of
+its own work:
+
+* `KL`: one level j of its likelihood check (|I| ticks per check);
+* `DENOISE`: one reverse step of the plan update it decided on (n ticks per update);
+* `IDLE`: nothing to compute this tick (a non-likelihood method keeping its plan); its
+  row is wasted.
+
+When an episode's check ends in "keep", or its update finishes, it acts and steps its env
+in the same tick, observes, and sets up its next work. The per-episode math and keys are
+those of `planner.step` (same `PlannerCore` pieces), so for the same episode keys the
+episodes equal the single-episode runner's up to float rounding of differently shaped
+batches.
+
+Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = B every tick. Both
+are reported (× passes for guidance).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rdm_jax import diffusion as diff
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax import rollout
+
+KL, DENOISE, IDLE = 0, 1, 2
+
+
+class Slot(NamedTuple):
+    """One episode in flight (a leading [B] axis under the scheduler's vmap)."""
+
+    env_state: Any
+    pstate: planner_lib.PlannerState
+    ob: planner_lib.Observed
+    alive: jax.Array  # bool
+    phase: jax.Array  # int32 KL / DENOISE / IDLE
+    kl_j: jax.Array  # int32 next likelihood level
+    kl_acc: jax.Array  # float32 sum of level KLs
+    kl: jax.Array  # float32 L_t of the current step
+    decision: jax.Array  # int32 decision of the current step
+    x: jax.Array  # [1, H, D] denoising iterate
+    remaining: jax.Array  # int32 reverse steps left
+    inpaint: diff.Inpaint
+    loop_key: jax.Array
+    new_index: jax.Array  # int32 plan index once the update is done
+    log: rollout.EpisodeLog  # [T, ...]
+
+
+class ScheduleStats(NamedTuple):
+    """Totals of a scheduler run (scalars).
+
+    Attributes:
+      ticks: batched network calls made.
+      rows_needed: rows that did useful work (× passes = per-sample forwards).
+      rows_executed: ticks × B (× passes).
+    """
+
+    ticks: jax.Array
+    rows_needed: jax.Array
+    rows_executed: jax.Array
+
+
+def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, goal_fn=None):
+    """Returns a jitted `run(params, keys [B]) -> (EpisodeLog [B, T, ...], ScheduleStats)`.
+
+    Episode keys are used exactly as `rollout.make_episode_fn` uses them.
+    """
+    core = planner.core
+    config = planner.replan_config
+    mc = planner.model.config
+    sched = planner.model.diffusion.schedule
+    n_levels = len(config.kl_steps)
+    updates = [b for b in config.branches if b != rp.Decision.KEEP]
+    passes = 2 if (mc.condition == "returns" and config.guidance_w is not None) else 1
+    t_max = episode_length
+
+    def goal_of(env_state):
+        return goal_fn(env_state) if goal_fn is not None else None
+
+    def plan_work(slot_fields, pstate, ob, kl, decision):
+        """Sets up what follows a decision: an update (DENOISE) or acting next tick (IDLE)."""
+        starts = [core.start(k, pstate, ob) for k in updates]
+        pick = lambda *xs: _select_by(decision, [int(k) for k in updates], xs)
+        rs = jax.tree.map(pick, *starts)
+        keep = decision == int(rp.Decision.KEEP)
+        return dict(
+            slot_fields,
+            phase=jnp.where(keep, IDLE, DENOISE).astype(jnp.int32),
+            kl=kl,
+            decision=decision,
+            x=rs.x,
+            remaining=rs.n,
+            inpaint=rs.inpaint,
+            loop_key=rs.loop_key,
+            new_index=rs.index,
+        )
+
+    def after_observe(fields, pstate, ob):
+        """Either start the likelihood check, or decide right away (no check this step)."""
+        nan = jnp.float32(jnp.nan)
+        direct = plan_work(fields, pstate, ob, nan, core.decide(pstate, ob, nan))
+        check = dict(direct, phase=jnp.int32(KL), kl_j=jnp.int32(0), kl_acc=jnp.float32(0))
+        return jax.tree.map(lambda a, b: jnp.where(ob.check, a, b), check, direct)
+
+    def init_slot(key, log_template):
+        env_key, plan_key = jax.random.split(key)
+        env_state = env.reset(env_key)
+        pstate = planner.init(plan_key)
+        ob = core.observe(pstate, env_state.obs, goal_of(env_state))
+        fields = dict(
+            env_state=env_state,
+            pstate=pstate,
+            ob=ob,
+            alive=jnp.ones((), bool),
+            kl_j=jnp.int32(0),
+            kl_acc=jnp.float32(0),
+            log=log_template,
+        )
+        return Slot(**after_observe(fields, pstate, ob))
+
+    def tick(params, slot: Slot):
+        # 1. This episode's row: a likelihood level or a reverse step.
+        j = jnp.minimum(slot.kl_j, n_levels - 1)
+        xk, tk = core.kl_input(slot.ob, j) if n_levels else (slot.x, jnp.zeros((1,), jnp.int32))
+        t_den = jnp.maximum(slot.remaining - 1, 0)
+        in_kl = slot.phase == KL
+        row_x = jnp.where(in_kl, xk, slot.x)
+        row_t = jnp.where(in_kl, tk, t_den[None])
+        # 2. The network (batched over episodes by the outer vmap).
+        x0_hat = core.model_x0(params, row_x, row_t)
+        # 3. Consume.
+        kl_acc = slot.kl_acc + jnp.where(in_kl, core.kl_value(slot.ob, row_x, row_t, x0_hat), 0.0)
+        kl_j = slot.kl_j + in_kl.astype(jnp.int32)
+        in_den = slot.phase == DENOISE
+        x_new = diff.reverse_step(
+            sched, slot.loop_key, x0_hat, slot.x, t_den, core.temperature, slot.inpaint
+        )
+        remaining = slot.remaining - in_den.astype(jnp.int32)
+        fields = slot._asdict()
+        fields.update(kl_acc=kl_acc, kl_j=kl_j, x=jnp.where(in_den, x_new, slot.x))
+        fields.update(remaining=remaining)
+        # A finished likelihood check decides.
+        kl_done = in_kl & (kl_j == n_levels)
+        kl = kl_acc / max(n_levels, 1)
+        decided = plan_work(fields, slot.pstate, slot.ob, kl, core.decide(slot.pstate, slot.ob, kl))
+        fields = jax.tree.map(lambda a, b: jnp.where(kl_done, a, b), decided, fields)
+        # Act: after "keep" (now or from IDLE) or a finished update.
+        keep_now = kl_done & (fields["decision"] == int(rp.Decision.KEEP))
+        den_done = in_den & (remaining == 0)
+        act = slot.alive & (keep_now | den_done | (slot.phase == IDLE))
+        use_new = den_done
+        plan_now = jnp.where(use_new, fields["x"][0], slot.ob.plan)
+        index_now = jnp.where(use_new, fields["new_index"], slot.pstate.index)
+        action, pstate, info = core.finish(
+            params, slot.pstate, slot.ob, fields["kl"], fields["decision"], plan_now, index_now
+        )
+        env_state = env.step(slot.env_state, action)
+        t = slot.pstate.t
+        entry = rollout.EpisodeLog(
+            obs=slot.ob.obs,
+            action=action,
+            reward=env_state.reward,
+            done=env_state.done,
+            alive=jnp.ones((), bool),
+            decision=info.decision,
+            kl=info.kl,
+            distance=info.distance,
+            forwards=info.forwards,
+            plan=info.plan,
+            plan_index=info.index,
+        )
+        log = jax.tree.map(lambda arr, v: arr.at[t].set(jnp.where(act, v, arr[t])), slot.log, entry)
+        alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
+        ob = core.observe(pstate, env_state.obs, goal_of(env_state))
+        acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, log=log, alive=alive)
+        acted = after_observe(acted, pstate, ob)
+        fields = dict(fields, log=log, alive=alive)
+        fields = jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields)
+        needed = slot.alive & (in_kl | in_den)
+        return Slot(**fields), needed
+
+    def run(params, keys):
+        b = keys.shape[0]
+        template = _empty_log(env, planner, params, keys[0], t_max, goal_fn)
+        slots = jax.vmap(lambda k: init_slot(k, template))(keys)
+        batched_tick = jax.vmap(tick, in_axes=(None, 0))
+
+        def cond(carry):
+            slots, ticks, _ = carry
+            return jnp.any(slots.alive) & (ticks < max_ticks)
+
+        def body(carry):
+            slots, ticks, needed = carry
+            slots, used = batched_tick(params, slots)
+            return slots, ticks + 1, needed + used.sum()
+
+        carry = (slots, jnp.int32(0), jnp.int32(0))
+        slots, ticks, needed = jax.lax.while_loop(cond, body, carry)
+        stats = ScheduleStats(
+            ticks=ticks, rows_needed=needed * passes, rows_executed=ticks * b * passes
+        )
+        return slots.log, stats
+
+    # Worst case per env step: a full likelihood check, the largest update, one idle tick.
+    max_ticks = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)
+    return jax.jit(run)
+
+
+def _select_by(decision, kinds, values):
+    """values[i] where decision == kinds[i] (the first as default)."""
+    out = values[0]
+    for k, v in zip(kinds[1:], values[1:], strict=True):
+        out = jnp.where(decision == k, v, out)
+    return out
+
+
+def _empty_log(env, planner, params, key, t_max, goal_fn):
+    """A zero EpisodeLog [T, ...] with the shapes the single-episode runner produces."""
+    episode_fn = rollout.make_episode_fn(env, planner, t_max, goal_fn)
+    shapes = jax.eval_shape(episode_fn, params, key)
+    log = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    return log._replace(alive=jnp.zeros((t_max,), bool))
