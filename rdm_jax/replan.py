@@ -68,12 +68,12 @@ class ReplanConfig:
         for name in ("n_scratch", "n_future", "n_past"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}.")
-        if self.n_future > self.n_scratch:
+        if self.n_future > self.n_scratch and Decision.FUTURE in self.branches:
             raise ValueError(
                 f"n_future (N_f={self.n_future}) > n_scratch (N_s={self.n_scratch}); a repair "
                 "must cost fewer steps than a plan from scratch."
             )
-        if self.n_past > self.n_scratch:
+        if self.n_past > self.n_scratch and Decision.PAST in self.branches:
             raise ValueError(f"n_past (N_p={self.n_past}) > n_scratch (N_s={self.n_scratch}).")
         if self.uses_likelihood:
             if self.scratch_threshold < self.future_threshold:

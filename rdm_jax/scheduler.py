@@ -127,7 +127,8 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         )
         return Slot(**after_observe(fields, pstate, ob))
 
-    def tick(params, slot: Slot):
+    def think(params, slot: Slot):
+        """One unit of work: build the row, run the network, consume, maybe act."""
         # 1. This episode's row: a likelihood level or a reverse step.
         j = jnp.minimum(slot.kl_j, n_levels - 1)
         xk, tk = core.kl_input(slot.ob, j) if n_levels else (slot.x, jnp.zeros((1,), jnp.int32))
@@ -163,7 +164,11 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         action, pstate, info = core.finish(
             params, slot.pstate, slot.ob, fields["kl"], fields["decision"], plan_now, index_now
         )
-        env_state = env.step(slot.env_state, action)
+        needed = slot.alive & (in_kl | in_den)
+        return fields, act, action, pstate, info, needed
+
+    def settle(slot: Slot, fields, act, action, pstate, info, env_state):
+        """Logs an acted step, observes the new state and sets up the next work."""
         t = slot.pstate.t
         entry = rollout.EpisodeLog(
             obs=slot.ob.obs,
@@ -184,15 +189,23 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, log=log, alive=alive)
         acted = after_observe(acted, pstate, ob)
         fields = dict(fields, log=log, alive=alive)
-        fields = jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields)
-        needed = slot.alive & (in_kl | in_den)
-        return Slot(**fields), needed
+        return Slot(**jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields))
 
     def run(params, keys):
         b = keys.shape[0]
         template = _empty_log(env, planner, params, keys[0], t_max, goal_fn)
         slots = jax.vmap(lambda k: init_slot(k, template))(keys)
-        batched_tick = jax.vmap(tick, in_axes=(None, 0))
+        think_all = jax.vmap(think, in_axes=(None, 0))
+        settle_all = jax.vmap(settle)
+        step_all = jax.vmap(env.step)
+
+        def batched_tick(params, slots):
+            fields, act, action, pstate, info, needed = think_all(params, slots)
+            # Envs step only on ticks where some episode acts (a batch-level cond).
+            env_state = jax.lax.cond(
+                jnp.any(act), lambda: step_all(slots.env_state, action), lambda: slots.env_state
+            )
+            return settle_all(slots, fields, act, action, pstate, info, env_state), needed
 
         def cond(carry):
             slots, ticks, _ = carry

@@ -1,0 +1,181 @@
+"""Micro-benchmark of the diffusion planner on this machine (not a test).
+
+Times, for a planner configuration: one denoiser forward, a full N-step plan from scratch
+(guided: cond + uncond in one batched forward per step), an N_f-step repair from an existing
+plan, and one likelihood check (|I| steps as one batched forward). Each function is jitted
+once; compile time is reported separately; the rest is the median of `--repeats` runs.
+
+  python benchmarks/bench_planner.py --config=rdm_locomotion --batch=1,64
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+from absl import app, flags
+
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+
+CONFIGS = {
+    # Diffuser hopper: x0-prediction over (action, state) transitions, no guidance.
+    "diffuser_hopper": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=32,
+            n_diffusion_steps=20,
+            predict_epsilon=False,
+            include_actions=True,
+            dim=32,
+            dim_mults=(1, 2, 4, 8),
+            condition="none",
+            use_inverse_dynamics=False,
+        ),
+        repair_steps=5,
+        guidance_w=None,
+    ),
+    # Decision Diffuser hopper: states only, returns guidance w = 1.2.
+    "dd_hopper": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=100,
+            n_diffusion_steps=200,
+            predict_epsilon=True,
+            include_actions=False,
+            dim=128,
+            dim_mults=(1, 4, 8),
+            condition="returns",
+        ),
+        repair_steps=40,
+        guidance_w=1.2,
+    ),
+    # RDM locomotion: the DD network at horizon 64, N_s = 200, N_f = 40.
+    "rdm_locomotion": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=64,
+            n_diffusion_steps=200,
+            predict_epsilon=True,
+            include_actions=False,
+            dim=128,
+            dim_mults=(1, 4, 8),
+            condition="returns",
+        ),
+        repair_steps=40,
+        guidance_w=1.2,
+    ),
+}
+
+_CONFIG = flags.DEFINE_enum("config", "rdm_locomotion", list(CONFIGS), "Planner configuration.")
+_BATCH = flags.DEFINE_list("batch", ["1", "64"], "Batch sizes to time.")
+_REPEATS = flags.DEFINE_integer("repeats", 5, "Timed runs per measurement (median).")
+_KL_STEPS = flags.DEFINE_list("kl_steps", ["5", "10", "15"], "Likelihood step set I.")
+_SKIP_PLAN_AT = flags.DEFINE_integer(
+    "skip_plan_above", 1_000_000, "Skip full plans for batches larger than this."
+)
+_JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
+
+
+def _time(fn, *args, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        runs.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(runs)
+
+
+def _bench_batch(dif, params, mc, spec, b, repeats, kl_steps):
+    """Times forward / KL / repair / full plan at batch b; returns a result row."""
+    w = spec["guidance_w"]
+    shape = (b, mc.horizon, mc.transition_dim)
+    cond = jnp.ones((b, 1)) if mc.condition == "returns" else None
+    start = jnp.zeros((b, mc.obs_dim))
+    inp = diff.inpaint_states(b, mc.horizon, mc.transition_dim, {0: start}, mc.obs_offset)
+    x = jax.random.normal(jax.random.PRNGKey(1), shape)
+    t = jnp.full((b,), 10, jnp.int32)
+    key = jax.random.PRNGKey(2)
+
+    fwd = jax.jit(lambda p, x, t: diff.model_x0(dif, p, x, t, cond, w))
+    kl = jax.jit(lambda p, k, x0: diff.plan_kl(dif, p, k, x0, kl_steps, cond=cond, guidance_w=w))
+    repair = jax.jit(
+        lambda p, k, x0: diff.sample_from_trajectory(
+            dif, p, k, x0, spec["repair_steps"], cond=cond, inpaint=inp, guidance_w=w
+        )
+    )
+    scratch = jax.jit(
+        lambda p, k: diff.sample_from_scratch(
+            dif, p, k, shape, cond=cond, inpaint=inp, temperature=0.5, guidance_w=w
+        )
+    )
+    passes = diff.forwards_per_step(cond, w)
+    row = dict(batch=b)
+    c, m = _time(fwd, params, x, t, repeats=repeats)
+    row.update(step_compile_s=c, step_ms=1e3 * m, ms_per_forward=1e3 * m / passes)
+    c, m = _time(kl, params, key, x, repeats=repeats)
+    row.update(kl_compile_s=c, kl_ms=1e3 * m)
+    c, m = _time(repair, params, key, x, repeats=repeats)
+    row.update(repair_steps=spec["repair_steps"], repair_compile_s=c, repair_s=m)
+    if b <= _SKIP_PLAN_AT.value:
+        c, m = _time(scratch, params, key, repeats=max(1, min(repeats, 3)))
+        row.update(plan_steps=mc.n_diffusion_steps, plan_compile_s=c, plan_s=m)
+    return row
+
+
+def run(config_name: str, batches: list[int], repeats: int, kl_steps: tuple[int, ...]):
+    """Returns a list of result rows (dicts) for one configuration."""
+    spec = CONFIGS[config_name]
+    mc = model_lib.ModelConfig(**spec["model"])
+    planner = model_lib.build_planner(mc)
+    params = jax.jit(lambda k: model_lib.init_params(mc, k))(jax.random.PRNGKey(0))["denoiser"]
+    rows = []
+    for b in batches:
+        row = _bench_batch(planner.diffusion, params, mc, spec, b, repeats, kl_steps)
+        row.update(config=config_name, params=sum(a.size for a in jax.tree.leaves(params)))
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def main(argv):
+    del argv  # Unused.
+    rows = run(
+        _CONFIG.value,
+        [int(b) for b in _BATCH.value],
+        _REPEATS.value,
+        tuple(int(s) for s in _KL_STEPS.value),
+    )
+    env = dict(
+        jax=jax.__version__,
+        backend=jax.default_backend(),
+        device=str(jax.devices()[0]),
+        machine=platform.machine(),
+        processor=platform.processor(),
+    )
+    print(f"{'config':16s} {'B':>4s} {'ms/fwd':>8s} {'KL ms':>8s} {'repair s':>9s} {'plan s':>8s}")
+    for r in rows:
+        print(
+            f"{r['config']:16s} {r['batch']:4d} {r['ms_per_forward']:8.2f} {r['kl_ms']:8.1f} "
+            f"{r['repair_s']:9.3f} {r.get('plan_s', float('nan')):8.3f}"
+        )
+    if _JSON.value:
+        with open(_JSON.value, "w") as f:
+            json.dump(dict(env=env, rows=rows), f, indent=1)
+
+
+if __name__ == "__main__":
+    app.run(main)

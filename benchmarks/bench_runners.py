@@ -1,0 +1,153 @@
+"""Batched evaluation benchmark: vmap vs lax.map vs scheduler on stochastic Hopper (not a test).
+
+B RDM episodes of T steps on MJX Hopper with ε-random actions, the planner's thresholds
+calibrated from fresh plans (so the keep / repair / scratch mix is realistic even with
+untrained weights). For each runner: compile time, wall time, env steps/s, denoiser
+forwards needed vs executed.
+
+  python benchmarks/bench_runners.py --net=tiny --batch=8 --steps=20
+  python benchmarks/bench_runners.py --net=rdm_locomotion --batch=64 --steps=200   # GPU
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax import rollout, scheduler
+from rdm_jax.data import LimitsNormalizer
+from rdm_jax.envs import make
+from rdm_jax.envs.wrappers import StochasticActionWrapper
+
+NETS = {
+    "tiny": dict(horizon=16, n_diffusion_steps=20, dim=16, dim_mults=(1, 2), n_future=5),
+    "rdm_locomotion": dict(
+        horizon=64, n_diffusion_steps=200, dim=128, dim_mults=(1, 4, 8), n_future=40
+    ),
+}
+
+_NET = flags.DEFINE_enum("net", "tiny", list(NETS), "Planner network size.")
+_BATCH = flags.DEFINE_integer("batch", 8, "Episodes in flight (B).")
+_STEPS = flags.DEFINE_integer("steps", 20, "Env steps per episode (T).")
+_RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
+_PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "fast"], "Hopper physics.")
+_EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
+_QUANTILES = flags.DEFINE_list("quantiles", ["0.5", "0.9"], "Calibration quantiles.")
+_JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
+
+
+def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
+    """Env, calibrated RDM planner and params for the benchmark."""
+    spec = dict(NETS[net])
+    n_future = spec.pop("n_future")
+    env = StochasticActionWrapper(
+        make("hopper", physics=physics, check_finite_actions=False), epsilon
+    )
+    mc = model_lib.ModelConfig(
+        env_name="hopper", obs_dim=11, act_dim=3, condition="returns", **spec
+    )
+    model = model_lib.build_planner(mc)
+    params = jax.jit(lambda k: model_lib.init_params(mc, k))(jax.random.PRNGKey(0))
+    # Hopper-like ranges; the weights are untrained, so the scale only needs to be sane.
+    norms = {
+        "observations": LimitsNormalizer(mins=-jnp.full(11, 3.0), maxs=jnp.full(11, 3.0)),
+        "actions": LimitsNormalizer(mins=-jnp.ones(3), maxs=jnp.ones(3)),
+    }
+    base = dict(
+        method="rdm",
+        n_scratch=mc.n_diffusion_steps,
+        n_future=n_future,
+        n_past=n_future,
+        guidance_w=1.2,
+    )
+    probe = planner_lib.make_planner(model, norms, rp.ReplanConfig(**base))
+    starts = jax.vmap(lambda k: env.reset(k).obs)(jax.random.split(jax.random.PRNGKey(1), 8))
+    kl = planner_lib.fresh_plan_kl(probe, params, starts, jax.random.PRNGKey(2))
+    future, scratch = rp.thresholds_from_kl(np.asarray(kl), *quantiles)
+    cfg = rp.ReplanConfig(**base, future_threshold=future, scratch_threshold=scratch)
+    return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
+
+
+def time_runner(name, env, planner, params, keys, steps):
+    """Compile + run one runner; returns a result row."""
+    if name == "scheduler":
+        fn = scheduler.make_scheduler(env, planner, steps)
+    else:
+        fn = rollout.make_runner(env, planner, steps, mode=name)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(params, keys))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(params, jax.random.split(jax.random.PRNGKey(99), len(keys))))
+    wall = time.perf_counter() - t0
+    if name == "scheduler":
+        log, stats = out
+        needed, executed = int(stats.rows_needed), int(stats.rows_executed)
+    else:
+        log = out
+        s = rollout.summarize(jax.tree.map(np.asarray, log), planner, name)
+        needed, executed = int(s.forwards_needed.sum()), int(s.forwards_executed.sum())
+    env_steps = int(np.asarray(log.alive).sum())
+    return dict(
+        runner=name,
+        compile_and_first_run_s=first,
+        wall_s=wall,
+        env_steps=env_steps,
+        env_steps_per_s=env_steps / wall,
+        forwards_needed=needed,
+        forwards_executed=executed,
+        executed_over_needed=executed / max(needed, 1),
+        mean_return=float(np.asarray(log.reward).sum(axis=1).mean()),
+    )
+
+
+def main(argv):
+    del argv  # Unused.
+    q = tuple(float(x) for x in _QUANTILES.value)
+    env, planner, params, thresholds = build(_NET.value, _PHYSICS.value, _EPSILON.value, q)
+    keys = jax.random.split(jax.random.PRNGKey(0), _BATCH.value)
+    rows = []
+    for name in _RUNNERS.value:
+        row = time_runner(name, env, planner, params, keys, _STEPS.value)
+        row.update(net=_NET.value, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    base = {r["runner"]: r for r in rows}
+    print(f"thresholds (future, scratch) = {thresholds}")
+    print(
+        f"{'runner':10s} {'wall s':>8s} {'steps/s':>8s} {'needed':>9s} "
+        f"{'executed':>9s} {'ratio':>6s}"
+    )
+    for r in rows:
+        print(
+            f"{r['runner']:10s} {r['wall_s']:8.2f} {r['env_steps_per_s']:8.1f} "
+            f"{r['forwards_needed']:9d} {r['forwards_executed']:9d} "
+            f"{r['executed_over_needed']:6.2f}"
+        )
+    if "vmap" in base and "scheduler" in base:
+        print(
+            "scheduler speed-up over vmap: "
+            f"{base['vmap']['wall_s'] / base['scheduler']['wall_s']:.2f}x"
+        )
+    if _JSON.value:
+        env_info = dict(
+            jax=jax.__version__,
+            backend=jax.default_backend(),
+            device=str(jax.devices()[0]),
+            machine=platform.machine(),
+        )
+        with open(_JSON.value, "w") as f:
+            json.dump(dict(env=env_info, thresholds=thresholds, rows=rows), f, indent=1)
+
+
+if __name__ == "__main__":
+    app.run(main)
