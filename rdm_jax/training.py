@@ -163,13 +163,16 @@ def compute_losses(
     return loss, {"loss": loss, "diffusion_loss": diffusion_loss, "inv_loss": inv_loss}
 
 
-def make_train_step(
-    planner: model_lib.Planner, config: TrainConfig, optimizer=None
+def train_step_fn(
+    planner: model_lib.Planner, config: TrainConfig, optimizer=None, *, batch_sharding=None
 ) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
-    """Returns a jitted `train_step(state, dataset) -> (state, metrics)`.
+    """The (un-jitted) `train_step(state, dataset) -> (state, metrics)`.
 
     The step draws its own batch and noise from `fold_in(step_root, state.step)`.
-    The input state's buffers are donated.
+
+    Args:
+      batch_sharding: optional sharding of the batch (data parallelism over a mesh, see
+        `rdm_jax.sharding`); XLA then reduces the gradients across devices.
     """
     optimizer = optimizer or make_optimizer(config)
     _, root = _root_keys(config.seed)
@@ -178,6 +181,8 @@ def make_train_step(
         key = jax.random.fold_in(root, state.step)
         batch_key, loss_key = jax.random.split(key)
         batch = sequence.sample_batch(dataset, batch_key, config.batch_size)
+        if batch_sharding is not None:
+            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
         grad_fn = jax.value_and_grad(compute_losses, argnums=1, has_aux=True)
         (_, metrics), grads = grad_fn(planner, state.params, loss_key, batch, config)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
@@ -190,7 +195,14 @@ def make_train_step(
         )
         return new_state, metrics
 
-    return jax.jit(train_step, donate_argnums=0)
+    return train_step
+
+
+def make_train_step(
+    planner: model_lib.Planner, config: TrainConfig, optimizer=None
+) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
+    """Returns a jitted `train_step(state, dataset) -> (state, metrics)` (state donated)."""
+    return jax.jit(train_step_fn(planner, config, optimizer), donate_argnums=0)
 
 
 def run_training(
