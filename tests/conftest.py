@@ -6,7 +6,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # MuJoCo picks its GL backend at first import: off-screen OSMesa on CPU machines.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-import jax  # noqa: E402
+import jax
 
 _CACHE = os.environ.get(
     "RDM_JAX_TEST_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")

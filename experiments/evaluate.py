@@ -1,0 +1,99 @@
+"""Evaluates a checkpoint: methods × seeds × episodes → JSON/CSV results and a summary table.
+
+  python -m experiments.evaluate --config=experiments/configs/maze2d.py \
+      --workdir=workdir/maze2d-umaze [--checkpoint=PATH] [--name=eval] [--overwrite]
+
+Writes `<workdir>/eval/<name>/`: episodes.{json,csv} (one row per episode), summary.{json,csv}
+(mean ± SE over seeds per method), meta.json (checkpoint, settings, calibration, timing) and
+logs/<setting>.npz (per-step logs for `experiments/plot.py`). RDM/RPDM thresholds are
+calibrated first when `config.eval.calibrate` (on `calibration_seed`, which must not be an
+evaluation seed). Existing results are never replaced without `--overwrite`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import ml_collections
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+import experiments
+from rdm_jax import evaluation
+
+
+def run_evaluation(
+    config: ml_collections.ConfigDict,
+    workdir: str,
+    checkpoint: str = "",
+    name: str = "eval",
+    overwrite: bool = False,
+):
+    """Calibrates (optionally), evaluates `config.eval.methods`, writes and prints results.
+
+    Returns:
+      (EvalResult, summary rows, results folder).
+    """
+    e = config.eval
+    out_dir = experiments.results_dir(workdir, experiments.EVAL_SUBDIR, name)
+    experiments.refuse_existing_results(out_dir, overwrite)
+    if not e.methods:
+        raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
+    settings = [experiments.replan_config(config, m) for m in e.methods]  # validates names
+    loaded, eval_env = experiments.load_for_eval(config, checkpoint or workdir)
+    cal = None
+    if e.calibrate and any(s.uses_likelihood for s in settings):
+        cal = experiments.calibrate(config, loaded, eval_env, e.seeds)
+        settings = [
+            dataclasses.replace(
+                s, future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
+            )
+            if s.uses_likelihood
+            else s
+            for s in settings
+        ]
+    result = evaluation.evaluate(
+        loaded,
+        settings,
+        eval_env,
+        e.seeds,
+        e.episodes_per_seed,
+        mode=e.mode,
+        batch_size=e.batch_size,
+        log_plans=e.log_plans,
+        plan_episodes=e.plan_episodes,
+        controller=e.controller,
+    )
+    meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
+    rows = evaluation.write_results(out_dir, result, meta, overwrite=overwrite)
+    table = evaluation.format_table(rows)
+    logging.info("Results written to %s", out_dir)
+    print(table, flush=True)
+    return result, rows, out_dir
+
+
+def define_flags(name: str = "eval", subdir: str = "eval") -> None:
+    """The flags of evaluate.py and sweep.py (defined only when run as a script)."""
+    config_flags.DEFINE_config_file("config", None, "Experiment config file.")
+    flags.DEFINE_string("workdir", None, f"Training workdir; results go to <workdir>/{subdir}.")
+    flags.DEFINE_string(
+        "checkpoint",
+        "",
+        "Checkpoint (workdir, checkpoints/ folder or exported planner); default: --workdir.",
+    )
+    flags.DEFINE_string("name", name, f"Results folder name under <workdir>/{subdir}/.")
+    flags.DEFINE_bool("overwrite", False, "Replace existing results of --name.")
+    flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+    experiments.quiet_library_logs()
+    f = flags.FLAGS
+    run_evaluation(f.config, f.workdir, f.checkpoint, f.name, f.overwrite)
+
+
+if __name__ == "__main__":
+    define_flags()
+    app.run(main)

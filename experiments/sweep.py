@@ -1,0 +1,95 @@
+"""A diffusion-budget sweep: methods × thresholds / intervals × seeds, for budget curves.
+
+  python -m experiments.sweep --config=experiments/configs/maze2d.py \
+      --workdir=workdir/maze2d-umaze [--name=sweep] [--overwrite]
+
+The grid is `config.sweep`: RDM / RPDM points as (future, scratch) quantile pairs of the
+fresh-plan KL (one calibration, `config.eval.calibration_*`, serves every point), DD
+(scratch, future) intervals, Diffuser scratch intervals and SDM distance thresholds. Every
+point runs all seeds × episodes in one batched call (one compile per point: thresholds and
+intervals are static in `ReplanConfig`). Results go to `<workdir>/sweep/<name>/` in the
+format of `evaluate.py`; `plot.py` draws the return-vs-diffusion-steps curves.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+from absl import app, flags, logging
+
+import experiments
+from experiments import evaluate
+from rdm_jax import evaluation
+from rdm_jax import replan as rp
+
+
+def run_sweep(
+    config: ml_collections.ConfigDict,
+    workdir: str,
+    checkpoint: str = "",
+    name: str = "sweep",
+    overwrite: bool = False,
+):
+    """Calibrates once, runs every grid point, writes and prints results.
+
+    Returns:
+      (EvalResult, summary rows, results folder).
+    """
+    s, e = config.sweep, config.eval
+    out_dir = experiments.results_dir(workdir, experiments.SWEEP_SUBDIR, name)
+    experiments.refuse_existing_results(out_dir, overwrite)
+    seeds = tuple(s.seeds) or tuple(e.seeds)
+    # Per-method bases: config.replan with config.methods[m]; the grid sets the swept fields.
+    bases = {m: experiments.replan_config(config, m) for m in rp.METHODS}
+    loaded, eval_env = experiments.load_for_eval(config, checkpoint or workdir)
+    cal = None
+    rdm, rpdm = (), ()
+    if s.rdm_quantiles or s.rpdm_quantiles:
+        cal = experiments.calibrate(config, loaded, eval_env, seeds)
+        rdm = evaluation.thresholds_for_quantiles(cal.kl, s.rdm_quantiles, e.scratch_margin)
+        rpdm = evaluation.thresholds_for_quantiles(cal.kl, s.rpdm_quantiles, e.scratch_margin)
+    settings = evaluation.sweep_settings(
+        bases,
+        rdm_thresholds=rdm,
+        rpdm_thresholds=rpdm,
+        dd_intervals=tuple(tuple(p) for p in s.dd_intervals),
+        diffuser_intervals=tuple(s.diffuser_intervals),
+        sdm_thresholds=tuple(s.sdm_thresholds),
+    )
+    logging.info(
+        "Sweep of %d settings × %d seeds × %d episodes.",
+        len(settings),
+        len(seeds),
+        s.episodes_per_seed,
+    )
+    result = evaluation.evaluate(
+        loaded,
+        settings,
+        eval_env,
+        seeds,
+        s.episodes_per_seed,
+        mode=e.mode,
+        batch_size=e.batch_size,
+        log_plans=s.log_plans,
+        plan_episodes=e.plan_episodes,
+        controller=e.controller,
+    )
+    meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
+    meta["episodes_per_seed"] = s.episodes_per_seed
+    rows = evaluation.write_results(out_dir, result, meta, overwrite=overwrite)
+    table = evaluation.format_table(rows)
+    logging.info("Sweep results written to %s", out_dir)
+    print(table, flush=True)
+    return result, rows, out_dir
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+    experiments.quiet_library_logs()
+    f = flags.FLAGS
+    run_sweep(f.config, f.workdir, f.checkpoint, f.name, f.overwrite)
+
+
+if __name__ == "__main__":
+    evaluate.define_flags(name="sweep", subdir="sweep")
+    app.run(main)

@@ -1,0 +1,160 @@
+"""Trains a planner on a D4RL-layout dataset and writes orbax checkpoints to the workdir.
+
+  python -m experiments.train --config=experiments/configs/maze2d.py \
+      --config.dataset=data/maze2d-umaze.hdf5 --workdir=workdir/maze2d-umaze
+
+Resumes from the latest checkpoint in `--workdir` (exactly: batches and noise depend only on
+the step). A workdir holding a checkpoint of another model, dataset, windowing or optimizer
+config is refused unless `--overwrite`, which deletes `<workdir>/checkpoints/` and starts over
+(results under `<workdir>/eval/` are left alone). Raising `--config.train.num_steps` and
+resuming continues a finished run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+from typing import Any
+
+import ml_collections
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+import experiments
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import envs, training
+from rdm_jax import model as model_lib
+from rdm_jax.data import load_d4rl, make_sequence_dataset
+
+# TrainConfig fields that may change between a run and its resumption.
+_RESUMABLE = ("num_steps", "log_every", "save_every")
+
+
+def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
+    """Raises ValueError if the workdir's checkpoint was made with another config."""
+    ckpt.check_workdir_config(workdir, mc)
+    meta = ckpt.read_meta(workdir)
+    saved_tc = {k: v for k, v in meta["train_config"].items() if k not in _RESUMABLE}
+    want_tc = {k: v for k, v in tc.to_dict().items() if k not in _RESUMABLE}
+    diffs = {k: (saved_tc.get(k), v) for k, v in want_tc.items() if saved_tc.get(k) != v}
+    saved_extra = meta.get("extra", {})
+    for k in ("dataset", "sequence_config"):
+        if saved_extra.get(k) != extra[k]:
+            diffs[k] = (saved_extra.get(k), extra[k])
+    if diffs:
+        detail = "; ".join(f"{k}: saved {a!r} vs requested {b!r}" for k, (a, b) in diffs.items())
+        raise ValueError(
+            f"{workdir!r} holds a checkpoint of another config ({detail}). Use another "
+            "--workdir, or --overwrite to replace it."
+        )
+
+
+def train(
+    config: ml_collections.ConfigDict, workdir: str, overwrite: bool = False
+) -> training.TrainState:
+    """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
+
+    Raises:
+      ValueError: no dataset configured, unknown env, or a workdir of another config.
+      FileNotFoundError: the dataset file does not exist.
+    """
+    if not config.dataset:
+        raise ValueError(
+            "config.dataset is empty; expected a D4RL-layout HDF5 file, e.g. "
+            "--config.dataset=data/maze2d-umaze.hdf5 (experiments/make_dataset.py writes one)."
+        )
+    env = envs.make(config.env_name, check_finite_actions=False)  # ValueError if unknown.
+    data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
+    seq = experiments.sequence_config(config)
+    mc = experiments.model_config(config, data.obs_dim, data.act_dim)
+    tc = experiments.train_config(config)
+    extra = {
+        "dataset": os.path.abspath(config.dataset),
+        "dataset_transitions": data.num_transitions,
+        "dataset_metadata": {k: v for k, v in data.metadata.items()},
+        "sequence_config": dataclasses.asdict(seq),
+    }
+    if ckpt.latest_step(workdir) is not None:
+        if overwrite:
+            root = os.path.join(workdir, ckpt.CHECKPOINT_SUBDIR)
+            logging.warning("--overwrite: deleting %s and training from scratch.", root)
+            shutil.rmtree(root)
+        else:
+            extra_cmp = {k: extra[k] for k in ("dataset", "sequence_config")}
+            _check_resumable(workdir, mc, tc, extra_cmp)
+    os.makedirs(workdir, exist_ok=True)
+    dataset = make_sequence_dataset(data, seq)
+    logging.info(
+        "Dataset %s: %d transitions, %d windows of H=%d.",
+        config.dataset,
+        data.num_transitions,
+        dataset.num_windows,
+        seq.horizon,
+    )
+    planner = model_lib.build_planner(mc)
+    step_fn = training.make_train_step(planner, tc)
+    state = training.init_train_state(mc, tc)
+    if ckpt.latest_step(workdir) is not None:
+        state, meta = ckpt.restore_train_state(workdir, state)
+        logging.info("Resuming from step %d of %s.", meta["step"], workdir)
+    if int(state.step) >= tc.num_steps:
+        logging.info("Already trained to step %d >= num_steps=%d.", int(state.step), tc.num_steps)
+        return state
+    normalizers = {"observations": dataset.obs_normalizer, "actions": dataset.act_normalizer}
+
+    def save(s):
+        path = ckpt.save_checkpoint(
+            workdir, s, model_config=mc, train_config=tc, normalizers=normalizers, extra=extra
+        )
+        logging.info("Saved %s", path)
+
+    with open(os.path.join(workdir, "config.json"), "w") as f:
+        f.write(config.to_json_best_effort(indent=2) + "\n")
+    state, history = training.run_training(
+        step_fn,
+        state,
+        dataset,
+        tc.num_steps,
+        log_every=tc.log_every,
+        save_every=tc.save_every,
+        save_fn=save,
+    )
+    _append_history(os.path.join(workdir, "train_history.json"), history)
+    return state
+
+
+def _append_history(path: str, history: list[dict[str, float]]) -> None:
+    """Appends this run's logged metrics to `path`, replacing rows from a re-trained range."""
+    old = []
+    if os.path.isfile(path):
+        with open(path) as f:
+            old = json.load(f)
+    first = min((h["step"] for h in history), default=None)
+    kept = [h for h in old if first is None or h["step"] < first]
+    with open(path, "w") as f:
+        json.dump(kept + history, f, indent=1)
+
+
+def define_flags() -> None:
+    """The script's flags (defined only when run as a script, so `train` stays importable)."""
+    config_flags.DEFINE_config_file("config", None, "Experiment config file.")
+    flags.DEFINE_string("workdir", None, "Folder for checkpoints and results.")
+    flags.DEFINE_bool(
+        "overwrite", False, "Delete the workdir's checkpoints (of any config) and start over."
+    )
+    flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+    experiments.quiet_library_logs()
+    f = flags.FLAGS
+    train(f.config, f.workdir, f.overwrite)
+
+
+if __name__ == "__main__":
+    define_flags()
+    app.run(main)

@@ -1,0 +1,623 @@
+"""Evaluation: checkpoint × replanning settings × seeds × episodes → records, summaries, files.
+
+One *setting* is a labelled `ReplanConfig` (a method with its thresholds or intervals). For
+each setting, `evaluate` builds the planner and a jitted batched runner (`rollout`), runs
+every (seed, episode) pair and turns the logs into one record per episode:
+
+| field | meaning |
+| --- | --- |
+| setting, method, seed, episode | what ran; episode key = fold_in(PRNGKey(seed), episode) |
+| return, normalized_score | sum of rewards; D4RL score (`scores.normalized_score`, NaN if none) |
+| length | env steps taken (before `done`) |
+| diffusion_steps | denoiser forwards the decisions needed, per sample: plans, repairs, |
+|  | likelihood checks and both classifier-free-guidance passes counted |
+| forwards_executed | forwards the hardware ran under the runner mode (vmap runs every branch) |
+| keeps, replans_future, replans_scratch, replans_past | decisions of each kind |
+| wall_time_s | the batched call's time / its episode count (compile time excluded) |
+| finite | no NaN/inf in observations and rewards |
+
+Every setting sees the same episode keys, so methods are compared on identical starts and
+noise. `summarize` averages episodes within a seed, then reports mean ± standard error over
+seeds (SE = sample std / √n_seeds; NaN for one seed).
+
+RDM thresholds depend on the model's KL scale; `calibrate_thresholds` sets them from
+quantiles of the KL of fresh, exactly executed plans (`planner.fresh_plan_kl`). Calibrate on
+keys disjoint from the evaluation seeds (`check_disjoint_seeds`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import logging
+
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import envs, rollout
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax.envs import scores
+from rdm_jax.envs.wrappers import StochasticActionWrapper
+
+RECORD_FIELDS = (
+    "setting",
+    "method",
+    "seed",
+    "episode",
+    "return",
+    "normalized_score",
+    "length",
+    "diffusion_steps",
+    "forwards_executed",
+    "keeps",
+    "replans_future",
+    "replans_scratch",
+    "replans_past",
+    "wall_time_s",
+    "finite",
+)
+# Per-episode numbers that `summarize` averages (mean ± SE over seeds).
+SUMMARY_METRICS = (
+    "return",
+    "normalized_score",
+    "length",
+    "diffusion_steps",
+    "forwards_executed",
+    "replans_future",
+    "replans_scratch",
+    "replans_past",
+    "wall_time_s",
+)
+_DECISION_FIELDS = ("keeps", "replans_future", "replans_scratch", "replans_past")  # Decision order
+
+
+class EvalEnv(NamedTuple):
+    """An environment set up for evaluation.
+
+    Attributes:
+      env: brax-style env (wrapped with `StochasticActionWrapper` when epsilon > 0).
+      name: env name ("maze2d-umaze", "hopper", ...).
+      episode_length: T, steps of the episode scan.
+      goal_fn: env_state -> goal [obs_dim] for goal-conditioned planners, else None.
+    """
+
+    env: Any
+    name: str
+    episode_length: int
+    goal_fn: Callable[[Any], jax.Array] | None
+
+
+def make_eval_env(
+    name: str,
+    *,
+    epsilon: float = 0.0,
+    episode_length: int | None = None,
+    goal_conditioned: bool = False,
+    **env_kwargs: Any,
+) -> EvalEnv:
+    """Builds env `name` for evaluation.
+
+    Args:
+      name: env or dataset name (`envs.make`); unknown names raise ValueError.
+      epsilon: probability of a uniform random action per step (paper locomotion: 0.03).
+      episode_length: T (default: the env's D4RL length, Maze2D 300/600/800, else 1000).
+      goal_conditioned: pass the maze goal (`rollout.maze_goal`) to the planner.
+      **env_kwargs: forwarded to `envs.make` (e.g. physics="gym" for locomotion). NaN checks of
+        actions are off unless `check_finite_actions=True` is passed; records flag non-finite
+        episodes instead.
+    """
+    env_kwargs.setdefault("check_finite_actions", False)
+    env = envs.make(name, **env_kwargs)
+    length = episode_length or getattr(env, "episode_length", None) or 1000
+    if int(length) < 1:
+        raise ValueError(f"episode_length must be >= 1; got {episode_length}.")
+    if epsilon:
+        env = StochasticActionWrapper(env, epsilon)
+    goal_fn = rollout.maze_goal if goal_conditioned else None
+    if goal_conditioned and envs.env_name_from_dataset(name) not in envs.MAZE_ENVS:
+        raise ValueError(f"A goal-conditioned planner needs a maze env; got {name!r}.")
+    return EvalEnv(env=env, name=name, episode_length=int(length), goal_fn=goal_fn)
+
+
+def episode_keys(seeds: Sequence[int], episodes_per_seed: int) -> tuple[jax.Array, np.ndarray]:
+    """Keys fold_in(PRNGKey(seed), episode) for every pair, seed-major.
+
+    Returns:
+      (keys [S*E, 2] uint32, pairs [S*E, 2] int (seed, episode)).
+    """
+    if not seeds:
+        raise ValueError("seeds is empty; expected at least one evaluation seed.")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds {list(seeds)} contain duplicates; expected distinct seeds.")
+    if episodes_per_seed < 1:
+        raise ValueError(f"episodes_per_seed must be >= 1; got {episodes_per_seed}.")
+    pairs = np.array([(s, e) for s in seeds for e in range(episodes_per_seed)], np.int64)
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(int(s)), int(e)) for s, e in pairs])
+    return keys, pairs
+
+
+def check_disjoint_seeds(eval_seeds: Sequence[int], calibration_seed: int) -> None:
+    """Raises ValueError if the calibration seed is also an evaluation seed."""
+    if calibration_seed in set(eval_seeds):
+        raise ValueError(
+            f"calibration_seed={calibration_seed} is also an evaluation seed {list(eval_seeds)}; "
+            "expected thresholds tuned on seeds disjoint from the evaluation seeds."
+        )
+
+
+def setting_label(config: rp.ReplanConfig) -> str:
+    """A short file-safe label of a setting, e.g. 'rdm-f0.0123-s0.0456' or 'dd-s32-f8'."""
+    m = config.method
+    if config.uses_likelihood:
+        return f"{m}-f{config.future_threshold:.3g}-s{config.scratch_threshold:.3g}"
+    if m == "dd":
+        return f"dd-s{config.scratch_interval}-f{config.future_interval}"
+    if m == "diffuser":
+        return f"diffuser-s{config.scratch_interval}"
+    return f"{m}-d{config.distance_threshold:.3g}"
+
+
+class EvalResult(NamedTuple):
+    """Output of `evaluate`.
+
+    Attributes:
+      records: one dict per (setting, seed, episode) with `RECORD_FIELDS`.
+      logs: setting label -> numpy `rollout.EpisodeLog` with leading [S*E].
+      settings: setting label -> ReplanConfig.
+      timing: setting label -> {"compile_s", "run_s", "episodes"}.
+      pairs: [S*E, 2] (seed, episode) of the logs' rows.
+    """
+
+    records: list[dict[str, Any]]
+    logs: dict[str, rollout.EpisodeLog]
+    settings: dict[str, rp.ReplanConfig]
+    timing: dict[str, dict[str, float]]
+    pairs: np.ndarray
+
+
+def _score(env_name: str, returns: np.ndarray) -> np.ndarray:
+    try:
+        return np.asarray(scores.normalized_score(env_name, returns), np.float64)
+    except ValueError:  # No D4RL reference (e.g. a toy env).
+        return np.full(np.shape(returns), np.nan)
+
+
+def _run_batched(runner, params, keys, batch: int, keep_plans: int, label: str, done: list):
+    """Runs `keys` [n] in calls of `batch` episodes (the last call padded with repeats).
+
+    Returns:
+      (numpy EpisodeLog [n, ...] whose plans are kept for the first `keep_plans` episodes
+      only, wall [n] seconds per episode = its call's time / `batch`, compile seconds).
+    """
+    n = keys.shape[0]
+    pad = (-n) % batch
+    padded = jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
+    t0 = time.perf_counter()
+    compiled = runner.lower(params, padded[:batch]).compile()
+    compile_s = time.perf_counter() - t0
+    parts, wall = [], np.zeros(padded.shape[0])
+    for start in range(0, padded.shape[0], batch):
+        t0 = time.perf_counter()
+        log = jax.block_until_ready(compiled(params, padded[start : start + batch]))
+        wall[start : start + batch] = (time.perf_counter() - t0) / batch
+        log = jax.tree.map(np.asarray, log)
+        parts.append(log._replace(plan=log.plan[: max(0, keep_plans - start)]))
+        done[0] += min(batch, n - start)
+        logging.info(
+            "%s: episodes %d/%d done (%.1f s run, %.1f s compile)",
+            label,
+            done[0],
+            done[1],
+            wall.sum(),
+            compile_s,
+        )
+    log = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *parts)
+    return log, wall[:n], compile_s
+
+
+def evaluate(
+    loaded: ckpt.LoadedPlanner,
+    settings: Sequence[rp.ReplanConfig],
+    eval_env: EvalEnv,
+    seeds: Sequence[int],
+    episodes_per_seed: int = 1,
+    *,
+    mode: str = "map",
+    batch_size: int = 0,
+    log_plans: bool = False,
+    plan_episodes: int = 2,
+    controller: str = "auto",
+    model: model_lib.Planner | None = None,
+) -> EvalResult:
+    """Runs every setting on the same (seed, episode) keys.
+
+    Args:
+      loaded: a checkpoint (`checkpoint.load_planner`).
+      settings: ReplanConfigs; their `setting_label`s must be distinct.
+      eval_env: from `make_eval_env`.
+      seeds, episodes_per_seed: episode keys are fold_in(PRNGKey(seed), episode).
+      mode: "map" (exact branch skipping) or "vmap" (lock-step; all branches execute).
+      batch_size: episodes per compiled call (0: all). Progress is logged per call.
+      log_plans: keep the plans of the first `plan_episodes` episodes in the logs, in
+        observation space: `log.plan` is then [min(B, plan_episodes), T, H, obs_dim]
+        (without log_plans it is [0, T, 0, 0]).
+      controller: see `planner.make_planner`.
+      model: networks to plan with (default `build_planner(loaded.config)`; tests pass
+        hand-set models).
+
+    Returns:
+      EvalResult.
+    """
+    labels = [setting_label(s) for s in settings]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"settings have duplicate labels {labels}; expected distinct settings.")
+    mc = loaded.config
+    env = eval_env.env
+    model_lib.check_env_dims(mc, env.observation_size, env.action_size)
+    keys, pairs = episode_keys(seeds, episodes_per_seed)
+    batch = batch_size if 0 < batch_size < len(pairs) else len(pairs)
+    model = model or model_lib.build_planner(mc)
+    records, logs, timing = [], {}, {}
+    done = [0, len(pairs) * len(settings)]
+    for label, cfg in zip(labels, settings, strict=True):
+        planner = planner_lib.make_planner(
+            model, loaded.normalizers, cfg, controller=controller, log_plans=log_plans
+        )
+        runner = rollout.make_runner(
+            env, planner, eval_env.episode_length, eval_env.goal_fn, mode=mode
+        )
+        keep = plan_episodes if log_plans else 0
+        log, wall, compile_s = _run_batched(runner, loaded.params, keys, batch, keep, label, done)
+        if log_plans:
+            log = log._replace(plan=plans_in_obs_space(log.plan, loaded))
+        logs[label] = log
+        timing[label] = {"compile_s": compile_s, "run_s": float(wall.sum()), "episodes": len(pairs)}
+        records += episode_records(log, planner, mode, eval_env.name, label, pairs, wall)
+    return EvalResult(records, logs, dict(zip(labels, settings, strict=True)), timing, pairs)
+
+
+def plans_in_obs_space(plans: np.ndarray, loaded: ckpt.LoadedPlanner) -> np.ndarray:
+    """Normalized plans [..., H, D] -> unnormalized observation channels [..., H, obs_dim]."""
+    mc = loaded.config
+    obs = np.asarray(plans)[..., mc.obs_offset : mc.obs_offset + mc.obs_dim]
+    return np.asarray(loaded.normalizers["observations"].unnormalize(jnp.asarray(obs)))
+
+
+def episode_records(
+    log: rollout.EpisodeLog,
+    planner: planner_lib.PlannerFns,
+    mode: str,
+    env_name: str,
+    label: str,
+    pairs: np.ndarray,
+    wall: np.ndarray,
+) -> list[dict[str, Any]]:
+    """One record per episode of a batched numpy log [B, T, ...] (see module docstring).
+
+    Args:
+      pairs: [B, 2] (seed, episode); wall: [B] seconds per episode (`wall_time_s`: the time
+        of the batched call that ran the episode divided by that call's episode count).
+    """
+    summary = rollout.summarize(log, planner, mode)
+    b = len(pairs)
+    score = _score(env_name, summary.returns)
+    finite = np.isfinite(log.obs).all(axis=(1, 2)) & np.isfinite(log.reward).all(axis=1)
+    records = []
+    for i in range(b):
+        rec = {
+            "setting": label,
+            "method": planner.replan_config.method,
+            "seed": int(pairs[i, 0]),
+            "episode": int(pairs[i, 1]),
+            "return": float(summary.returns[i]),
+            "normalized_score": float(score[i]),
+            "length": int(summary.lengths[i]),
+            "diffusion_steps": int(summary.forwards_needed[i]),
+            "forwards_executed": int(summary.forwards_executed[i]),
+            "wall_time_s": float(wall[i]),
+            "finite": bool(finite[i]),
+        }
+        for d, name in zip(rp.Decision, _DECISION_FIELDS, strict=True):
+            rec[name] = int(summary.counts[i, int(d)])
+        records.append({k: rec[k] for k in RECORD_FIELDS})
+    return records
+
+
+def _mean_se(x: np.ndarray) -> tuple[float, float]:
+    x = np.asarray(x, np.float64)
+    if len(x) < 2:
+        return float(x.mean()), math.nan
+    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x)))
+
+
+def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per setting: `<metric>_mean` and `<metric>_se` over seeds for `SUMMARY_METRICS`.
+
+    Episodes of one seed are averaged first, so the SE is over seeds (n = number of seeds).
+    Rows keep the settings' first-seen order and carry setting, method, n_seeds, n_episodes.
+    """
+    order, groups = [], {}
+    for r in records:
+        if r["setting"] not in groups:
+            order.append(r["setting"])
+            groups[r["setting"]] = []
+        groups[r["setting"]].append(r)
+    rows = []
+    for label in order:
+        recs = groups[label]
+        seeds = sorted({r["seed"] for r in recs})
+        row = {
+            "setting": label,
+            "method": recs[0]["method"],
+            "n_seeds": len(seeds),
+            "n_episodes": len(recs),
+        }
+        for m in SUMMARY_METRICS:
+            per_seed = [np.mean([r[m] for r in recs if r["seed"] == s]) for s in seeds]
+            row[f"{m}_mean"], row[f"{m}_se"] = _mean_se(np.array(per_seed))
+        rows.append(row)
+    return rows
+
+
+def _pm(mean: float, se: float, fmt: str = "{:.1f}") -> str:
+    se_text = "n/a" if not math.isfinite(se) else fmt.format(se)
+    return f"{fmt.format(mean)} ± {se_text}"
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of `summarize` rows (mean ± SE over seeds)."""
+    head = (
+        "setting",
+        "seeds×eps",
+        "norm. score",
+        "return",
+        "diffusion steps",
+        "executed",
+        "future/scratch/past",
+        "s/episode",
+    )
+    lines = []
+    for r in rows:
+        replans = "/".join(f"{r[f'replans_{k}_mean']:.1f}" for k in ("future", "scratch", "past"))
+        lines.append(
+            (
+                r["setting"],
+                f"{r['n_seeds']}×{r['n_episodes'] // max(r['n_seeds'], 1)}",
+                _pm(r["normalized_score_mean"], r["normalized_score_se"]),
+                _pm(r["return_mean"], r["return_se"]),
+                _pm(r["diffusion_steps_mean"], r["diffusion_steps_se"], "{:.0f}"),
+                f"{r['forwards_executed_mean']:.0f}",
+                replans,
+                f"{r['wall_time_s_mean']:.2f}",
+            )
+        )
+    widths = [max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(head)]
+    fmt = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True))
+    sep = "  ".join("-" * w for w in widths)
+    return "\n".join([fmt(head), sep, *(fmt(x) for x in lines)])
+
+
+class Calibration(NamedTuple):
+    """Thresholds calibrated from fresh plans.
+
+    Attributes:
+      future_threshold, scratch_threshold: the RDM thresholds (nats per element).
+      kl: [M] L_1 of the fresh plans (the calibration sample).
+    """
+
+    future_threshold: float
+    scratch_threshold: float
+    kl: np.ndarray
+
+
+def calibration_starts(eval_env: EvalEnv, key: jax.Array, m: int):
+    """M start states from env resets: (obs [M, obs_dim], goals [M, obs_dim] | None)."""
+    if m < 1:
+        raise ValueError(f"calibration needs >= 1 start state; got m={m}.")
+    states = jax.jit(jax.vmap(eval_env.env.reset))(jax.random.split(key, m))
+    goals = None if eval_env.goal_fn is None else jax.vmap(eval_env.goal_fn)(states)
+    return states.obs, goals
+
+
+def calibrate_thresholds(
+    loaded: ckpt.LoadedPlanner,
+    base: rp.ReplanConfig,
+    obs: jax.Array,
+    key: jax.Array,
+    goals: jax.Array | None = None,
+    *,
+    future_quantile: float = 0.9,
+    scratch_quantile: float = 0.99,
+    scratch_margin: float = 1.0,
+    model: model_lib.Planner | None = None,
+) -> Calibration:
+    """RDM thresholds from quantiles of the KL of fresh, exactly executed plans.
+
+    From each of the M start states, plan from scratch, step once observing exactly the
+    planned next state, and record the KL L_1 the planner computes (`planner.fresh_plan_kl`).
+    Such plans went as planned, so thresholds above most of their KLs fire only when the
+    execution leaves what the model finds likely: future = q(future_quantile), scratch =
+    scratch_margin × q(scratch_quantile) (`replan.thresholds_from_kl`).
+
+    Args:
+      loaded: the checkpoint.
+      base: a ReplanConfig whose kl_steps, temperature, guidance and n_scratch are used
+        (the method is set to "rdm"; its thresholds are ignored).
+      obs: [M, obs_dim] start states (env resets, `calibration_starts`, or dataset states).
+      key: PRNG key of the fresh plans (use keys disjoint from the evaluation seeds).
+      goals: [M, obs_dim] goals for goal-conditioned planners.
+      model: networks (default `build_planner(loaded.config)`).
+
+    Returns:
+      Calibration.
+    """
+    cfg = dataclasses.replace(base, method="rdm", future_threshold=0.0, scratch_threshold=math.inf)
+    model = model or model_lib.build_planner(loaded.config)
+    planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
+    kl = np.asarray(planner_lib.fresh_plan_kl(planner, loaded.params, obs, key, goals))
+    future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
+    return Calibration(future, scratch, kl)
+
+
+def thresholds_for_quantiles(
+    kl: np.ndarray, quantiles: Sequence[tuple[float, float]], scratch_margin: float = 1.0
+) -> list[tuple[float, float]]:
+    """(future, scratch) thresholds for each (future_quantile, scratch_quantile) pair."""
+    return [rp.thresholds_from_kl(kl, fq, sq, scratch_margin) for fq, sq in quantiles]
+
+
+def sweep_settings(
+    base: rp.ReplanConfig | Mapping[str, rp.ReplanConfig],
+    *,
+    rdm_thresholds: Sequence[tuple[float, float]] = (),
+    rpdm_thresholds: Sequence[tuple[float, float]] = (),
+    dd_intervals: Sequence[tuple[int, int]] = (),
+    diffuser_intervals: Sequence[int] = (),
+    sdm_thresholds: Sequence[float] = (),
+) -> list[rp.ReplanConfig]:
+    """The grid of a diffusion-budget sweep, one ReplanConfig per point.
+
+    Args:
+      base: shared settings (N_s, N_f, I, temperature, guidance, ...), or a mapping
+        method -> ReplanConfig (per-method bases, e.g. with method-specific overrides).
+      rdm_thresholds, rpdm_thresholds: (future, scratch) threshold pairs.
+      dd_intervals: (scratch_interval, future_interval) pairs.
+      diffuser_intervals: scratch intervals (0 = open loop).
+      sdm_thresholds: state-distance thresholds.
+
+    Returns:
+      ReplanConfigs with distinct labels (duplicates, e.g. equal calibrated thresholds, are
+      dropped with a log line).
+    """
+    grid = [
+        *(dict(method="rdm", future_threshold=f, scratch_threshold=s) for f, s in rdm_thresholds),
+        *(dict(method="rpdm", future_threshold=f, scratch_threshold=s) for f, s in rpdm_thresholds),
+        *(dict(method="dd", scratch_interval=s, future_interval=f) for s, f in dd_intervals),
+        *(dict(method="diffuser", scratch_interval=s) for s in diffuser_intervals),
+        *(dict(method="sdm", distance_threshold=d) for d in sdm_thresholds),
+    ]
+    out, seen = [], set()
+    for point in grid:
+        b = base[point["method"]] if isinstance(base, Mapping) else base
+        cfg = dataclasses.replace(b, **point)
+        label = setting_label(cfg)
+        if label in seen:
+            logging.info("sweep: dropping duplicate setting %s", label)
+            continue
+        seen.add(label)
+        out.append(cfg)
+    if not out:
+        raise ValueError("The sweep grid is empty; expected at least one setting.")
+    return out
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _atomic_write(path: str, text: str) -> None:
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: str, obj: Any) -> None:
+    """Writes `obj` as indented JSON (NaN → null), atomically."""
+    _atomic_write(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+
+
+def write_csv(path: str, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
+    """Writes rows (dicts) with the given columns, atomically."""
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_write(path, buf.getvalue())
+
+
+RESULT_FILES = ("episodes.json", "episodes.csv", "summary.json", "summary.csv", "meta.json")
+
+
+def write_results(
+    out_dir: str, result: EvalResult, meta: dict[str, Any], overwrite: bool = False
+) -> list[dict[str, Any]]:
+    """Writes episodes/summary (JSON + CSV), meta.json and logs/<setting>.npz to `out_dir`.
+
+    Raises:
+      FileExistsError: `out_dir` already holds results and `overwrite` is False.
+
+    Returns:
+      The summary rows.
+    """
+    if not overwrite and any(os.path.exists(os.path.join(out_dir, f)) for f in RESULT_FILES):
+        raise FileExistsError(
+            f"{out_dir!r} already holds evaluation results; pass --overwrite to replace them "
+            "or choose another --name."
+        )
+    os.makedirs(os.path.join(out_dir, "logs"), exist_ok=True)
+    rows = summarize(result.records)
+    write_json(os.path.join(out_dir, "episodes.json"), result.records)
+    write_csv(os.path.join(out_dir, "episodes.csv"), result.records, RECORD_FIELDS)
+    write_json(os.path.join(out_dir, "summary.json"), rows)
+    write_csv(os.path.join(out_dir, "summary.csv"), rows, list(rows[0]) if rows else [])
+    meta = {
+        **meta,
+        "settings": {k: dataclasses.asdict(v) for k, v in result.settings.items()},
+        "timing": result.timing,
+    }
+    write_json(os.path.join(out_dir, "meta.json"), meta)
+    for label, log in result.logs.items():
+        save_log(os.path.join(out_dir, "logs", f"{label}.npz"), log, result.pairs)
+    return rows
+
+
+def save_log(path: str, log: rollout.EpisodeLog, pairs: np.ndarray) -> None:
+    """Saves a numpy EpisodeLog [B, T, ...] and its (seed, episode) pairs as .npz."""
+    arrays = {k: np.asarray(v) for k, v in log._asdict().items()}
+    np.savez_compressed(path, pairs=pairs, **arrays)
+
+
+def load_log(path: str) -> tuple[rollout.EpisodeLog, np.ndarray]:
+    """Inverse of `save_log`: (EpisodeLog of numpy arrays, pairs [B, 2])."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"No episode log at {path!r}; run experiments/evaluate.py first.")
+    with np.load(path) as z:
+        log = rollout.EpisodeLog(**{k: z[k] for k in rollout.EpisodeLog._fields})
+        return log, z["pairs"]
+
+
+def load_results(out_dir: str) -> dict[str, Any]:
+    """Reads {"episodes", "summary", "meta"} from a results folder written by `write_results`."""
+    out = {}
+    for name in ("episodes", "summary", "meta"):
+        path = os.path.join(out_dir, f"{name}.json")
+        if not os.path.isfile(path):
+            raise FileNotFoundError(
+                f"{out_dir!r} holds no {name}.json; expected a folder written by "
+                "experiments/evaluate.py or experiments/sweep.py."
+            )
+        with open(path) as f:
+            out[name] = json.load(f)
+    return out

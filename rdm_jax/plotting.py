@@ -1,0 +1,284 @@
+"""PNG plots of evaluations (matplotlib, Agg backend; no display needed).
+
+* `plot_kl_curve`: the plan likelihood L_t along one episode, the RDM thresholds, and the
+  replanning events (future / scratch / past) marked where they happened.
+* `plot_budget`: normalized return vs total diffusion steps per episode, one line per method
+  (mean ± SE over seeds; from `evaluation.summarize` rows).
+* `plot_maze_plans`: a Maze2D layout (walls from `rdm_jax.envs.mazes`) with the first plan,
+  the replanned plans and the executed path.
+
+Maze drawing convention: cell (i, j) is row i, column j of the layout; observation x runs
+along rows and y along columns (`mazes`), so the plot puts y on the horizontal axis and x on
+the vertical axis, rows downward — the picture looks like the layout's text.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import patches
+
+from rdm_jax.envs import mazes
+from rdm_jax.replan import Decision
+
+EVENT_STYLE = {
+    Decision.FUTURE: dict(color="tab:orange", marker="v", label="replan: future context"),
+    Decision.SCRATCH: dict(color="tab:red", marker="o", label="replan: from scratch"),
+    Decision.PAST: dict(color="tab:purple", marker="s", label="replan: past context"),
+}
+METHOD_COLORS = {
+    "rdm": "tab:blue",
+    "dd": "tab:green",
+    "diffuser": "tab:gray",
+    "sdm": "tab:brown",
+    "rpdm": "tab:purple",
+}
+
+
+def _save(fig, path: str) -> str:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_kl_curve(
+    path: str,
+    kl: np.ndarray,
+    decision: np.ndarray,
+    alive: np.ndarray | None = None,
+    *,
+    future_threshold: float | None = None,
+    scratch_threshold: float | None = None,
+    title: str = "",
+) -> str:
+    """KL L_t along an episode with replanning events.
+
+    Args:
+      path: output PNG.
+      kl: [T] plan likelihood (NaN where not computed: first step, exhausted plans).
+      decision: [T] int `replan.Decision` per step.
+      alive: [T] bool steps taken (default all).
+      future_threshold, scratch_threshold: drawn as horizontal lines when given and finite.
+
+    Returns:
+      `path`.
+    """
+    kl = np.asarray(kl, np.float64)
+    decision = np.asarray(decision)
+    if kl.ndim != 1 or kl.shape != decision.shape:
+        raise ValueError(f"kl {kl.shape} and decision {decision.shape} must both be [T].")
+    alive = np.ones(kl.shape, bool) if alive is None else np.asarray(alive, bool)
+    t = np.arange(len(kl))
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(t[alive], kl[alive], color="tab:blue", lw=1.2, label="KL $L_t$")
+    finite = kl[alive & np.isfinite(kl)]
+    base = float(finite.min()) if finite.size else 0.0
+    for d, style in EVENT_STYLE.items():
+        steps = t[alive & (decision == int(d))]
+        if steps.size:
+            y = np.where(np.isfinite(kl[steps]), kl[steps], base)
+            ax.scatter(steps, y, s=28, zorder=3, **style)
+    for value, name, ls in (
+        (future_threshold, "future threshold", "--"),
+        (scratch_threshold, "scratch threshold", ":"),
+    ):
+        if value is not None and math.isfinite(value):
+            ax.axhline(value, color="k", ls=ls, lw=0.9, label=name)
+    if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
+        ax.set_yscale("log")
+    ax.set_xlabel("env step t")
+    ax.set_ylabel("KL (nats / element)")
+    ax.set_title(title or "plan likelihood along an episode")
+    ax.legend(fontsize=7, loc="upper right")
+    return _save(fig, path)
+
+
+def plot_budget(
+    path: str,
+    rows: Sequence[dict[str, Any]],
+    *,
+    x: str = "diffusion_steps",
+    y: str = "normalized_score",
+    title: str = "",
+) -> str:
+    """Normalized return vs total diffusion steps, one line per method (mean ± SE).
+
+    Args:
+      path: output PNG.
+      rows: `evaluation.summarize` rows (need method, `{x}_mean`, `{y}_mean`, `{y}_se`).
+      x, y: the metrics to plot.
+
+    Returns:
+      `path`.
+    """
+    if not rows:
+        raise ValueError("plot_budget got no summary rows; expected at least one setting.")
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for m in methods:
+        pts = sorted((r for r in rows if r["method"] == m), key=lambda r: r[f"{x}_mean"])
+        xs = np.array([r[f"{x}_mean"] for r in pts], np.float64)
+        ys = np.array([r[f"{y}_mean"] for r in pts], np.float64)
+        se = np.array([r.get(f"{y}_se") for r in pts], np.float64)
+        se = np.where(np.isfinite(se), se, 0.0)
+        ax.errorbar(xs, ys, yerr=se, marker="o", capsize=3, label=m, color=METHOD_COLORS.get(m))
+    ax.set_xlabel("diffusion steps per episode (denoiser forwards)")
+    ax.set_ylabel("normalized return" if y == "normalized_score" else y)
+    ax.set_title(title or "return vs diffusion budget")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def draw_maze(ax, maze: mazes.MazeSpec) -> None:
+    """Draws the wall cells of `maze` on `ax` (y horizontal, x vertical, rows downward)."""
+    n_rows, n_cols = maze.shape
+    for i, j in zip(*np.nonzero(maze.walls), strict=True):
+        # Cell (i, j) spans x in [i - 0.7, i + 0.3], y in [j - 0.7, j + 0.3] (mazes docstring).
+        lo = np.array([j, i], np.float64) - 0.5 + mazes.WALL_OFFSET
+        ax.add_patch(patches.Rectangle(tuple(lo), 1.0, 1.0, color="0.25", lw=0))
+    ax.set_xlim(-0.5 + mazes.WALL_OFFSET, n_cols - 0.5 + mazes.WALL_OFFSET)
+    ax.set_ylim(n_rows - 0.5 + mazes.WALL_OFFSET, -0.5 + mazes.WALL_OFFSET)
+    ax.set_aspect("equal")
+    ax.set_xlabel("y")
+    ax.set_ylabel("x")
+
+
+def plot_maze_plans(
+    path: str,
+    maze_name: str,
+    executed_xy: np.ndarray,
+    plans_xy: np.ndarray,
+    plan_steps: np.ndarray,
+    plan_decisions: np.ndarray,
+    goal_xy: np.ndarray | None = None,
+    *,
+    title: str = "",
+) -> str:
+    """A maze with the first plan, the replanned plans and the executed path.
+
+    Args:
+      path: output PNG.
+      maze_name: "umaze" | "medium" | "large" (or "maze2d-umaze", ...).
+      executed_xy: [T, 2] positions visited.
+      plans_xy: [K, H, 2] plans (observation space) made at `plan_steps` [K]; the first is
+        the initial plan.
+      plan_decisions: [K] `replan.Decision` that produced each plan.
+      goal_xy: [2] the goal (starred).
+
+    Returns:
+      `path`.
+    """
+    maze = mazes.get_maze(maze_name)
+    plans_xy = np.asarray(plans_xy)
+    executed_xy = np.asarray(executed_xy)
+    if plans_xy.ndim != 3 or plans_xy.shape[-1] != 2 or executed_xy.shape[-1:] != (2,):
+        raise ValueError(
+            f"plans_xy {plans_xy.shape} must be [K, H, 2] and executed_xy "
+            f"{executed_xy.shape} [T, 2]."
+        )
+    fig, ax = plt.subplots(figsize=(5, 5))
+    draw_maze(ax, maze)
+    # Observation (x, y) is drawn at (horizontal y, vertical x).
+    for k in range(1, len(plans_xy)):
+        d = Decision(int(plan_decisions[k]))
+        color = EVENT_STYLE.get(d, {}).get("color", "tab:gray")
+        ax.plot(plans_xy[k, :, 1], plans_xy[k, :, 0], color=color, lw=0.8, alpha=0.5)
+    if len(plans_xy):
+        ax.plot(plans_xy[0, :, 1], plans_xy[0, :, 0], color="tab:cyan", lw=2, label="first plan")
+    ax.plot(executed_xy[:, 1], executed_xy[:, 0], color="k", lw=1.6, label="executed path")
+    ax.scatter(executed_xy[:1, 1], executed_xy[:1, 0], color="k", marker="o", zorder=4)
+    if goal_xy is not None:
+        ax.scatter([goal_xy[1]], [goal_xy[0]], color="gold", marker="*", s=220, zorder=5)
+    for d, style in EVENT_STYLE.items():
+        if np.any(np.asarray(plan_decisions[1:]) == int(d)):
+            ax.plot([], [], color=style["color"], lw=0.8, label=style["label"].replace(":", ""))
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(
+        title or f"{maze.name}: {len(plans_xy)} plans, {max(len(plans_xy) - 1, 0)} replans"
+    )
+    return _save(fig, path)
+
+
+def replanned(decision: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """Indices [K] of the steps whose decision changed the plan (not KEEP), in order."""
+    decision = np.asarray(decision)
+    keep = decision != int(Decision.KEEP)
+    if alive is not None:
+        keep &= np.asarray(alive, bool)
+    return np.flatnonzero(keep)
+
+
+def plot_results(results_dir: str, episode: int = 0) -> list[str]:
+    """Writes every plot of an evaluate/sweep results folder into `<results_dir>/plots/`.
+
+    * `budget.png` — normalized return vs diffusion steps per method (all settings);
+    * `kl_<setting>.png` — the KL curve of episode `episode` for settings that compute it;
+    * `maze_<setting>.png` — Maze2D plans and path of `episode`, where plans were logged.
+
+    Args:
+      results_dir: a folder written by `evaluation.write_results`.
+      episode: row of the logs (seed-major: seed i, episode j is row i × episodes + j).
+
+    Returns:
+      The PNG paths written.
+    """
+    from rdm_jax import envs, evaluation  # Late: keeps `plotting` importable on its own.
+
+    res = evaluation.load_results(results_dir)
+    meta, rows = res["meta"], res["summary"]
+    out = os.path.join(results_dir, "plots")
+    env_name = envs.env_name_from_dataset(meta["env_name"])
+    paths = [plot_budget(os.path.join(out, "budget.png"), rows, title=f"{env_name}: budget")]
+    for label, setting in meta["settings"].items():
+        log, pairs = evaluation.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
+        if not 0 <= episode < len(pairs):
+            raise ValueError(f"episode={episode} is outside the {len(pairs)} logged episodes.")
+        seed, ep = (int(v) for v in pairs[episode])
+        alive = log.alive[episode]
+        kl = log.kl[episode]
+        if np.isfinite(kl[alive]).any():
+            paths.append(
+                plot_kl_curve(
+                    os.path.join(out, f"kl_{label}.png"),
+                    kl,
+                    log.decision[episode],
+                    alive,
+                    future_threshold=setting.get("future_threshold"),
+                    scratch_threshold=setting.get("scratch_threshold"),
+                    title=f"{label}: seed {seed}, episode {ep}",
+                )
+            )
+        has_plans = log.plan.ndim == 4 and log.plan.shape[0] > episode and log.plan.shape[2] > 0
+        if env_name in envs.MAZE_ENVS and has_plans:
+            steps = replanned(log.decision[episode], alive)
+            plans = log.plan[episode][steps][..., :2]  # [K, H, 2]
+            goal = plans[0, -1] if setting_is_goal(meta) else None
+            paths.append(
+                plot_maze_plans(
+                    os.path.join(out, f"maze_{label}.png"),
+                    env_name,
+                    log.obs[episode][alive][:, :2],
+                    plans,
+                    steps,
+                    log.decision[episode][steps],
+                    goal,
+                    title=f"{label}: seed {seed}, episode {ep}",
+                )
+            )
+    return paths
+
+
+def setting_is_goal(meta: dict[str, Any]) -> bool:
+    """Whether the results' planner inpaints a goal at the last plan position."""
+    return meta.get("model_config", {}).get("condition") == "goal"

@@ -1,0 +1,324 @@
+"""Evaluation records, summaries, files, calibration, sweeps and plots (toy env, no MJX).
+
+The planner is a hand-set oracle that knows one straight-line trajectory x* (as in
+test_planner.py): sampling returns x* with the current state inpainted, its KL is 0 when the
+execution follows x*, and the point env's inverse dynamics a = s_{t+1} − s_t follow the plan
+exactly. That makes the diffusion-step counts derivable by hand.
+"""
+
+import dataclasses
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import diffusion as diff
+from rdm_jax import evaluation, plotting
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax.data import LimitsNormalizer
+from rdm_jax.envs import toy
+from rdm_jax.envs.wrappers import StochasticActionWrapper
+
+H, DIM, N, T = 8, 2, 10, 9
+X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
+KL_STEPS = (2, 4, 6)
+SEEDS = (3, 4)
+
+
+def _oracle():
+    sched = diff.cosine_schedule(N)
+
+    def apply(params, x, t, cond, cond_mask):
+        del params, cond, cond_mask  # Unused.
+        ac = sched.alphas_cumprod[t][:, None, None]
+        return (x - jnp.sqrt(ac) * X_STAR[None]) / jnp.sqrt(1 - ac)  # ε with τ⁰ = x*
+
+    mc = model_lib.ModelConfig(
+        env_name="point",
+        obs_dim=DIM,
+        act_dim=DIM,
+        horizon=H,
+        n_diffusion_steps=N,
+        dim=8,
+        dim_mults=(1, 2),
+    )
+    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
+    return model_lib.Planner(config=mc, diffusion=dif, inv_apply=lambda p, s, s2: s2 - s)
+
+
+MODEL = _oracle()
+IDENTITY = {  # Limits [-1, 1] -> [-1, 1]: the identity.
+    "observations": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+    "actions": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+}
+LOADED = ckpt.LoadedPlanner(
+    MODEL.config, {"denoiser": {}, "inverse_dynamics": {}}, IDENTITY, {"step": 0}
+)
+BASE = rp.ReplanConfig(
+    n_scratch=N,
+    n_future=3,
+    n_past=3,
+    kl_steps=KL_STEPS,
+    future_threshold=0.05,
+    scratch_threshold=50.0,
+    temperature=0.5,
+    guidance_w=None,
+    past_context=2,
+)
+SETTINGS = (
+    BASE,
+    dataclasses.replace(BASE, method="dd", scratch_interval=4, future_interval=2),
+    dataclasses.replace(BASE, method="diffuser", scratch_interval=0),
+)
+# Small start noise: every (seed, episode) starts elsewhere; the plan still leads back to x*.
+ENV = evaluation.EvalEnv(toy.PointEnv(dim=DIM, reset_noise=0.05), "point", T, None)
+
+
+@pytest.fixture(scope="module")
+def result():
+    return evaluation.evaluate(LOADED, SETTINGS, ENV, SEEDS, 2, model=MODEL, log_plans=True)
+
+
+def test_episode_keys_are_fold_in_of_seed_and_episode():
+    keys, pairs = evaluation.episode_keys((7, 2), 3)
+    np.testing.assert_array_equal(pairs, [[7, 0], [7, 1], [7, 2], [2, 0], [2, 1], [2, 2]])
+    for k, (s, e) in zip(keys, pairs, strict=True):
+        np.testing.assert_array_equal(k, jax.random.fold_in(jax.random.PRNGKey(int(s)), int(e)))
+    with pytest.raises(ValueError, match="duplicates"):
+        evaluation.episode_keys((1, 1), 2)
+    with pytest.raises(ValueError, match="seeds is empty"):
+        evaluation.episode_keys((), 2)
+    with pytest.raises(ValueError, match="episodes_per_seed must be >= 1"):
+        evaluation.episode_keys((1,), 0)
+
+
+def test_records_fields_and_hand_derived_diffusion_steps(result):
+    assert len(result.records) == len(SETTINGS) * len(SEEDS) * 2
+    assert all(tuple(r) == evaluation.RECORD_FIELDS for r in result.records)
+    by = {label: [r for r in result.records if r["setting"] == label] for label in result.logs}
+    assert list(by) == ["rdm-f0.05-s50", "dd-s4-f2", "diffuser-s0"]
+    for label, recs in by.items():
+        log = result.logs[label]
+        np.testing.assert_array_equal([r["diffusion_steps"] for r in recs], log.forwards.sum(1))
+        for r in recs:
+            decisions = r["keeps"] + r["replans_future"] + r["replans_scratch"] + r["replans_past"]
+            assert decisions == r["length"] == T
+            assert math.isnan(r["normalized_score"])  # the toy env has no D4RL reference
+            assert r["finite"] and r["forwards_executed"] == r["diffusion_steps"]  # map mode
+    # RDM following x* exactly: scratch at t=0 (N); KL checks at t=1..6 (3 forwards each);
+    # the plan is exhausted at t=7 (index H-1) -> scratch, no KL (N); t=8: one KL check.
+    assert {r["diffusion_steps"] for r in by["rdm-f0.05-s50"]} == {N + 6 * 3 + N + 3}
+    # Open-loop Diffuser: scratch at t=0 and when exhausted at t=7 -> 2N.
+    assert {r["diffusion_steps"] for r in by["diffuser-s0"]} == {2 * N}
+    # DD (scratch every 4, future every 2 steps, N_f = 3): S K F K S K F, then t=7 K, t=8 S.
+    assert {r["diffusion_steps"] for r in by["dd-s4-f2"]} == {3 * N + 2 * 3}
+
+
+def test_every_setting_sees_the_same_episodes(result):
+    first = [log.obs[:, 0] for log in result.logs.values()]  # [B, obs] start states
+    for other in first[1:]:
+        np.testing.assert_array_equal(first[0], other)
+    assert len({tuple(np.round(s, 6)) for s in np.asarray(first[0])}) == len(result.pairs)
+
+
+def test_same_seeds_same_records_and_vmap_matches_map(result):
+    again = evaluation.evaluate(
+        LOADED, SETTINGS[:1], ENV, SEEDS, 2, model=MODEL, mode="vmap", batch_size=3
+    )
+    strip = lambda recs: [
+        {
+            k: v
+            for k, v in r.items()
+            if k not in ("wall_time_s", "forwards_executed", "normalized_score")
+        }
+        for r in recs
+    ]
+    n = len(again.records)
+    assert strip(again.records) == strip(result.records[:n])
+    # vmap runs the likelihood check and all three branches at every step:
+    # T × (3 + N_f + N_s) = 9 × (3 + 3 + 10) per episode.
+    assert {r["forwards_executed"] for r in again.records} == {T * (3 + 3 + N)}
+
+
+def test_plans_are_logged_in_observation_space(result):
+    log = result.logs["rdm-f0.05-s50"]
+    assert log.plan.shape == (2, T, H, DIM)  # plan_episodes = 2 of the 4 episodes
+    # The first plan starts at the observed state (inpainted) and then follows x*.
+    np.testing.assert_allclose(log.plan[:, 0, 0], log.obs[:2, 0], atol=1e-6)
+    np.testing.assert_allclose(log.plan[0, 0, 1:], X_STAR[1:], atol=1e-5)
+
+
+def _rec(setting, seed, value):
+    base = dict.fromkeys(evaluation.SUMMARY_METRICS, 0.0)
+    return {
+        **base,
+        "setting": setting,
+        "method": "rdm",
+        "seed": seed,
+        "episode": 0,
+        "return": value,
+    }
+
+
+def test_summary_is_mean_and_standard_error_over_seeds():
+    # Seed means: seed 0 (1 + 1)/2 = 1, seed 1 (1 + 3)/2 = 2, seed 2 (6 + 6)/2 = 6, so the
+    # mean is 3 and the sample std sqrt(((1-3)² + (2-3)² + (6-3)²) / 2) = sqrt(7); SE = sqrt(7/3).
+    recs = [_rec("a", s, v) for s, vs in ((0, (1, 1)), (1, (1, 3)), (2, (6, 6))) for v in vs]
+    recs += [_rec("b", 0, 5.0)]
+    rows = evaluation.summarize(recs)
+    assert [r["setting"] for r in rows] == ["a", "b"]
+    assert rows[0]["n_seeds"] == 3 and rows[0]["n_episodes"] == 6
+    assert rows[0]["return_mean"] == pytest.approx(3.0)
+    assert rows[0]["return_se"] == pytest.approx(math.sqrt(7 / 3))
+    assert rows[1]["return_mean"] == 5.0 and math.isnan(rows[1]["return_se"])  # one seed
+    table = evaluation.format_table(rows)
+    assert "3.0 ± 1.5" in table and "5.0 ± n/a" in table  # sqrt(7/3) = 1.53
+
+
+def test_write_results_round_trip_and_refuse_overwrite(result, tmp_path):
+    out = str(tmp_path / "res")
+    rows = evaluation.write_results(out, result, {"env_name": "point"})
+    for f in evaluation.RESULT_FILES:
+        assert os.path.getsize(os.path.join(out, f)) > 0
+    with open(os.path.join(out, "episodes.csv")) as f:
+        assert f.readline().strip().split(",") == list(evaluation.RECORD_FIELDS)
+    loaded = evaluation.load_results(out)
+    assert len(loaded["episodes"]) == len(result.records)
+    assert loaded["episodes"][0]["normalized_score"] is None  # NaN is written as null
+    assert loaded["summary"][0]["setting"] == rows[0]["setting"]
+    assert loaded["meta"]["settings"]["dd-s4-f2"]["scratch_interval"] == 4
+    log, pairs = evaluation.load_log(os.path.join(out, "logs", "rdm-f0.05-s50.npz"))
+    np.testing.assert_array_equal(log.decision, result.logs["rdm-f0.05-s50"].decision)
+    np.testing.assert_array_equal(pairs, result.pairs)
+    before = os.path.getmtime(os.path.join(out, "episodes.json"))
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        evaluation.write_results(out, result, {})
+    assert os.path.getmtime(os.path.join(out, "episodes.json")) == before
+    evaluation.write_results(out, result, {}, overwrite=True)
+    with pytest.raises(FileNotFoundError, match=r"no episodes\.json"):
+        evaluation.load_results(str(tmp_path))
+
+
+def test_calibration_is_quantiles_of_fresh_plan_kl():
+    starts = jnp.stack([jnp.linspace(-0.1, 0.1, 12), jnp.linspace(0.05, -0.05, 12)], axis=1)
+    key = jax.random.PRNGKey(5)
+    dd = dataclasses.replace(BASE, method="dd")  # any method: calibration plans with RDM
+    cal = evaluation.calibrate_thresholds(
+        LOADED,
+        dd,
+        starts,
+        key,
+        future_quantile=0.5,
+        scratch_quantile=0.9,
+        scratch_margin=2.0,
+        model=MODEL,
+    )
+    rdm = planner_lib.make_planner(MODEL, IDENTITY, BASE)
+    np.testing.assert_array_equal(
+        cal.kl, planner_lib.fresh_plan_kl(rdm, LOADED.params, starts, key)
+    )
+    assert cal.kl.shape == (12,) and np.all(cal.kl < 1e-6)  # executed exactly as planned
+    assert cal.future_threshold == pytest.approx(float(np.quantile(cal.kl, 0.5)))
+    want = max(2.0 * float(np.quantile(cal.kl, 0.9)), cal.future_threshold)
+    assert cal.scratch_threshold == pytest.approx(want)
+
+
+def test_sweep_settings_grid():
+    bases = {m: dataclasses.replace(BASE, method=m, n_future=2) for m in rp.METHODS}
+    grid = evaluation.sweep_settings(
+        bases,
+        rdm_thresholds=[(0.1, 0.2), (0.1, 0.2), (0.3, 0.4)],
+        dd_intervals=[(4, 2)],
+        diffuser_intervals=[0, 3],
+        sdm_thresholds=[0.25],
+    )
+    labels = [evaluation.setting_label(c) for c in grid]
+    assert labels == [
+        "rdm-f0.1-s0.2",
+        "rdm-f0.3-s0.4",
+        "dd-s4-f2",
+        "diffuser-s0",
+        "diffuser-s3",
+        "sdm-d0.25",
+    ]
+    assert all(c.n_future == 2 for c in grid)  # the per-method base applied
+    with pytest.raises(ValueError, match="grid is empty"):
+        evaluation.sweep_settings(BASE)
+
+
+def test_make_eval_env_and_bad_input():
+    env = evaluation.make_eval_env("maze2d-umaze", epsilon=0.03, goal_conditioned=True)
+    assert env.episode_length == 300 and isinstance(env.env, StochasticActionWrapper)
+    assert env.goal_fn is not None
+    assert evaluation.make_eval_env("maze2d-umaze", episode_length=40).episode_length == 40
+    with pytest.raises(ValueError, match="Unknown environment 'maze3d'"):
+        evaluation.make_eval_env("maze3d")
+    with pytest.raises(ValueError, match="goal-conditioned planner needs a maze env"):
+        evaluation.make_eval_env("hopper", goal_conditioned=True)
+    with pytest.raises(ValueError, match="also an evaluation seed"):
+        evaluation.check_disjoint_seeds((1, 2, 3), 2)
+    with pytest.raises(ValueError, match="duplicate labels"):
+        evaluation.evaluate(LOADED, (BASE, BASE), ENV, SEEDS, model=MODEL)
+    with pytest.raises(ValueError, match="expects obs_dim=2"):
+        bad = evaluation.EvalEnv(toy.PointEnv(dim=3), "point", T, None)
+        evaluation.evaluate(LOADED, (BASE,), bad, SEEDS, model=MODEL)
+
+
+def _png_ok(path):
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert os.path.getsize(path) > 5000
+
+
+def test_plots_write_pngs(result, tmp_path):
+    log = result.logs["rdm-f0.05-s50"]
+    _png_ok(
+        plotting.plot_kl_curve(
+            str(tmp_path / "kl.png"),
+            log.kl[0],
+            log.decision[0],
+            log.alive[0],
+            future_threshold=0.05,
+            scratch_threshold=50.0,
+        )
+    )
+    rows = evaluation.summarize(result.records)
+    _png_ok(plotting.plot_budget(str(tmp_path / "b.png"), rows, x="diffusion_steps", y="return"))
+    steps = plotting.replanned(log.decision[0], log.alive[0])
+    np.testing.assert_array_equal(steps, [0, H - 1])  # first plan and the exhausted replan
+    plans = np.asarray(log.plan[0][steps])  # [2, H, 2]
+    _png_ok(
+        plotting.plot_maze_plans(
+            str(tmp_path / "m.png"),
+            "umaze",
+            log.obs[0],
+            plans + 1.0,
+            steps,
+            log.decision[0][steps],
+            [1.0, 1.0],
+        )
+    )
+    with pytest.raises(ValueError, match=r"must both be \[T\]"):
+        plotting.plot_kl_curve(str(tmp_path / "x.png"), log.kl, log.decision[0])
+    with pytest.raises(ValueError, match=r"\[K, H, 2\]"):
+        plotting.plot_maze_plans(
+            str(tmp_path / "x.png"), "umaze", log.obs[0], plans[0], steps, steps
+        )
+    with pytest.raises(ValueError, match="no summary rows"):
+        plotting.plot_budget(str(tmp_path / "x.png"), [])
+    with pytest.raises(ValueError, match="Unknown maze"):
+        plotting.plot_maze_plans(str(tmp_path / "x.png"), "tiny", log.obs[0], plans, steps, steps)
+
+
+def test_json_writer_rejects_nothing_and_cleans_nan(tmp_path):
+    path = str(tmp_path / "x.json")
+    evaluation.write_json(path, {"a": float("nan"), "b": [np.float32(1.5), float("inf")]})
+    with open(path) as f:
+        assert json.load(f) == {"a": None, "b": [1.5, None]}

@@ -1,0 +1,261 @@
+"""The experiment scripts end to end on the tiny config: train → evaluate → plot (+ sweep).
+
+The scripts run as subprocesses (`python -m experiments.<script>`, absl flags, `--config.x=y`
+overrides) sharing the tests' persistent compilation cache; bad-input checks call the
+scripts' functions in-process (same code path, no interpreter start-up per case).
+"""
+
+import importlib
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+import jax
+import pytest
+
+import experiments
+from experiments import demo as demo_script
+from experiments import evaluate as evaluate_script
+from experiments import sweep as sweep_script
+from experiments import train as train_script
+from experiments.configs import tiny
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import evaluation, plotting
+from rdm_jax import replan as rp
+from rdm_jax.data import generate, write_d4rl
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = os.path.join(ROOT, "experiments", "configs", "tiny.py")
+pytestmark = pytest.mark.slow
+
+
+def _env():
+    env = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
+    cache = jax.config.jax_compilation_cache_dir  # set by conftest.py
+    if cache:
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=cache,
+            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
+            JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+        )
+    return env
+
+
+def run(module, *args, ok=True):
+    proc = subprocess.run(
+        [sys.executable, "-m", f"experiments.{module}", *args],
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    if ok and proc.returncode != 0:
+        raise AssertionError(f"{module} failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+    return proc
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("data") / "maze2d-umaze-2k.hdf5")
+    # Default chunking, as the demo generates it (one compiled scan for both).
+    write_d4rl(path, generate.generate_dataset("maze2d-umaze", 2000, seed=0))
+    return path
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory, dataset):
+    workdir = str(tmp_path_factory.mktemp("wd"))
+    cfg = [f"--config={TINY}", f"--workdir={workdir}"]
+    train = run("train", *cfg, f"--config.dataset={dataset}")
+    ev = run("evaluate", *cfg, "--config.eval.episode_length=24")
+    results = os.path.join(workdir, "eval", "eval")
+    plot = run("plot", f"--results={results}")
+    return workdir, results, train, ev, plot
+
+
+def _json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def test_train_evaluate_plot_end_to_end(pipeline):
+    workdir, results, train, ev, plot = pipeline
+    c = tiny.get_config()
+    # train: checkpoints at save_every and at the end; progress lines with steps/s and ETA.
+    assert ckpt.latest_step(workdir) == c.train.num_steps
+    assert "steps/s ETA" in train.stderr
+    assert [h["step"] for h in _json(os.path.join(workdir, "train_history.json"))] == [20, 40, 60]
+    # evaluate: per-episode records, JSON and CSV, for methods × seeds × episodes.
+    n = len(c.eval.methods) * len(c.eval.seeds) * c.eval.episodes_per_seed
+    episodes = _json(os.path.join(results, "episodes.json"))
+    assert len(episodes) == n and all(tuple(r) == evaluation.RECORD_FIELDS for r in episodes)
+    with open(os.path.join(results, "episodes.csv")) as f:
+        lines = f.read().splitlines()
+    assert lines[0].split(",") == list(evaluation.RECORD_FIELDS) and len(lines) == n + 1
+    assert {r["method"] for r in episodes} == set(c.eval.methods)
+    assert {r["seed"] for r in episodes} == set(c.eval.seeds)
+    for r in episodes:
+        assert r["length"] == 24 and r["finite"]
+        assert isinstance(r["normalized_score"], float)  # maze2d-umaze has D4RL references
+        assert r["keeps"] + r["replans_future"] + r["replans_scratch"] + r["replans_past"] == 24
+    # Open-loop Diffuser, H = 8, T = 24: plans from scratch at t = 0, 7, 14, 21 (the plan is
+    # exhausted at index H-1 = 7), N_s = 8 forwards each: 4 × 8 = 32 diffusion steps.
+    diffuser = [r for r in episodes if r["method"] == "diffuser"]
+    assert {(r["diffusion_steps"], r["replans_scratch"]) for r in diffuser} == {(32, 4)}
+    summary = _json(os.path.join(results, "summary.json"))
+    assert [r["method"] for r in summary] == list(c.eval.methods)
+    for r in summary:
+        assert r["n_seeds"] == 2 and r["return_se"] is not None
+        assert {"normalized_score_mean", "diffusion_steps_mean", "wall_time_s_mean"} <= set(r)
+    assert "norm. score" in ev.stdout and "diffuser-s0" in ev.stdout  # the printed table
+    assert "episodes 4/4 done" in ev.stderr  # progress
+    meta = _json(os.path.join(results, "meta.json"))
+    cal = meta["calibration"]
+    assert len(cal["kl"]) == c.eval.calibration_states
+    rdm = next(v for k, v in meta["settings"].items() if k.startswith("rdm"))
+    assert rdm["future_threshold"] == cal["future_threshold"]
+    assert rdm["scratch_threshold"] == cal["scratch_threshold"]
+    # plot: the PNGs exist and are non-empty.
+    pngs = sorted(os.listdir(os.path.join(results, "plots")))
+    rdm_label = next(k for k in meta["settings"] if k.startswith("rdm"))
+    want = ["budget.png", f"kl_{rdm_label}.png", "maze_diffuser-s0.png", f"maze_{rdm_label}.png"]
+    assert pngs == sorted(want)
+    for p in pngs:
+        assert os.path.getsize(os.path.join(results, "plots", p)) > 5000
+    assert len([x for x in plot.stdout.split() if x.endswith(".png")]) == 4
+
+
+def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
+    workdir = str(tmp_path / "wd")
+    shutil.copytree(pipeline[0], workdir)
+    cfg = tiny.get_config()
+    cfg.dataset = ckpt.read_meta(workdir)["extra"]["dataset"]
+    assert int(train_script.train(cfg, workdir).step) == 60  # already done: no-op
+    cfg.train.num_steps = 70
+    assert int(train_script.train(cfg, workdir).step) == 70  # resumed from 60
+    assert ckpt.latest_step(workdir) == 70
+    for key, value, msg in (
+        ("model.dim", 16, "dim: saved 8 vs requested 16"),
+        ("train.learning_rate", 0.5, "learning_rate: saved 0.001"),
+        ("data.normalizer", "gaussian", "sequence_config: saved"),
+    ):
+        other = cfg.copy_and_resolve_references()
+        section, field = key.split(".")
+        other[section][field] = value
+        with pytest.raises(ValueError, match=msg):
+            train_script.train(other, workdir)
+        assert ckpt.latest_step(workdir) == 70  # nothing overwritten
+    cfg.train.num_steps = 20
+    state = train_script.train(cfg, workdir, overwrite=True)  # starts over
+    assert int(state.step) == 20 and ckpt.latest_step(workdir) == 20
+
+
+def test_bad_input_fails_clearly_before_any_work(pipeline, tmp_path, dataset):
+    workdir, results = pipeline[:2]
+    cfg = tiny.get_config()
+    cfg.eval.episode_length = 24
+    before = os.path.getmtime(os.path.join(results, "episodes.json"))
+    with pytest.raises(FileExistsError, match="already holds results"):
+        evaluate_script.run_evaluation(cfg, workdir)
+    assert os.path.getmtime(os.path.join(results, "episodes.json")) == before
+    bad = cfg.copy_and_resolve_references()
+    bad.eval.methods = ("rdm", "rdx")
+    with pytest.raises(ValueError, match="Unknown replanning method 'rdx'"):
+        evaluate_script.run_evaluation(bad, workdir, name="x")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        evaluate_script.run_evaluation(cfg, str(tmp_path / "missing"))
+    bad = cfg.copy_and_resolve_references()
+    bad.eval.calibration_seed = cfg.eval.seeds[0]
+    with pytest.raises(ValueError, match="also an evaluation seed"):
+        evaluate_script.run_evaluation(bad, workdir, name="x")
+    bad = cfg.copy_and_resolve_references()
+    bad.env_name = "hopper"
+    with pytest.raises(ValueError, match="plans for env 'maze2d-umaze'"):
+        evaluate_script.run_evaluation(bad, workdir, name="x")
+    with pytest.raises(ValueError, match="--name"):
+        evaluate_script.run_evaluation(cfg, workdir, name="../x")
+    assert not os.path.exists(os.path.join(workdir, "eval", "x", "episodes.json"))
+    bad = cfg.copy_and_resolve_references()
+    bad.env_name = "maze3d"
+    bad.dataset = dataset
+    with pytest.raises(ValueError, match="Unknown environment 'maze3d'"):
+        train_script.train(bad, str(tmp_path / "t"))
+    with pytest.raises(ValueError, match=r"config\.dataset is empty"):
+        train_script.train(cfg, str(tmp_path / "t"))
+    cfg.dataset = str(tmp_path / "none.hdf5")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        train_script.train(cfg, str(tmp_path / "t"))
+    proc = run("plot", f"--results={tmp_path}", ok=False)
+    assert proc.returncode != 0 and "holds no episodes.json" in proc.stderr
+
+
+def test_sweep_writes_a_budget_grid(pipeline):
+    workdir = pipeline[0]
+    cfg = tiny.get_config()
+    cfg.eval.episode_length = 24
+    # The evaluation's RDM point (same calibration, plans logged): its compiled executable
+    # is shared through the persistent cache. The grid itself is tested in test_evaluation.
+    cfg.sweep.rdm_quantiles = ((0.9, 0.99),)
+    cfg.sweep.dd_intervals = ()
+    cfg.sweep.log_plans = True
+    _, rows, out = sweep_script.run_sweep(cfg, workdir)
+    assert out == os.path.join(workdir, "sweep", "sweep")
+    meta = _json(os.path.join(out, "meta.json"))
+    (label,) = meta["settings"]
+    assert [r["setting"] for r in rows] == [label] and label.startswith("rdm")
+    assert meta["settings"][label]["future_threshold"] == meta["calibration"]["future_threshold"]
+    assert len(_json(os.path.join(out, "episodes.json"))) == len(cfg.eval.seeds)
+    paths = plotting.plot_results(out)
+    assert os.path.getsize(os.path.join(out, "plots", "budget.png")) > 5000
+    assert len(paths) == 3  # budget, kl, maze
+
+
+def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
+    pipeline, tmp_path, monkeypatch
+):
+    cfg = tiny.get_config()
+    cfg.eval.episode_length = 24  # the evaluation's shapes: compiled code is shared
+    cfg.eval.methods = ("rdm",)  # one method is enough to check the wiring
+    workdir = str(tmp_path / "demo")
+    assert demo_script.shipped_checkpoint(cfg.demo.checkpoint_name) is None
+    rows, paths, _ = demo_script.run_demo(cfg, workdir)
+    assert ckpt.latest_step(workdir) == cfg.train.num_steps  # it trained
+    assert [r["method"] for r in rows] == list(cfg.eval.methods)
+    assert all(os.path.getsize(p) > 5000 for p in paths) and len(paths) == 3  # budget, kl, maze
+    assert os.path.isfile(os.path.join(workdir, "data", "maze2d-umaze-n2000-s0.hdf5"))
+    # A shipped checkpoint is used as is: no data, no training; evaluation gets its path
+    # (run_evaluation itself is tested above, so it is recorded here, not run again).
+    calls = []
+    monkeypatch.setattr(demo_script, "shipped_checkpoint", lambda name: "/shipped/planner")
+    monkeypatch.setattr(
+        evaluate_script,
+        "run_evaluation",
+        lambda *args, **kw: calls.append((args, kw)) or (None, [], "/out"),
+    )
+    monkeypatch.setattr(plotting, "plot_results", lambda out: [out])
+    other = str(tmp_path / "demo2")
+    assert demo_script.run_demo(cfg, other)[:2] == ([], ["/out"])
+    assert calls[0][0][1:3] == (other, "/shipped/planner")
+    assert not os.path.exists(other)  # nothing generated, trained or written
+
+
+@pytest.mark.parametrize("name", ["maze2d", "locomotion", "tiny", "demo"])
+def test_configs_build_every_method_and_document_every_field(name):
+    mod = importlib.import_module(f"experiments.configs.{name}")
+    c = mod.get_config()
+    dims = (11, 3) if c.env_name == "hopper" else (4, 2)
+    mc = experiments.model_config(c, *dims)
+    experiments.sequence_config(c)
+    experiments.train_config(c)
+    for m in rp.METHODS:
+        experiments.replan_config(c, m).validate_for(mc.n_diffusion_steps, mc.horizon)
+    # A comment on every field: on the assignment's line or on the line right above it.
+    with open(mod.__file__) as f:
+        lines = f.read().splitlines()
+    for i, line in enumerate(lines):
+        if re.match(r"^\s+c\.[\w.]+ = ", line):
+            assert "#" in line or lines[i - 1].strip().startswith("#"), (name, line)

@@ -1,0 +1,363 @@
+"""Tests for rdm_jax.networks: conv implementations, the temporal U-Net, inverse dynamics."""
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rdm_jax import networks
+from rdm_jax.networks import InverseDynamics, TemporalUnet, param_count
+
+TOL = dict(rtol=1e-5, atol=1e-5)
+
+
+def _normal(seed, shape):
+    return np.random.default_rng(seed).normal(size=shape).astype(np.float32)
+
+
+def _transpose_conv_by_definition(x, w, stride, padding):
+    """PyTorch ConvTranspose1d, literally: y[i·s − p + k] += x[i] @ w[k], cropped to [0, L_out)."""
+    batch, length, _ = x.shape
+    k_size, _, c_out = w.shape
+    out_len = (length - 1) * stride - 2 * padding + k_size
+    y = np.zeros((batch, out_len, c_out), np.float64)
+    for i in range(length):
+        for k in range(k_size):
+            o = i * stride - padding + k
+            if 0 <= o < out_len:
+                y[:, o] += x[:, i].astype(np.float64) @ w[k].astype(np.float64)
+    return y
+
+
+# ---------------------------------------------------------------- convolutions
+
+
+@pytest.mark.parametrize(
+    "batch,length,c_in,c_out,k,stride,pad",
+    [
+        (2, 8, 3, 5, 5, 1, 2),  # 'same' kernel 5
+        (1, 4, 16, 16, 5, 1, 2),  # the short-sequence shape that is slow with nn.Conv
+        (3, 16, 4, 6, 3, 2, 1),  # Diffuser's downsample: K 3, stride 2, padding 1
+        (2, 9, 3, 2, 3, 2, 1),  # odd length, stride 2
+        (2, 6, 4, 3, 1, 1, 0),  # 1x1 residual conv
+    ],
+)
+def test_conv1d_impls_match_nn_conv(batch, length, c_in, c_out, k, stride, pad):
+    x, w = _normal(0, (batch, length, c_in)), _normal(1, (k, c_in, c_out))
+    ref = nn.Conv(c_out, (k,), strides=(stride,), padding=((pad, pad),), use_bias=False)
+    expected = ref.apply({"params": {"kernel": w}}, x)
+    for impl in networks.CONV_IMPLS:
+        got = networks.conv1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
+        assert got.shape == expected.shape
+        np.testing.assert_allclose(got, expected, **TOL)
+
+
+def test_conv1d_module_matches_nn_conv_with_same_params():
+    x = _normal(2, (2, 10, 4))
+    mod = networks.Conv1d(7, kernel_size=3, stride=2, padding=1)
+    params = mod.init(jax.random.key(0), x)
+    ref = nn.Conv(7, (3,), strides=(2,), padding=((1, 1),))
+    np.testing.assert_allclose(mod.apply(params, x), ref.apply(params, x), **TOL)
+    lax_mod = networks.Conv1d(7, kernel_size=3, stride=2, padding=1, impl="lax")
+    np.testing.assert_allclose(lax_mod.apply(params, x), ref.apply(params, x), **TOL)
+
+
+@pytest.mark.parametrize(
+    "batch,length,c_in,c_out,k,stride,pad",
+    [
+        (2, 8, 3, 5, 4, 2, 1),  # Diffuser's upsample: length doubles
+        (1, 4, 8, 8, 4, 2, 1),
+        (1, 5, 4, 6, 3, 2, 1),  # odd output length 2L - 1
+        (2, 7, 3, 4, 5, 3, 0),  # stride 3, no padding
+    ],
+)
+def test_conv_transpose_impls_match_definition_and_nn_conv_transpose(
+    batch, length, c_in, c_out, k, stride, pad
+):
+    x, w = _normal(3, (batch, length, c_in)), _normal(4, (k, c_in, c_out))
+    expected = _transpose_conv_by_definition(x, w, stride, pad)
+    # flax's ConvTranspose (transpose_kernel=False) convolves the s-dilated input with the kernel
+    # as given; torch's transposed conv is that with the kernel flipped and padding K−1−p.
+    flax_ref = nn.ConvTranspose(
+        c_out, (k,), strides=(stride,), padding=((k - 1 - pad, k - 1 - pad),), use_bias=False
+    )
+    flax_out = flax_ref.apply({"params": {"kernel": w[::-1]}}, x)
+    np.testing.assert_allclose(flax_out, expected, **TOL)
+    for impl in networks.UPSAMPLE_IMPLS:
+        got = networks.conv_transpose1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
+        assert got.shape == expected.shape, impl
+        np.testing.assert_allclose(got, expected, **TOL)
+
+
+def test_auto_avoids_lax_conv_for_inputs_shorter_than_the_kernel():
+    def uses_lax_conv(length, k):
+        x, w = jnp.zeros((1, length, 8)), jnp.zeros((k, 8, 8))
+        jaxpr = jax.make_jaxpr(lambda x, w: networks.conv1d(x, w, 1, k // 2, "auto"))(x, w)
+        return "conv_general_dilated" in str(jaxpr)
+
+    assert uses_lax_conv(8, 5) and uses_lax_conv(5, 5)
+    assert not uses_lax_conv(4, 5) and not uses_lax_conv(8, 1)
+
+
+def test_unknown_impls_raise():
+    x = jnp.zeros((1, 4, 8))
+    with pytest.raises(ValueError, match=r"'fft'.*expected one of"):
+        networks.Conv1d(8, impl="fft").init(jax.random.key(0), x)
+    with pytest.raises(ValueError, match=r"'nearest'.*expected one of"):
+        networks.ConvTranspose1d(8, impl="nearest").init(jax.random.key(0), x)
+
+
+# ---------------------------------------------------------------- temporal U-Net
+
+TINY = dict(horizon=8, transition_dim=3, dim=8, dim_mults=(1, 2), cond_dim=1)
+
+
+def _filled_params(model, *args):
+    """Params of the right shapes without compiling init (threefry per leaf is slow to compile):
+    seeded normal values, 0.2 scale, so a forward is well defined and finite."""
+    shapes = jax.eval_shape(model.init, jax.random.key(0), *args)
+    leaves, treedef = jax.tree_util.tree_flatten(shapes)
+    rng = np.random.default_rng(11)
+    filled = [0.2 * rng.normal(size=leaf.shape).astype(np.float32) for leaf in leaves]
+    return jax.tree_util.tree_unflatten(treedef, filled)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """A tiny conditional U-Net (two levels), params, a jitted apply and a batch of inputs."""
+    model = TemporalUnet(**TINY)
+    x = jnp.asarray(_normal(5, (4, 8, 3)))  # [B, H, D]
+    t = jnp.array([0, 3, 7, 19], jnp.int32)  # [B]
+    cond = jnp.asarray(_normal(6, (4, 1)))  # [B, cond_dim]
+    return model, _filled_params(model, x, t, cond), jax.jit(model.apply), x, t, cond
+
+
+def _rtb_params(c_in, c_out, emb, k):
+    """ResidualTemporalBlock: conv K (w+b), GN (scale+bias), Dense(emb), conv K, GN, 1x1 res."""
+    count = k * c_in * c_out + c_out + 2 * c_out + emb * c_out + c_out
+    count += k * c_out * c_out + c_out + 2 * c_out
+    return count + (c_in * c_out + c_out if c_in != c_out else 0)
+
+
+def _unet_params_by_hand(horizon, transition_dim, dim, dim_mults, cond_dim, k=5):
+    """Parameter count derived from the architecture description (not from the code)."""
+    del horizon  # Unused: convs are length-independent.
+    count = (dim * 4 * dim + 4 * dim) + (4 * dim * dim + dim)  # time MLP dim -> 4dim -> dim
+    emb = dim
+    if cond_dim:
+        count += (cond_dim * dim + dim) + (dim * 4 * dim + 4 * dim) + (4 * dim * dim + dim)
+        emb = 2 * dim
+    chans = [dim * m for m in dim_mults]
+    c_prev = transition_dim
+    for i, ch in enumerate(chans):  # down: two blocks, then a K-3 stride-2 conv but the last
+        count += _rtb_params(c_prev, ch, emb, k) + _rtb_params(ch, ch, emb, k)
+        count += 3 * ch * ch + ch if i < len(chans) - 1 else 0
+        c_prev = ch
+    count += 2 * _rtb_params(chans[-1], chans[-1], emb, k)  # mid
+    for i in range(len(chans) - 1, 0, -1):  # up: concat skip, two blocks, K-4 transposed conv
+        count += _rtb_params(2 * chans[i], chans[i - 1], emb, k)
+        count += _rtb_params(chans[i - 1], chans[i - 1], emb, k)
+        count += 4 * chans[i - 1] * chans[i - 1] + chans[i - 1]
+    count += k * chans[0] * dim + dim + 2 * dim  # final Conv1dBlock(dim)
+    return count + dim * transition_dim + transition_dim  # final 1x1 conv
+
+
+@pytest.mark.parametrize(
+    "cfg,batch",
+    [
+        (dict(horizon=8, transition_dim=3, dim=8, dim_mults=(1, 2), cond_dim=0), 2),
+        (dict(horizon=16, transition_dim=5, dim=16, dim_mults=(1, 2, 4, 8), cond_dim=0), 1),
+        (dict(horizon=100, transition_dim=4, dim=8, dim_mults=(1, 4, 8), cond_dim=1), 2),
+        (dict(horizon=16, transition_dim=6, dim=8, dim_mults=(1,), cond_dim=3), 3),
+    ],
+)
+def test_unet_output_shape_and_param_count(cfg, batch):
+    model = TemporalUnet(**cfg)
+    x = jnp.asarray(_normal(7, (batch, cfg["horizon"], cfg["transition_dim"])))
+    t = jnp.zeros((batch,), jnp.int32)
+    cond = jnp.ones((batch, cfg["cond_dim"])) if cfg["cond_dim"] else None
+    params = _filled_params(model, x, t, cond)
+    out = jax.jit(model.apply)(params, x, t, cond)
+    assert out.shape == x.shape and out.dtype == x.dtype
+    assert bool(jnp.all(jnp.isfinite(out)))
+    assert param_count(params) == _unet_params_by_hand(**cfg)
+
+
+def test_full_size_param_counts_match_derivation():
+    """Diffuser-hopper and Decision-Diffuser-hopper sizes, shapes only (no compute)."""
+    for cfg in (
+        dict(horizon=32, transition_dim=14, dim=32, dim_mults=(1, 2, 4, 8), cond_dim=0),
+        dict(horizon=100, transition_dim=11, dim=128, dim_mults=(1, 4, 8), cond_dim=1),
+    ):
+        x = jnp.zeros((1, cfg["horizon"], cfg["transition_dim"]))
+        t = jnp.zeros((1,), jnp.int32)
+        cond = jnp.zeros((1, 1)) if cfg["cond_dim"] else None
+        shapes = jax.eval_shape(TemporalUnet(**cfg).init, jax.random.key(0), x, t, cond)
+        assert param_count(shapes) == _unet_params_by_hand(**cfg)
+
+
+def test_impls_give_the_same_network(tiny):
+    """Same params, other conv paths (each path is checked layer by layer above)."""
+    _, params, apply, x, t, cond = tiny
+    expected = apply(params, x, t, cond)
+    for conv_impl, up_impl in (("lax", "lax"), ("im2col", "dilate")):
+        other = TemporalUnet(**TINY, conv_impl=conv_impl, upsample_impl=up_impl)
+        np.testing.assert_allclose(jax.jit(other.apply)(params, x, t, cond), expected, **TOL)
+
+
+def test_jit_equals_no_jit():
+    """One level (no down/upsampling) keeps the op-by-op eager run cheap."""
+    model = TemporalUnet(**dict(TINY, dim_mults=(1,)))
+    x, t, cond = jnp.asarray(_normal(12, (2, 8, 3))), jnp.array([1, 5]), jnp.ones((2, 1))
+    params = _filled_params(model, x, t, cond)
+    np.testing.assert_allclose(
+        model.apply(params, x, t, cond), jax.jit(model.apply)(params, x, t, cond), **TOL
+    )
+
+
+def test_init_is_deterministic_and_torch_like():
+    """Same key => identical params; kernels and biases in ±1/√fan_in, GroupNorm at (1, 0).
+
+    One level keeps the init compile small (threefry per parameter leaf is slow to compile).
+    """
+    model = TemporalUnet(**dict(TINY, dim_mults=(1,)))
+    x, t, cond = jnp.zeros((1, 8, 3)), jnp.zeros((1,), jnp.int32), jnp.zeros((1, 1))
+    init = jax.jit(model.init)
+    params = init(jax.random.key(0), x, t, cond)
+    jax.tree_util.tree_map(
+        np.testing.assert_array_equal, params, init(jax.random.key(0), x, t, cond)
+    )
+    other = init(jax.random.key(1), x, t, cond)
+    leaves = zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(other), strict=True)
+    assert any(not np.array_equal(a, b) for a, b in leaves)
+    flat = {
+        "/".join(k.key for k in path): v
+        for path, v in jax.tree_util.tree_flatten_with_path(params["params"])[0]
+    }
+    conv = flat["down_0_0/Conv1dBlock_0/Conv1d_0/kernel"]  # [5, D=3, 8]: fan_in 15
+    assert conv.shape == (5, 3, 8) and float(jnp.max(jnp.abs(conv))) <= 1 / np.sqrt(15)
+    bias = flat["down_0_0/Conv1dBlock_0/Conv1d_0/bias"]
+    assert float(jnp.max(jnp.abs(bias))) <= 1 / np.sqrt(15) and float(jnp.std(bias)) > 0
+    dense = flat["time_0/kernel"]  # Dense(dim -> 4·dim): fan_in 8
+    assert float(jnp.max(jnp.abs(dense))) <= 1 / np.sqrt(8)
+    np.testing.assert_array_equal(flat["down_0_0/Conv1dBlock_0/GroupNorm_0/scale"], 1.0)
+    np.testing.assert_array_equal(flat["down_0_0/Conv1dBlock_0/GroupNorm_0/bias"], 0.0)
+
+
+def test_cond_mask_drops_the_condition(tiny):
+    _, params, apply, x, t, cond = tiny
+    zeros, ones = jnp.zeros((4,)), jnp.ones((4,))
+    dropped = apply(params, x, t, cond, zeros)
+    np.testing.assert_allclose(apply(params, x, t, cond + 5.0, zeros), dropped, **TOL)
+    np.testing.assert_allclose(apply(params, x, t, None), dropped, **TOL)  # None = dropped
+    kept = apply(params, x, t, cond, ones)
+    np.testing.assert_allclose(apply(params, x, t, cond), kept, **TOL)  # default mask: keep
+    assert float(jnp.max(jnp.abs(apply(params, x, t, cond + 5.0, ones) - kept))) > 1e-3
+    assert float(jnp.max(jnp.abs(kept - dropped))) > 1e-3
+
+
+def test_guidance_batch_rows_are_independent(tiny):
+    """cond and uncond rows stacked in one batch give the same as two separate calls."""
+    _, params, apply, x, t, cond = tiny
+    mask = jnp.array([1.0, 0.0, 1.0, 0.0])
+    stacked = apply(params, x, t, cond, mask)
+    for i in range(4):
+        one = apply(params, x[i : i + 1], t[i : i + 1], cond[i : i + 1], mask[i : i + 1])
+        np.testing.assert_allclose(stacked[i : i + 1], one, **TOL)
+
+
+def test_time_changes_the_output(tiny):
+    _, params, apply, x, t, cond = tiny
+    assert float(jnp.max(jnp.abs(apply(params, x, t + 1, cond) - apply(params, x, t, cond)))) > 0
+
+
+def test_gradient_is_finite_and_nonzero(tiny):
+    model, params, _, x, t, cond = tiny
+
+    def loss(p, x):
+        return jnp.mean(model.apply(p, x, t, cond) ** 2)
+
+    g_params, g_x = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, x)
+    leaves = jax.tree_util.tree_leaves(g_params)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
+    assert sum(float(jnp.sum(jnp.abs(g))) for g in leaves) > 0
+    assert bool(jnp.all(jnp.isfinite(g_x))) and float(jnp.sum(jnp.abs(g_x))) > 0
+
+
+def test_bfloat16_compute_is_close_to_float32(tiny):
+    _, params, apply, x, t, cond = tiny
+    bf16 = TemporalUnet(**TINY, dtype=jnp.bfloat16)
+    got = jax.jit(bf16.apply)(params, x, t, cond)
+    assert got.dtype == jnp.float32  # output in the input's dtype
+    expected = apply(params, x, t, cond)
+    assert float(jnp.max(jnp.abs(got - expected))) < 0.1 * float(jnp.max(jnp.abs(expected)))
+
+
+def test_check_horizon_message():
+    networks.check_horizon(100, (1, 4, 8))  # 100 = 4 · 25
+    with pytest.raises(ValueError, match=r"horizon 30 .* 8 .*nearest valid horizons: \[24, 32\]"):
+        networks.check_horizon(30, (1, 2, 4, 8))
+    with pytest.raises(ValueError, match=r"horizon 3 .*\[4\]"):
+        networks.check_horizon(3, (1, 2, 4))
+
+
+@pytest.mark.parametrize(
+    "cfg,match",
+    [
+        (dict(TINY, horizon=10, dim_mults=(1, 2, 4)), "horizon 10 is not divisible by 4"),
+        (dict(TINY, dim=12), "dim 12 must be a positive multiple of 8"),
+        (dict(TINY, dim_mults=()), "dim_mults"),
+        (dict(TINY, kernel_size=4), "kernel_size 4 must be odd"),
+    ],
+)
+def test_bad_config_raises(cfg, match):
+    x = jnp.zeros((1, cfg["horizon"], 3))
+    with pytest.raises(ValueError, match=match):
+        jax.eval_shape(TemporalUnet(**cfg).init, jax.random.key(0), x, jnp.zeros((1,), jnp.int32))
+
+
+def test_bad_inputs_raise(tiny):
+    model, params, _, x, t, cond = tiny
+    cases = [
+        (dict(x=x[:, :4]), r"x has shape \(4, 4, 3\); expected \[batch, 8, 3\]"),
+        (dict(x=x[..., :2]), r"expected \[batch, 8, 3\]"),
+        (dict(x=x[0]), r"x has shape \(8, 3\)"),
+        (dict(t=t[:2]), r"t has shape \(2,\); expected \(4,\)"),
+        (dict(t=t[:, None]), r"t has shape \(4, 1\)"),
+        (dict(cond=cond[:, 0]), r"cond has shape \(4,\); expected \(4, 1\)"),
+        (dict(cond_mask=jnp.ones((4, 1))), r"cond_mask has shape \(4, 1\); expected \(4,\)"),
+    ]
+    for override, match in cases:
+        args = dict(dict(x=x, t=t, cond=cond, cond_mask=None), **override)
+        with pytest.raises(ValueError, match=match):
+            model.apply(params, **args)
+    uncond = TemporalUnet(**dict(TINY, cond_dim=0))
+    p0 = jax.eval_shape(uncond.init, jax.random.key(0), x, t)
+    with pytest.raises(ValueError, match="cond was given but the network has cond_dim=0"):
+        uncond.apply(p0, x, t, cond)
+
+
+# ---------------------------------------------------------------- inverse dynamics
+
+
+def test_inverse_dynamics_shapes_params_and_errors():
+    obs, act, hidden = 5, 2, 16
+    model = InverseDynamics(action_dim=act, hidden_dim=hidden, num_layers=2)
+    s, s_next = jnp.asarray(_normal(8, (3, obs))), jnp.asarray(_normal(9, (3, obs)))
+    params = model.init(jax.random.key(0), s, s_next)
+    out = jax.jit(model.apply)(params, s, s_next)
+    assert out.shape == (3, act)
+    # Dense(2·obs -> h), Dense(h -> h), Dense(h -> act), each with bias.
+    expected = (2 * obs * hidden + hidden) + (hidden * hidden + hidden) + (hidden * act + act)
+    assert param_count(params) == expected
+    np.testing.assert_allclose(model.apply(params, s, s_next), out, **TOL)
+    swapped = model.apply(params, s_next, s)  # order matters: the MLP sees s_t ⊕ s_next
+    assert float(jnp.max(jnp.abs(swapped - out))) > 0
+    with pytest.raises(ValueError, match=r"s_t \(3, 5\) and s_next \(3, 4\)"):
+        model.apply(params, s, s_next[:, :4])
+
+
+def test_param_count_sums_leaves():
+    tree = {"a": jnp.zeros((2, 3)), "b": [jnp.zeros((4,)), jnp.zeros(())]}
+    assert param_count(tree) == 2 * 3 + 4 + 1
