@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import functools
 import json
+import random
 import statistics
 import time
 
@@ -55,8 +56,9 @@ def time_interleaved(cases: dict[str, tuple]) -> dict[str, dict]:
     """Times several jitted functions on a shared CPU, fairly.
 
     cases: name -> (fn, args). Each is compiled (timed), warmed up, then all are called in
-    round-robin so that load from other processes falls on every case alike. Returns, per
-    name: compile_s, median ms, min ms, number of calls and XLA's flop count.
+    rounds (order shuffled per round) so that load from other processes falls on every case
+    alike. Returns, per name: compile_s, median ms, min ms, number of calls and XLA's flop
+    count.
     """
     compiled, out = {}, {}
     for name, (fn, args) in cases.items():
@@ -73,9 +75,12 @@ def time_interleaved(cases: dict[str, tuple]) -> dict[str, dict]:
             jax.block_until_ready(compiled[name](*args))
     one_round = (time.perf_counter() - start) / 2
     n = max(_REPEATS.value, min(300, int(_MIN_TIME.value / max(one_round, 1e-6))))
-    times = collections.defaultdict(list)
+    times, order = collections.defaultdict(list), list(cases)
+    rng = random.Random(0)
     for _ in range(n):
-        for name, (_, args) in cases.items():
+        rng.shuffle(order)  # A slow call can slow the next one (caches): vary who follows.
+        for name in order:
+            args = cases[name][1]
             start = time.perf_counter()
             jax.block_until_ready(compiled[name](*args))
             times[name].append(time.perf_counter() - start)

@@ -10,7 +10,7 @@ Convolutions come in interchangeable implementations with the same parameters:
   `impl="auto"` takes im2col where XLA:CPU's conv has its slow path (input shorter than the
   kernel) and for 1x1 convs, lax elsewhere.
 * `ConvTranspose1d(impl="phase")` splits the stride-s transposed conv into s output phases,
-  computed together as one im2col matmul over the few input offsets each phase reads;
+  each a sum of one matmul per kernel tap on a shifted view of the input (no zeros inserted);
   `impl="dilate"` inserts zeros and runs an im2col conv; `impl="lax"` is the lhs-dilated
   `lax.conv_general_dilated` (what `nn.ConvTranspose` does).
 
@@ -113,21 +113,17 @@ def conv1d(x: jax.Array, kernel: jax.Array, stride: int, padding: int, impl: str
     return patches @ kernel.reshape(k * c, o)
 
 
-def _phase_table(k: int, stride: int, padding: int) -> tuple[list[int], np.ndarray]:
-    """Input offsets d and, per (d, phase r), the kernel tap k with y[qs+r] += x[q+d] W[k].
+def _phase_taps(k: int, stride: int, padding: int) -> list[list[tuple[int, int]]]:
+    """Per output phase r, the (input offset d, kernel tap) pairs with y[qs+r] += x[q+d] W[tap].
 
-    From y[i·s − p + k] += x[i] W[k]: output o = q·s + r reads i = q + (r + p − k)/s for every
-    tap k ≡ r + p (mod s). Returns (offsets, table [n_offsets, s]) with -1 for "no tap".
+    From y[i·s − p + tap] += x[i] W[tap]: output o = q·s + r reads i = q + (r + p − tap)/s for
+    every tap ≡ r + p (mod s). E.g. K 4, s 2, p 1: y[2q] = x[q] W1 + x[q−1] W3 and
+    y[2q+1] = x[q+1] W0 + x[q] W2.
     """
-    taps = {}  # (d, r) -> k
-    for r in range(stride):
-        for tap in range((r + padding) % stride, k, stride):
-            taps[((r + padding - tap) // stride, r)] = tap
-    offsets = list(range(min(d for d, _ in taps), max(d for d, _ in taps) + 1))
-    table = np.full((len(offsets), stride), -1, dtype=np.int32)
-    for (d, r), tap in taps.items():
-        table[d - offsets[0], r] = tap
-    return offsets, table
+    return [
+        [((r + padding - tap) // stride, tap) for tap in range((r + padding) % stride, k, stride)]
+        for r in range(stride)
+    ]
 
 
 def conv_transpose1d(
@@ -150,13 +146,24 @@ def conv_transpose1d(
         dilated = jnp.zeros((batch, (length - 1) * stride + 1, c), x.dtype)
         dilated = dilated.at[:, ::stride].set(x)
         return conv1d(dilated, flipped, 1, pad, "im2col")
-    offsets, table = _phase_table(k, stride, padding)
+    # Phases: one matmul per kernel tap on a shifted view of x, no zero-inserted or fused
+    # weights (each tap's weights are read once, which is what batch-1 sampling is bound by).
+    phases = _phase_taps(k, stride, padding)
     n_out = -(-out_len // stride)  # ceil: output positions per phase
-    padded = jnp.concatenate([kernel, jnp.zeros((1, c, o), kernel.dtype)])  # index -1 = zeros
-    fused = padded[table]  # [n_offsets, s, C, O]
-    fused = fused.transpose(0, 2, 1, 3).reshape(len(offsets) * c, stride * o)
-    y = _windows(x, offsets, n_out, 1) @ fused  # [B, n_out, s*O]
-    return y.reshape(batch, n_out * stride, o)[:, :out_len]
+    offsets = [d for taps in phases for d, _ in taps]
+    left, right = max(0, -min(offsets)), max(0, n_out + max(offsets) - length)
+    xp = jnp.pad(x, ((0, 0), (left, right), (0, 0)))
+    ys = [
+        sum(
+            lax.slice_in_dim(xp, d + left, d + left + n_out, axis=1) @ kernel[tap]
+            for d, tap in taps
+        )
+        if taps
+        else jnp.zeros((batch, n_out, o), x.dtype)
+        for taps in phases  # Static structure, unrolled at trace time.
+    ]  # s x [B, n_out, O]
+    y = jnp.stack(ys, axis=2).reshape(batch, n_out * stride, o)
+    return y[:, :out_len]
 
 
 class Conv1d(nn.Module):
@@ -264,6 +271,7 @@ class TemporalUnet(nn.Module):
     blocks; each up level concatenates the skip, two blocks, a transposed conv (K 4, s 2).
     As in the reference, the first level's skip is not used. Output head Conv1dBlock(dim) ->
     1x1 conv to transition_dim. Returns x0 or ε (the caller decides the meaning).
+    conv_impl / upsample_impl pick the execution path only (same params, same outputs).
     """
 
     horizon: int

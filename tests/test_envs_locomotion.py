@@ -23,9 +23,11 @@ from rdm_jax.envs import locomotion
 pytestmark = pytest.mark.slow
 
 ROLLOUT_STEPS = 120
-# Max |qpos_mjx - qpos_native| allowed over ROLLOUT_STEPS random-action steps with the "gym"
-# physics. MJX runs in float32, native MuJoCo in float64; measured (benchmarks/bench_envs.py,
-# and this test) drift is ~3e-6 (hopper) / ~2e-5 (walker2d) at 100 steps.
+# Max |qpos_mjx - qpos_native| allowed over these ROLLOUT_STEPS random-action steps (reset key
+# 1, actions seed 0) with the "gym" physics. MJX runs in float32, native MuJoCo in float64;
+# measured on this rollout: 4.5e-6 (hopper), 2.1e-5 (walker2d); one-step errors from native
+# states are <= 1e-6 (benchmarks/bench_envs.py). Contact dynamics amplify float32 rounding
+# chaotically once the robot falls, so longer rollouts need looser bounds.
 PARITY_TOL = {"hopper": 1e-4, "walker2d": 5e-4}
 SIZES = {"hopper": (11, 3), "walker2d": (17, 6)}  # (observation_size, action_size)
 # Out-of-range first entry: gym's control cost uses the action as given, the physics the
@@ -258,7 +260,7 @@ def test_nan_action_raises():
 def test_fast_physics_matches_its_native_model():
     env = locomotion.make_locomotion("hopper", physics="fast", check_finite_actions=False)
     assert env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (4, 4)
+    assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (8, 4)
     state = jax.jit(env.reset)(jax.random.PRNGKey(1))
     actions = random_actions(env.action_size, steps=50)
     _, out = jax.jit(make_rollout(env))(state, jnp.asarray(actions))
@@ -273,7 +275,7 @@ def test_registry_options_and_errors():
     assert isinstance(env, locomotion.LocomotionEnv) and env.name == "hopper"
     lite = locomotion.make_locomotion("walker2d", physics="gym_lite").mj_model.opt
     assert lite.integrator == mujoco.mjtIntegrator.mjINT_RK4
-    assert (lite.iterations, lite.ls_iterations) == (4, 4)
+    assert (lite.iterations, lite.ls_iterations) == (8, 4)
     gym = locomotion.load_mj_model("walker2d", "gym").opt  # The XML's own options.
     assert (gym.timestep, gym.iterations, gym.ls_iterations) == (0.002, 100, 50)
     with pytest.raises(ValueError, match="fast"):

@@ -70,6 +70,7 @@ def test_conv1d_module_matches_nn_conv_with_same_params():
         (1, 4, 8, 8, 4, 2, 1),
         (1, 5, 4, 6, 3, 2, 1),  # odd output length 2L - 1
         (2, 7, 3, 4, 5, 3, 0),  # stride 3, no padding
+        (2, 5, 3, 4, 2, 3, 0),  # kernel shorter than stride: one phase has no taps
     ],
 )
 def test_conv_transpose_impls_match_definition_and_nn_conv_transpose(

@@ -19,12 +19,14 @@ There is no time limit here: 1000-step episodes (`EPISODE_LENGTH`) are the wrapp
 (brax's `EpisodeWrapper` or ours). `State.pipeline_state` is the `mjx.Data`.
 
 Physics options (`PHYSICS`): "gym" is the XML as shipped (RK4, Newton solver, at most 100
-iterations, 50 line-search iterations); "gym_lite" keeps RK4 but caps the solver at 4
-iterations and 4 line-search iterations (MJX runs every line-search iteration under vmap,
-so the cap is where the batched speed comes from; Newton converges in a few iterations here,
-so trajectories stay at float32-noise distance from "gym"); "fast" also switches to MuJoCo's
-Euler integrator (1 force evaluation per step instead of RK4's 4): faster again, but a
-different discretisation, so trajectories leave "gym"'s within ~100 steps. Measured numbers:
+iterations, 50 line-search iterations). "gym_lite" keeps RK4 and caps the solver at 8
+iterations with 4 line-search iterations: MJX runs all line-search iterations of every solver
+iteration under vmap, and in float32 the solver rarely meets the 1e-8 tolerance, so the caps
+are where the batched speed comes from; Newton converges within 8 iterations on these robots,
+so one env step agrees with "gym" to float32 noise (4 iterations do not suffice for
+walker2d: 2e-3 one-step error). "fast" also switches to MuJoCo's Euler integrator (1 force
+evaluation per step instead of RK4's 4): faster again, but a different discretisation
+(one-step qpos error vs "gym" up to ~1e-2 hopper / ~4e-2 walker2d). Measured numbers:
 benchmarks/bench_envs.py and BUILD_NOTES.md. `env.mj_model` always carries the same options
 as `env.sys`, so native MuJoCo can replay any rollout.
 """
@@ -96,9 +98,9 @@ class PhysicsOptions:
 
 PHYSICS = {
     "gym": PhysicsOptions(),
-    "gym_lite": PhysicsOptions(iterations=4, ls_iterations=4),
+    "gym_lite": PhysicsOptions(iterations=8, ls_iterations=4),
     "fast": PhysicsOptions(
-        integrator=int(mujoco.mjtIntegrator.mjINT_EULER), iterations=4, ls_iterations=4
+        integrator=int(mujoco.mjtIntegrator.mjINT_EULER), iterations=8, ls_iterations=4
     ),
 }
 
@@ -281,8 +283,8 @@ def make_locomotion(
 
     Args:
       name: "hopper" or "walker2d".
-      physics: "gym" (XML as shipped: RK4, default solver), "gym_lite" (RK4, 4 solver and
-        4 line-search iterations) or "fast" (Euler, 4 and 4).
+      physics: "gym" (XML as shipped: RK4, default solver), "gym_lite" (RK4, 8 solver and
+        4 line-search iterations) or "fast" (Euler, 8 and 4).
       reset_noise_scale: half-width of the uniform reset noise on qpos and qvel.
       check_finite_actions: raise on NaN/inf actions (a host callback per step under jit).
       **kwargs: must be empty; present so that an unknown option gets a clear error.
