@@ -24,6 +24,17 @@ from rdm_jax import networks
 CONDITIONS = ("none", "returns", "goal")
 
 
+def dataclass_from_dict(cls, d: dict[str, Any]):
+    """`cls(**d)` for a dataclass, with a ValueError naming any unknown key."""
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - fields)
+    if unknown:
+        raise ValueError(
+            f"Unknown {cls.__name__} keys {unknown}; expected a subset of {sorted(fields)}."
+        )
+    return cls(**d)
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """Architecture and diffusion settings of a planner (saved in every checkpoint)."""
@@ -86,13 +97,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
         """Inverse of `to_dict`; unknown keys are an error (they name the bad key)."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - fields)
-        if unknown:
-            raise ValueError(
-                f"Unknown ModelConfig keys {unknown}; expected a subset of {sorted(fields)}."
-            )
-        return cls(**d)
+        return dataclass_from_dict(cls, d)
 
 
 @struct.dataclass

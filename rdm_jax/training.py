@@ -49,13 +49,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Inverse of `to_dict`; unknown keys are an error."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - fields)
-        if unknown:
-            raise ValueError(
-                f"Unknown TrainConfig keys {unknown}; expected a subset of {sorted(fields)}."
-            )
-        return cls(**d)
+        return model_lib.dataclass_from_dict(cls, d)
 
 
 @struct.dataclass
