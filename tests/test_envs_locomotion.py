@@ -9,6 +9,9 @@ its own env.
 
 from __future__ import annotations
 
+import warnings
+
+import gymnasium
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -220,6 +223,30 @@ def test_mjx_matches_native_mujoco(kit):
     x = np.concatenate([[qpos0[0]], native[:, 0]])
     native_reward = np.diff(x) / 0.008 + 1.0 - 1e-3 * np.sum(actions.astype(np.float64) ** 2, 1)
     np.testing.assert_allclose(out["reward"], native_reward, atol=1e-2)
+
+
+def test_matches_gymnasium_env(kit):
+    # gymnasium's own Hopper-v4 / Walker2d-v4 (native MuJoCo, float64) from the same state:
+    # measured max errors on this rollout: obs 6.7e-5 / 2.0e-4 (velocities), reward 3.3e-6 /
+    # 1.9e-5; the done flags agree at every step (hopper first done at step 25, walker2d 63).
+    gym_id = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}[kit.name]
+    state = kit.reset(jax.random.PRNGKey(1))
+    actions = random_actions(kit.env.action_size)
+    _, out = kit.rollout(state, jnp.asarray(actions))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "Hopper-v4 is out of date" deprecation notice.
+        reference = gymnasium.make(gym_id).unwrapped
+        reference.reset(seed=0)
+    reference.set_state(
+        np.asarray(state.pipeline_state.qpos, np.float64),
+        np.asarray(state.pipeline_state.qvel, np.float64),
+    )
+    steps = [reference.step(a.astype(np.float64)) for a in actions]
+    obs, reward, terminated = (np.array([s[i] for s in steps]) for i in range(3))
+    np.testing.assert_allclose(out["obs"], obs, atol=2e-3)
+    np.testing.assert_allclose(out["reward"], reward, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(out["done"]) > 0, terminated)
+    assert 0 < terminated.sum() < len(actions)  # The rollout covers both cases.
 
 
 def test_rollout_deterministic_and_matches_step(kit):
