@@ -16,48 +16,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+# The oracle planner of test_planner.py (x*, identity normalizers, the same replan settings).
+from test_planner import DIM, IDENTITY, KL_STEPS, X_STAR, H, N, oracle_model
+
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
 from rdm_jax import evaluation, plotting
-from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
-H, DIM, N, T = 8, 2, 10, 9
-X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
-KL_STEPS = (2, 4, 6)
+T = 9
 SEEDS = (3, 4)
-
-
-def _oracle():
-    sched = diff.cosine_schedule(N)
-
-    def apply(params, x, t, cond, cond_mask):
-        del params, cond, cond_mask  # Unused.
-        ac = sched.alphas_cumprod[t][:, None, None]
-        return (x - jnp.sqrt(ac) * X_STAR[None]) / jnp.sqrt(1 - ac)  # ε with τ⁰ = x*
-
-    mc = model_lib.ModelConfig(
-        env_name="point",
-        obs_dim=DIM,
-        act_dim=DIM,
-        horizon=H,
-        n_diffusion_steps=N,
-        dim=8,
-        dim_mults=(1, 2),
-    )
-    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
-    return model_lib.Planner(config=mc, diffusion=dif, inv_apply=lambda p, s, s2: s2 - s)
-
-
-MODEL = _oracle()
-IDENTITY = {  # Limits [-1, 1] -> [-1, 1]: the identity.
-    "observations": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
-    "actions": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
-}
+MODEL = oracle_model()
 LOADED = ckpt.LoadedPlanner(
     MODEL.config, {"denoiser": {}, "inverse_dynamics": {}}, IDENTITY, {"step": 0}
 )
