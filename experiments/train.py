@@ -52,9 +52,15 @@ def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
 
 
 def train(
-    config: ml_collections.ConfigDict, workdir: str, overwrite: bool = False
+    config: ml_collections.ConfigDict,
+    workdir: str,
+    overwrite: bool = False,
+    max_wall_s: float | None = None,
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
+
+    `max_wall_s` stops training (and saves) at the first log point past that many seconds;
+    rerunning the same command resumes exactly.
 
     Raises:
       ValueError: no dataset configured, unknown env, or a workdir of another config.
@@ -120,6 +126,7 @@ def train(
         log_every=tc.log_every,
         save_every=tc.save_every,
         save_fn=save,
+        max_wall_s=max_wall_s,
     )
     _append_history(os.path.join(workdir, "train_history.json"), history)
     return state
@@ -144,6 +151,12 @@ def define_flags() -> None:
     flags.DEFINE_bool(
         "overwrite", False, "Delete the workdir's checkpoints (of any config) and start over."
     )
+    flags.DEFINE_float(
+        "max_wall_s", None, "Stop (and save) after this many seconds; rerun to resume."
+    )
+    flags.DEFINE_string(
+        "export_dir", None, "After training, write a parameters-only planner export here."
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -152,7 +165,10 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     experiments.quiet_library_logs()
     f = flags.FLAGS
-    train(f.config, f.workdir, f.overwrite)
+    train(f.config, f.workdir, f.overwrite, f.max_wall_s)
+    if f.export_dir:
+        path = ckpt.export_planner(f.workdir, f.export_dir)
+        logging.info("Exported the planner to %s", path)
 
 
 if __name__ == "__main__":

@@ -23,10 +23,13 @@ import jax
 from absl import app, flags, logging
 
 from rdm_jax import behavior
+from rdm_jax.envs import locomotion
 
 _ENV = flags.DEFINE_enum("env", "hopper", ["hopper", "walker2d"], "Locomotion env.")
 _PRESET = flags.DEFINE_enum("preset", "gpu", sorted(behavior.PRESETS), "PPOConfig preset.")
-_PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "fast"], "Env physics to train on.")
+_PHYSICS = flags.DEFINE_enum(
+    "physics", "gym", sorted(locomotion.PHYSICS), "Env physics to train on (envs.locomotion)."
+)
 _NUM_TIMESTEPS = flags.DEFINE_integer("num_timesteps", None, "Override: env steps.")
 _NUM_ENVS = flags.DEFINE_integer("num_envs", None, "Override: parallel envs.")
 _NUM_EVALS = flags.DEFINE_integer("num_evals", None, "Override: evaluations (= checkpoints).")

@@ -48,7 +48,7 @@ class PolicySpec:
 
     Attributes:
       env: "hopper" | "walker2d".
-      physics: the env physics it was trained on ("gym" | "fast").
+      physics: the env physics it was trained on (a key of `envs.locomotion.PHYSICS`).
       observation_size: obs dim (11 / 17).
       action_size: action dim (3 / 6).
       hidden_layer_sizes: policy MLP widths (brax's swish activation).

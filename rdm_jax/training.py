@@ -208,8 +208,12 @@ def run_training(
     log_every: int = 100,
     save_every: int = 0,
     save_fn: Callable[[TrainState], None] | None = None,
+    max_wall_s: float | None = None,
 ) -> tuple[TrainState, list[dict[str, float]]]:
     """Runs `train_step` until `state.step == num_steps`, logging progress through absl.
+
+    With `max_wall_s`, training also stops at the first log point after that many seconds
+    (then saves): a GPU piece of fixed wall time that a later call resumes exactly.
 
     Args:
       train_step: from `make_train_step`.
@@ -219,10 +223,16 @@ def run_training(
       log_every: steps between logs (loss, steps/s, ETA).
       save_every: steps between `save_fn` calls (0: only at the end).
       save_fn: called with the state at save points and at the end.
+      max_wall_s: wall-clock budget in seconds (None: none), checked at log points.
 
     Returns:
       (final state, list of logged metric dicts with "step").
+
+    Raises:
+      ValueError: `max_wall_s` is not positive.
     """
+    if max_wall_s is not None and not max_wall_s > 0:
+        raise ValueError(f"max_wall_s={max_wall_s!r}; expected a positive number of seconds.")
     history: list[dict[str, float]] = []
     start = int(state.step)
     t0 = time.perf_counter()
@@ -246,6 +256,9 @@ def run_training(
                 rate,
                 (num_steps - done) / max(rate, 1e-9),
             )
+            if max_wall_s is not None and elapsed >= max_wall_s and done != num_steps:
+                logging.info("Wall budget %.0f s reached at step %d; stopping.", max_wall_s, done)
+                break
         if save_fn is not None and save_every and done % save_every == 0 and done != num_steps:
             save_fn(state)
     if save_fn is not None and int(state.step) > start:

@@ -143,6 +143,22 @@ def test_exact_resume(tmp_path, dataset):
     _leaves_equal(straight.opt_state, resumed.opt_state)
 
 
+def test_wall_budget_stops_and_saves(dataset):
+    mc = tiny_model()
+    tc = TC_SMALL
+    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    saved = []
+    # Any positive budget has run out by the first log point (step 1 with log_every=1).
+    state, history = training.run_training(
+        step, _fresh(mc, tc), dataset, 6, log_every=1, save_fn=saved.append, max_wall_s=1e-9
+    )
+    assert int(state.step) == 1
+    assert [h["step"] for h in history] == [1]
+    assert [int(s.step) for s in saved] == [1]
+    with pytest.raises(ValueError, match="max_wall_s=0"):
+        training.run_training(step, state, dataset, 6, max_wall_s=0)
+
+
 def test_same_seed_same_training(dataset):
     mc = tiny_model()
     tc = TC_SMALL
