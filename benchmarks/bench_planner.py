@@ -75,6 +75,23 @@ CONFIGS = {
         repair_steps=40,
         guidance_w=1.2,
     ),
+    # The shipped locomotion planners (experiments/configs/locomotion.py, dim 32).
+    "rdm_shipped": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=64,
+            n_diffusion_steps=200,
+            predict_epsilon=True,
+            include_actions=False,
+            dim=32,
+            dim_mults=(1, 4, 8),
+            condition="returns",
+        ),
+        repair_steps=40,
+        guidance_w=1.2,
+    ),
 }
 
 _CONFIG = flags.DEFINE_enum("config", "rdm_locomotion", list(CONFIGS), "Planner configuration.")
@@ -84,13 +101,23 @@ _KL_STEPS = flags.DEFINE_list("kl_steps", ["5", "10", "15"], "Likelihood step se
 _SKIP_PLAN_AT = flags.DEFINE_integer(
     "skip_plan_above", 1_000_000, "Skip full plans for batches larger than this."
 )
+_MEASURE = flags.DEFINE_multi_enum(
+    "measure",
+    ["forward", "kl", "repair", "plan"],
+    ["forward", "kl", "repair", "plan"],
+    "What to time (repeat the flag); the full plan at batch 64 on CPU takes ~15 min a run.",
+)
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
 def _time(fn, *args, repeats):
+    """(compile seconds, median run seconds): AOT compile, one warm-up if repeats > 1."""
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    if repeats > 1:
+        jax.block_until_ready(compiled(*args))
+    fn = compiled
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -124,13 +151,17 @@ def _bench_batch(dif, params, mc, spec, b, repeats, kl_steps):
     )
     passes = diff.forwards_per_step(cond, w)
     row = dict(batch=b)
-    c, m = _time(fwd, params, x, t, repeats=repeats)
-    row.update(step_compile_s=c, step_ms=1e3 * m, ms_per_forward=1e3 * m / passes)
-    c, m = _time(kl, params, key, x, repeats=repeats)
-    row.update(kl_compile_s=c, kl_ms=1e3 * m)
-    c, m = _time(repair, params, key, x, repeats=repeats)
-    row.update(repair_steps=spec["repair_steps"], repair_compile_s=c, repair_s=m)
-    if b <= _SKIP_PLAN_AT.value:
+    measure = set(_MEASURE.value)
+    if "forward" in measure:
+        c, m = _time(fwd, params, x, t, repeats=repeats)
+        row.update(step_compile_s=c, step_ms=1e3 * m, ms_per_forward=1e3 * m / passes)
+    if "kl" in measure:
+        c, m = _time(kl, params, key, x, repeats=repeats)
+        row.update(kl_compile_s=c, kl_ms=1e3 * m)
+    if "repair" in measure:
+        c, m = _time(repair, params, key, x, repeats=repeats)
+        row.update(repair_steps=spec["repair_steps"], repair_compile_s=c, repair_s=m)
+    if "plan" in measure and b <= _SKIP_PLAN_AT.value:
         c, m = _time(scratch, params, key, repeats=max(1, min(repeats, 3)))
         row.update(plan_steps=mc.n_diffusion_steps, plan_compile_s=c, plan_s=m)
     return row
@@ -166,11 +197,12 @@ def main(argv):
         machine=platform.machine(),
         processor=platform.processor(),
     )
+    nan = float("nan")
     print(f"{'config':16s} {'B':>4s} {'ms/fwd':>8s} {'KL ms':>8s} {'repair s':>9s} {'plan s':>8s}")
     for r in rows:
         print(
-            f"{r['config']:16s} {r['batch']:4d} {r['ms_per_forward']:8.2f} {r['kl_ms']:8.1f} "
-            f"{r['repair_s']:9.3f} {r.get('plan_s', float('nan')):8.3f}"
+            f"{r['config']:16s} {r['batch']:4d} {r.get('ms_per_forward', nan):8.2f} "
+            f"{r.get('kl_ms', nan):8.1f} {r.get('repair_s', nan):9.3f} {r.get('plan_s', nan):8.3f}"
         )
     if _JSON.value:
         with open(_JSON.value, "w") as f:

@@ -33,13 +33,15 @@ NETS = {
     "rdm_locomotion": dict(
         horizon=64, n_diffusion_steps=200, dim=128, dim_mults=(1, 4, 8), n_future=40
     ),
+    # The shipped locomotion planners: DD's U-Net at a quarter of its width (<= 16 MiB).
+    "shipped": dict(horizon=64, n_diffusion_steps=200, dim=32, dim_mults=(1, 4, 8), n_future=40),
 }
 
 _NET = flags.DEFINE_enum("net", "tiny", list(NETS), "Planner network size.")
 _BATCH = flags.DEFINE_integer("batch", 8, "Episodes in flight (B).")
 _STEPS = flags.DEFINE_integer("steps", 20, "Env steps per episode (T).")
 _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
-_PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "fast"], "Hopper physics.")
+_PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
 _EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
 _QUANTILES = flags.DEFINE_list("quantiles", ["0.5", "0.9"], "Calibration quantiles.")
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")

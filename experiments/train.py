@@ -157,6 +157,9 @@ def define_flags() -> None:
     flags.DEFINE_string(
         "export_dir", None, "After training, write a parameters-only planner export here."
     )
+    flags.DEFINE_enum(
+        "export_dtype", "float16", list(ckpt.EXPORT_DTYPES), "Weight dtype of the export."
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -167,7 +170,7 @@ def main(argv):
     f = flags.FLAGS
     train(f.config, f.workdir, f.overwrite, f.max_wall_s)
     if f.export_dir:
-        path = ckpt.export_planner(f.workdir, f.export_dir)
+        path = ckpt.export_planner(f.workdir, f.export_dir, dtype=f.export_dtype)
         logging.info("Exported the planner to %s", path)
 
 

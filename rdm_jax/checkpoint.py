@@ -233,21 +233,49 @@ def load_planner(path: str, step: int | None = None) -> LoadedPlanner:
     weights = "state" if meta.get("kind") == "train_state" else "params"
     items = _restore_items(root, step, (weights, "normalizers"))
     params = items["state"]["ema_params"] if weights == "state" else items["params"]
+    # Exports may store weights as float16 (`export_planner(dtype=...)`); plan in float32.
+    params = jax.tree.map(lambda x: np.asarray(x, np.float32), params)
     config = model_lib.ModelConfig.from_dict(meta["model_config"])
     return LoadedPlanner(config, params, _normalizers_from(meta, items["normalizers"]), meta)
 
 
-def export_planner(path: str, out_dir: str, step: int | None = None) -> str:
-    """Writes a small, parameters-only copy (EMA weights + normalizers + meta) for shipping."""
+EXPORT_DTYPES = ("float32", "float16")
+
+
+def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str = "float32") -> str:
+    """Writes a small, parameters-only copy (EMA weights + normalizers + meta) for shipping.
+
+    Args:
+      path: a workdir / checkpoint folder (`load_planner`).
+      out_dir: the export folder (an orbax folder holding one step).
+      step: which step (default: the latest).
+      dtype: storage dtype of the weights, "float32" or "float16" (half the size; weights
+        are cast back to float32 by `load_planner`, a relative change of at most 2^-11).
+
+    Returns:
+      The exported step folder.
+
+    Raises:
+      ValueError: unknown dtype, or the weights do not fit float16's range.
+    """
+    if dtype not in EXPORT_DTYPES:
+        raise ValueError(f"Unknown export dtype {dtype!r}; expected one of {EXPORT_DTYPES}.")
     loaded = load_planner(path, step)
+    params = loaded.params
+    if dtype == "float16":
+        biggest = max(float(np.max(np.abs(x))) for x in jax.tree.leaves(params))
+        if biggest > float(np.finfo(np.float16).max):
+            raise ValueError(f"A weight of magnitude {biggest:g} does not fit float16.")
+        params = jax.tree.map(lambda x: np.asarray(x, np.float16), params)
     meta = {k: v for k, v in loaded.meta.items() if k != "step"}
     meta["kind"] = "planner"
+    meta["param_dtype"] = dtype
     _, arrays = _split_normalizers(loaded.normalizers)
     with _manager(out_dir, create=True, max_to_keep=1) as mgr:
         mgr.save(
             loaded.meta["step"],
             args=ocp.args.Composite(
-                params=ocp.args.StandardSave(loaded.params),
+                params=ocp.args.StandardSave(params),
                 normalizers=ocp.args.StandardSave(arrays),
                 meta=ocp.args.JsonSave(meta),
             ),

@@ -27,11 +27,8 @@ keys disjoint from the evaluation seeds (`check_disjoint_seeds`).
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import math
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
@@ -369,44 +366,6 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _pm(mean: float, se: float, fmt: str = "{:.1f}") -> str:
-    se_text = "n/a" if not math.isfinite(se) else fmt.format(se)
-    return f"{fmt.format(mean)} ± {se_text}"
-
-
-def format_table(rows: Sequence[dict[str, Any]]) -> str:
-    """A plain-text table of `summarize` rows (mean ± SE over seeds)."""
-    head = (
-        "setting",
-        "seeds×eps",
-        "norm. score",
-        "return",
-        "diffusion steps",
-        "executed",
-        "future/scratch/past",
-        "s/episode",
-    )
-    lines = []
-    for r in rows:
-        replans = "/".join(f"{r[f'replans_{k}_mean']:.1f}" for k in ("future", "scratch", "past"))
-        lines.append(
-            (
-                r["setting"],
-                f"{r['n_seeds']}×{r['n_episodes'] // max(r['n_seeds'], 1)}",
-                _pm(r["normalized_score_mean"], r["normalized_score_se"]),
-                _pm(r["return_mean"], r["return_se"]),
-                _pm(r["diffusion_steps_mean"], r["diffusion_steps_se"], "{:.0f}"),
-                f"{r['forwards_executed_mean']:.0f}",
-                replans,
-                f"{r['wall_time_s_mean']:.2f}",
-            )
-        )
-    widths = [max(len(h), *(len(x[i]) for x in lines)) for i, h in enumerate(head)]
-    fmt = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True))
-    sep = "  ".join("-" * w for w in widths)
-    return "\n".join([fmt(head), sep, *(fmt(x) for x in lines)])
-
-
 class Calibration(NamedTuple):
     """Thresholds calibrated from fresh plans.
 
@@ -518,106 +477,4 @@ def sweep_settings(
         out.append(cfg)
     if not out:
         raise ValueError("The sweep grid is empty; expected at least one setting.")
-    return out
-
-
-def _clean(x: Any) -> Any:
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def _atomic_write(path: str, text: str) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-def write_json(path: str, obj: Any) -> None:
-    """Writes `obj` as indented JSON (NaN → null), atomically."""
-    _atomic_write(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
-
-
-def write_csv(path: str, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
-    """Writes rows (dicts) with the given columns, atomically."""
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(rows)
-    _atomic_write(path, buf.getvalue())
-
-
-RESULT_FILES = ("episodes.json", "episodes.csv", "summary.json", "summary.csv", "meta.json")
-
-
-def write_results(
-    out_dir: str, result: EvalResult, meta: dict[str, Any], overwrite: bool = False
-) -> list[dict[str, Any]]:
-    """Writes episodes/summary (JSON + CSV), meta.json and logs/<setting>.npz to `out_dir`.
-
-    Raises:
-      FileExistsError: `out_dir` already holds results and `overwrite` is False.
-
-    Returns:
-      The summary rows.
-    """
-    if not overwrite and any(os.path.exists(os.path.join(out_dir, f)) for f in RESULT_FILES):
-        raise FileExistsError(
-            f"{out_dir!r} already holds evaluation results; pass --overwrite to replace them "
-            "or choose another --name."
-        )
-    os.makedirs(os.path.join(out_dir, "logs"), exist_ok=True)
-    rows = summarize(result.records)
-    write_json(os.path.join(out_dir, "episodes.json"), result.records)
-    write_csv(os.path.join(out_dir, "episodes.csv"), result.records, RECORD_FIELDS)
-    write_json(os.path.join(out_dir, "summary.json"), rows)
-    write_csv(os.path.join(out_dir, "summary.csv"), rows, list(rows[0]) if rows else [])
-    meta = {
-        **meta,
-        "settings": {k: dataclasses.asdict(v) for k, v in result.settings.items()},
-        "timing": result.timing,
-    }
-    write_json(os.path.join(out_dir, "meta.json"), meta)
-    for label, log in result.logs.items():
-        save_log(os.path.join(out_dir, "logs", f"{label}.npz"), log, result.pairs)
-    return rows
-
-
-def save_log(path: str, log: rollout.EpisodeLog, pairs: np.ndarray) -> None:
-    """Saves a numpy EpisodeLog [B, T, ...] and its (seed, episode) pairs as .npz."""
-    arrays = {k: np.asarray(v) for k, v in log._asdict().items()}
-    np.savez_compressed(path, pairs=pairs, **arrays)
-
-
-def load_log(path: str) -> tuple[rollout.EpisodeLog, np.ndarray]:
-    """Inverse of `save_log`: (EpisodeLog of numpy arrays, pairs [B, 2])."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"No episode log at {path!r}; run experiments/evaluate.py first.")
-    with np.load(path) as z:
-        log = rollout.EpisodeLog(**{k: z[k] for k in rollout.EpisodeLog._fields})
-        return log, z["pairs"]
-
-
-def load_results(out_dir: str) -> dict[str, Any]:
-    """Reads {"episodes", "summary", "meta"} from a results folder written by `write_results`."""
-    out = {}
-    for name in ("episodes", "summary", "meta"):
-        path = os.path.join(out_dir, f"{name}.json")
-        if not os.path.isfile(path):
-            raise FileNotFoundError(
-                f"{out_dir!r} holds no {name}.json; expected a folder written by "
-                "experiments/evaluate.py or experiments/sweep.py."
-            )
-        with open(path) as f:
-            out[name] = json.load(f)
     return out

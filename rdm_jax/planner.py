@@ -16,7 +16,7 @@ is 1. Batch over episodes with `rollout` (vmap / lax.map), not here.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -119,7 +119,8 @@ class PlannerCore(NamedTuple):
 
     `step` = observe → (likelihood) → decide → start + denoise → finish. A scheduler can run
     the same pieces with one network call per tick (`model_x0`) shared by many episodes and
-    `diffusion.reverse_step` / `kl_value` applied per episode.
+    `diffusion.reverse_step` / `kl_value` applied per episode. `decide(params, state, ob, kl)`
+    reads the optional `params["knobs"]` as `step` does.
     """
 
     observe: Callable
@@ -139,7 +140,8 @@ class PlannerFns(NamedTuple):
       init: `init(key) -> PlannerState`.
       step: `step(params, state, obs [obs_dim], goal [obs_dim] | None)
         -> (action [act_dim], state, StepInfo)`, with params
-        `{"denoiser": ..., "inverse_dynamics": ...}` (as trained).
+        `{"denoiser": ..., "inverse_dynamics": ...}` (as trained) and optionally
+        `"knobs": ReplanKnobs` (traced thresholds/intervals; default `replan_config.knobs()`).
       replan_config: the ReplanConfig.
       model: the model_lib.Planner.
       kl_forwards: per-sample forwards of one likelihood check (0 if unused).
@@ -157,6 +159,11 @@ class PlannerFns(NamedTuple):
     branch_forwards: np.ndarray
     obs_normalizer: Any = None
     core: PlannerCore | None = None
+
+
+def knobs_of(params) -> rp.ReplanKnobs | None:
+    """`params["knobs"]` (traced replanning thresholds/intervals), or None if absent."""
+    return params.get("knobs") if isinstance(params, Mapping) else None
 
 
 def _resolve_controller(controller: str, mc: model_lib.ModelConfig) -> str:
@@ -192,7 +199,9 @@ def make_planner(
       log_plans: put the [H, D] plan into every StepInfo (for plots; memory grows with T).
 
     Returns:
-      PlannerFns.
+      PlannerFns. Its `step` takes the thresholds and intervals from `params["knobs"]`
+      (`ReplanConfig.knobs()`) when present, so a planner built from `config.structure()`
+      serves every config of that structure with one compile; without knobs, from `config`.
     """
     mc = model.config
     config.validate_for(mc.n_diffusion_steps, mc.horizon)
@@ -278,9 +287,11 @@ def make_planner(
         """KL of one likelihood level (scalar) from the model's τ⁰ estimate [1, H, D]."""
         return diff.step_kl(dif.schedule, ob.plan[None], xt, t, x0_hat, kl_mask[None])[0]
 
-    def decide(state: PlannerState, ob: Observed, kl: jax.Array) -> jax.Array:
+    def decide(params, state: PlannerState, ob: Observed, kl: jax.Array) -> jax.Array:
+        """The step's `Decision`; thresholds/intervals from `params["knobs"]` if present."""
         return rp.decide(
             config,
+            knobs=knobs_of(params),
             has_plan=state.has_plan,
             exhausted=ob.exhausted,
             kl=kl,
@@ -365,7 +376,7 @@ def make_planner(
                 return out.mean[0]
 
             kl = jax.lax.cond(ob.check, likelihood, lambda _: jnp.float32(jnp.nan), None)
-        decision = decide(state, ob, kl)
+        decision = decide(params, state, ob, kl)
 
         def keep(_):
             return ob.plan, state.index

@@ -22,12 +22,25 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 METHODS = ("rdm", "dd", "diffuser", "sdm", "rpdm")
+# The ReplanConfig fields that `ReplanKnobs` carries as traced values, with the canonical
+# values `ReplanConfig.structure()` sets them to.
+KNOB_FIELDS = types.MappingProxyType(
+    {
+        "future_threshold": 0.0,
+        "scratch_threshold": 0.0,
+        "scratch_interval": 0,
+        "future_interval": 0,
+        "distance_threshold": 0.0,
+    }
+)
 
 
 class Decision(enum.IntEnum):
@@ -39,9 +52,33 @@ class Decision(enum.IntEnum):
     PAST = 3
 
 
+@struct.dataclass
+class ReplanKnobs:
+    """The numeric replanning triggers as traced values (float32 / int32 scalars).
+
+    A planner reads these from `params["knobs"]` when present, so settings that differ only
+    in thresholds or intervals share one compiled runner (`ReplanConfig.structure()`).
+
+    Attributes:
+      future_threshold, scratch_threshold: [] float32, RDM/RPDM KL thresholds (nats).
+      scratch_interval, future_interval: [] int32, DD/Diffuser intervals (0 = off).
+      distance_threshold: [] float32, SDM state-error threshold.
+    """
+
+    future_threshold: jax.Array
+    scratch_threshold: jax.Array
+    scratch_interval: jax.Array
+    future_interval: jax.Array
+    distance_threshold: jax.Array
+
+
 @dataclasses.dataclass(frozen=True)
 class ReplanConfig:
-    """How a planner decides to replan (static; one config per method setting)."""
+    """How a planner decides to replan (static; one config per method setting).
+
+    The numeric triggers (`KNOB_FIELDS`) can also be passed traced (`knobs()`), so one
+    compiled planner serves every config with the same `structure()`.
+    """
 
     method: str = "rdm"  # one of METHODS.
     n_scratch: int = 200  # N_s: denoising steps of a plan from scratch (<= N).
@@ -93,6 +130,25 @@ class ReplanConfig:
                 "must be >= 0."
             )
 
+    def knobs(self) -> ReplanKnobs:
+        """This config's thresholds and intervals as `ReplanKnobs` (numpy scalars)."""
+        return ReplanKnobs(
+            future_threshold=np.float32(self.future_threshold),
+            scratch_threshold=np.float32(self.scratch_threshold),
+            scratch_interval=np.int32(self.scratch_interval),
+            future_interval=np.int32(self.future_interval),
+            distance_threshold=np.float32(self.distance_threshold),
+        )
+
+    def structure(self) -> ReplanConfig:
+        """This config with the knob fields set to canonical values (`KNOB_FIELDS`).
+
+        Two configs that differ only in knobs have equal (and equally hashed) structures: a
+        planner built from the structure, stepped with `params["knobs"] = config.knobs()`,
+        decides exactly as one built from the config.
+        """
+        return dataclasses.replace(self, **KNOB_FIELDS)
+
     @property
     def uses_likelihood(self) -> bool:
         """Whether the method computes the plan KL every step."""
@@ -129,6 +185,7 @@ class ReplanConfig:
 def decide(
     config: ReplanConfig,
     *,
+    knobs: ReplanKnobs | None = None,
     has_plan: jax.Array,
     exhausted: jax.Array,
     kl: jax.Array,
@@ -138,7 +195,12 @@ def decide(
 ) -> jax.Array:
     """The replanning decision (an int32 `Decision`) for one step.
 
+    The method (`config.method`) is static; the thresholds and intervals come from `knobs`
+    (traced) when given, else from `config` (constants). An interval of 0 is off.
+
     Args:
+      config: the method and (without knobs) its thresholds and intervals.
+      knobs: traced thresholds and intervals overriding config's (`ReplanConfig.knobs()`).
       has_plan: bool scalar, False before the first plan.
       exhausted: bool scalar, the plan has no next state to follow.
       kl: float scalar, the plan likelihood L_t (ignored by non-likelihood methods).
@@ -151,20 +213,22 @@ def decide(
     """
     keep, future, scratch, past = (jnp.int32(d) for d in Decision)
     m = config.method
+    k = config if knobs is None else knobs  # the same field names
     if m == "rdm":
-        d = jnp.where(kl > config.scratch_threshold, scratch, keep)
-        d = jnp.where((kl > config.future_threshold) & (d == keep), future, d)
+        d = jnp.where(kl > k.scratch_threshold, scratch, keep)
+        d = jnp.where((kl > k.future_threshold) & (d == keep), future, d)
     elif m == "rpdm":
-        d = jnp.where(kl > config.scratch_threshold, scratch, keep)
-        d = jnp.where((kl > config.future_threshold) & (d == keep), past, d)
+        d = jnp.where(kl > k.scratch_threshold, scratch, keep)
+        d = jnp.where((kl > k.future_threshold) & (d == keep), past, d)
     elif m == "sdm":
-        d = jnp.where(distance > config.distance_threshold, future, keep)
-    else:  # dd, diffuser: fixed intervals
+        d = jnp.where(distance > k.distance_threshold, future, keep)
+    else:  # dd, diffuser: fixed intervals (0 = off)
         d = keep
-        if config.future_interval and m == "dd":
-            d = jnp.where(since_replan >= config.future_interval, future, d)
-        if config.scratch_interval:
-            d = jnp.where(since_scratch >= config.scratch_interval, scratch, d)
+        if m == "dd":
+            every = (k.future_interval > 0) & (since_replan >= k.future_interval)
+            d = jnp.where(every, future, d)
+        every = (k.scratch_interval > 0) & (since_scratch >= k.scratch_interval)
+        d = jnp.where(every, scratch, d)
     return jnp.where(~has_plan | exhausted, scratch, d).astype(jnp.int32)
 
 

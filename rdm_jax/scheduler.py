@@ -72,7 +72,8 @@ class ScheduleStats(NamedTuple):
 def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, goal_fn=None):
     """Returns a jitted `run(params, keys [B]) -> (EpisodeLog [B, T, ...], ScheduleStats)`.
 
-    Episode keys are used exactly as `rollout.make_episode_fn` uses them.
+    Episode keys are used exactly as `rollout.make_episode_fn` uses them; `params` may carry
+    `"knobs"` (traced thresholds/intervals) as in `planner.step`.
     """
     core = planner.core
     config = planner.replan_config
@@ -104,14 +105,14 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
             new_index=rs.index,
         )
 
-    def after_observe(fields, pstate, ob):
+    def after_observe(params, fields, pstate, ob):
         """Either start the likelihood check, or decide right away (no check this step)."""
         nan = jnp.float32(jnp.nan)
-        direct = plan_work(fields, pstate, ob, nan, core.decide(pstate, ob, nan))
+        direct = plan_work(fields, pstate, ob, nan, core.decide(params, pstate, ob, nan))
         check = dict(direct, phase=jnp.int32(KL), kl_j=jnp.int32(0), kl_acc=jnp.float32(0))
         return jax.tree.map(lambda a, b: jnp.where(ob.check, a, b), check, direct)
 
-    def init_slot(key, log_template):
+    def init_slot(params, key, log_template):
         env_key, plan_key = jax.random.split(key)
         env_state = env.reset(env_key)
         pstate = planner.init(plan_key)
@@ -125,7 +126,7 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
             kl_acc=jnp.float32(0),
             log=log_template,
         )
-        return Slot(**after_observe(fields, pstate, ob))
+        return Slot(**after_observe(params, fields, pstate, ob))
 
     def think(params, slot: Slot):
         """One unit of work: build the row, run the network, consume, maybe act."""
@@ -152,7 +153,8 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         # A finished likelihood check decides.
         kl_done = in_kl & (kl_j == n_levels)
         kl = kl_acc / max(n_levels, 1)
-        decided = plan_work(fields, slot.pstate, slot.ob, kl, core.decide(slot.pstate, slot.ob, kl))
+        decision = core.decide(params, slot.pstate, slot.ob, kl)
+        decided = plan_work(fields, slot.pstate, slot.ob, kl, decision)
         fields = jax.tree.map(lambda a, b: jnp.where(kl_done, a, b), decided, fields)
         # Act: after "keep" (now or from IDLE) or a finished update.
         keep_now = kl_done & (fields["decision"] == int(rp.Decision.KEEP))
@@ -167,7 +169,7 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         needed = slot.alive & (in_kl | in_den)
         return fields, act, action, pstate, info, needed
 
-    def settle(slot: Slot, fields, act, action, pstate, info, env_state):
+    def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
         """Logs an acted step, observes the new state and sets up the next work."""
         t = slot.pstate.t
         entry = rollout.EpisodeLog(
@@ -187,16 +189,16 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
         ob = core.observe(pstate, env_state.obs, goal_of(env_state))
         acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, log=log, alive=alive)
-        acted = after_observe(acted, pstate, ob)
+        acted = after_observe(params, acted, pstate, ob)
         fields = dict(fields, log=log, alive=alive)
         return Slot(**jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields))
 
     def run(params, keys):
         b = keys.shape[0]
         template = _empty_log(env, planner, params, keys[0], t_max, goal_fn)
-        slots = jax.vmap(lambda k: init_slot(k, template))(keys)
+        slots = jax.vmap(lambda k: init_slot(params, k, template))(keys)
         think_all = jax.vmap(think, in_axes=(None, 0))
-        settle_all = jax.vmap(settle)
+        settle_all = jax.vmap(settle, in_axes=(None,) + (0,) * 7)
         step_all = jax.vmap(env.step)
 
         def batched_tick(params, slots):
@@ -205,7 +207,7 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
             env_state = jax.lax.cond(
                 jnp.any(act), lambda: step_all(slots.env_state, action), lambda: slots.env_state
             )
-            return settle_all(slots, fields, act, action, pstate, info, env_state), needed
+            return settle_all(params, slots, fields, act, action, pstate, info, env_state), needed
 
         def cond(carry):
             slots, ticks, _ = carry

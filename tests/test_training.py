@@ -206,6 +206,16 @@ def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
     _leaves_equal(exported.params, state.ema_params)
     with pytest.raises(ValueError, match="cannot resume"):
         ckpt.restore_train_state(out, _fresh(mc, training.TrainConfig()))
+    # A float16 export loads as float32 weights equal to the float16 rounding of the EMA.
+    half = ckpt.load_planner(ckpt.export_planner(workdir, str(tmp_path / "half"), dtype="float16"))
+    assert half.meta["param_dtype"] == "float16"
+    for got, want in zip(
+        jax.tree.leaves(half.params), jax.tree.leaves(state.ema_params), strict=True
+    ):
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(got, np.asarray(want, np.float16).astype(np.float32))
+    with pytest.raises(ValueError, match="bfloat8"):
+        ckpt.export_planner(workdir, str(tmp_path / "bad"), dtype="bfloat8")
 
 
 def test_missing_and_empty_checkpoint_dirs(tmp_path):

@@ -27,7 +27,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.predict_epsilon = True  # DD predicts ε.
     c.model.clip_denoised = True  # clip predicted τ⁰ to [-1, 1].
     c.model.include_actions = False  # states only; actions from inverse dynamics (DD).
-    c.model.dim = 128  # U-Net base channels (DD: 128).
+    c.model.dim = 32  # U-Net base channels (DD: 128; 32 = 3.7M params, a <= 16 MiB checkpoint).
     c.model.dim_mults = (1, 4, 8)  # U-Net channel multipliers (DD: (1, 4, 8)).
     c.model.condition = "returns"  # returns embedding with classifier-free guidance.
     c.model.use_inverse_dynamics = True  # MLP (s_t, s_t+1) -> a_t.
