@@ -20,7 +20,7 @@ import ml_collections
 from absl import logging
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, training
+from rdm_jax import evaluation, results_io, training
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import SequenceConfig
@@ -106,7 +106,7 @@ def refuse_existing_results(out_dir: str, overwrite: bool) -> None:
     """Raises FileExistsError before any work if `out_dir` holds results and not `overwrite`."""
     if overwrite:
         return
-    if any(os.path.exists(os.path.join(out_dir, f)) for f in evaluation.RESULT_FILES):
+    if any(os.path.exists(os.path.join(out_dir, f)) for f in results_io.RESULT_FILES):
         raise FileExistsError(
             f"{out_dir!r} already holds results; pass --overwrite to replace them or choose "
             "another --name."

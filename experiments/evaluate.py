@@ -19,7 +19,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 import experiments
-from rdm_jax import evaluation
+from rdm_jax import evaluation, results_io
 
 
 def run_evaluation(
@@ -65,8 +65,8 @@ def run_evaluation(
         controller=e.controller,
     )
     meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
-    rows = evaluation.write_results(out_dir, result, meta, overwrite=overwrite)
-    table = evaluation.format_table(rows)
+    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    table = results_io.format_table(rows)
     logging.info("Results written to %s", out_dir)
     print(table, flush=True)
     return result, rows, out_dir

@@ -6,9 +6,11 @@
 The grid is `config.sweep`: RDM / RPDM points as (future, scratch) quantile pairs of the
 fresh-plan KL (one calibration, `config.eval.calibration_*`, serves every point), DD
 (scratch, future) intervals, Diffuser scratch intervals and SDM distance thresholds. Every
-point runs all seeds × episodes in one batched call (one compile per point: thresholds and
-intervals are static in `ReplanConfig`). Results go to `<workdir>/sweep/<name>/` in the
-format of `evaluate.py`; `plot.py` draws the return-vs-diffusion-steps curves.
+point runs all seeds × episodes in batched calls; points of one method share one compiled
+runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
+once per point; `meta.json` timing shows compile_s = 0 for the points that reused it).
+Results go to `<workdir>/sweep/<name>/` in the format of `evaluate.py`; `plot.py` draws the
+return-vs-diffusion-steps curves.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from absl import app, flags, logging
 
 import experiments
 from experiments import evaluate
-from rdm_jax import evaluation
+from rdm_jax import evaluation, results_io
 from rdm_jax import replan as rp
 
 
@@ -75,8 +77,8 @@ def run_sweep(
     )
     meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed
-    rows = evaluation.write_results(out_dir, result, meta, overwrite=overwrite)
-    table = evaluation.format_table(rows)
+    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    table = results_io.format_table(rows)
     logging.info("Sweep results written to %s", out_dir)
     print(table, flush=True)
     return result, rows, out_dir

@@ -1,8 +1,10 @@
 """Evaluation: checkpoint × replanning settings × seeds × episodes → records, summaries, files.
 
-One *setting* is a labelled `ReplanConfig` (a method with its thresholds or intervals). For
-each setting, `evaluate` builds the planner and a jitted batched runner (`rollout`), runs
-every (seed, episode) pair and turns the logs into one record per episode:
+One *setting* is a labelled `ReplanConfig` (a method with its thresholds or intervals).
+`evaluate` builds one planner and one compiled batched runner (`rollout`) per setting
+*structure* (`ReplanConfig.structure()`: the config without its thresholds / intervals, which
+travel traced as `params["knobs"]`), runs every (seed, episode) pair of every setting and
+turns the logs into one record per episode:
 
 | field | meaning |
 | --- | --- |
@@ -189,26 +191,31 @@ def _score(env_name: str, returns: np.ndarray) -> np.ndarray:
         return np.full(np.shape(returns), np.nan)
 
 
-def _run_batched(runner, params, keys, batch: int, keep_plans: int, label: str, done: list):
-    """Runs `keys` [n] in calls of `batch` episodes (the last call padded with repeats).
+def _pad_keys(keys: jax.Array, batch: int) -> jax.Array:
+    """Keys [n] padded with repeats of the first to a multiple of `batch`: [ceil(n/b)·b]."""
+    pad = (-keys.shape[0]) % batch
+    return jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
+
+
+def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, progress):
+    """Runs padded `keys` [m] in calls of `batch` episodes; the first `n` are real.
+
+    Args:
+      compiled: the runner compiled for [batch] keys.
+      progress: (label, done [episodes done, total], compile_s) for the progress log.
 
     Returns:
       (numpy EpisodeLog [n, ...] whose plans are kept for the first `keep_plans` episodes
-      only, wall [n] seconds per episode = its call's time / `batch`, compile seconds).
+      only, wall [n] seconds per episode = its call's time / `batch`).
     """
-    n = keys.shape[0]
-    pad = (-n) % batch
-    padded = jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
-    t0 = time.perf_counter()
-    compiled = runner.lower(params, padded[:batch]).compile()
-    compile_s = time.perf_counter() - t0
-    parts, wall = [], np.zeros(padded.shape[0])
-    for start in range(0, padded.shape[0], batch):
+    parts, wall = [], np.zeros(keys.shape[0])
+    for start in range(0, keys.shape[0], batch):
         t0 = time.perf_counter()
-        log = jax.block_until_ready(compiled(params, padded[start : start + batch]))
+        log = jax.block_until_ready(compiled(params, keys[start : start + batch]))
         wall[start : start + batch] = (time.perf_counter() - t0) / batch
         log = jax.tree.map(np.asarray, log)
         parts.append(log._replace(plan=log.plan[: max(0, keep_plans - start)]))
+        label, done, compile_s = progress
         done[0] += min(batch, n - start)
         logging.info(
             "%s: episodes %d/%d done (%.1f s run, %.1f s compile)",
@@ -219,7 +226,7 @@ def _run_batched(runner, params, keys, batch: int, keep_plans: int, label: str, 
             compile_s,
         )
     log = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *parts)
-    return log, wall[:n], compile_s
+    return log, wall[:n]
 
 
 def evaluate(
@@ -236,7 +243,13 @@ def evaluate(
     controller: str = "auto",
     model: model_lib.Planner | None = None,
 ) -> EvalResult:
-    """Runs every setting on the same (seed, episode) keys.
+    """Runs every setting on the same (seed, episode) keys, one compile per structure.
+
+    Settings that differ only in their thresholds / intervals (equal `cfg.structure()`)
+    share one planner and one compiled runner: the knobs travel traced in the params
+    (`{**loaded.params, "knobs": cfg.knobs()}`). `timing[label]["compile_s"]` is the
+    compile time for the first setting of each structure and 0 for the settings that
+    reused its executable.
 
     Args:
       loaded: a checkpoint (`checkpoint.load_planner`).
@@ -253,7 +266,7 @@ def evaluate(
         hand-set models).
 
     Returns:
-      EvalResult.
+      EvalResult (records, logs and timing in the order of `settings`).
     """
     labels = [setting_label(s) for s in settings]
     if len(set(labels)) != len(labels):
@@ -262,23 +275,38 @@ def evaluate(
     env = eval_env.env
     model_lib.check_env_dims(mc, env.observation_size, env.action_size)
     keys, pairs = episode_keys(seeds, episodes_per_seed)
-    batch = batch_size if 0 < batch_size < len(pairs) else len(pairs)
+    n = len(pairs)
+    batch = batch_size if 0 < batch_size < n else n
+    padded = _pad_keys(keys, batch)
     model = model or model_lib.build_planner(mc)
+    keep = plan_episodes if log_plans else 0
+    last_use = {cfg.structure(): i for i, cfg in enumerate(settings)}
+    built = {}  # structure -> (planner, compiled runner), dropped after its last setting
     records, logs, timing = [], {}, {}
-    done = [0, len(pairs) * len(settings)]
-    for label, cfg in zip(labels, settings, strict=True):
-        planner = planner_lib.make_planner(
-            model, loaded.normalizers, cfg, controller=controller, log_plans=log_plans
-        )
-        runner = rollout.make_runner(
-            env, planner, eval_env.episode_length, eval_env.goal_fn, mode=mode
-        )
-        keep = plan_episodes if log_plans else 0
-        log, wall, compile_s = _run_batched(runner, loaded.params, keys, batch, keep, label, done)
+    done = [0, n * len(settings)]
+    for i, (label, cfg) in enumerate(zip(labels, settings, strict=True)):
+        structure = cfg.structure()
+        params = {**loaded.params, "knobs": cfg.knobs()}
+        compile_s = 0.0
+        if structure not in built:
+            planner = planner_lib.make_planner(
+                model, loaded.normalizers, structure, controller=controller, log_plans=log_plans
+            )
+            runner = rollout.make_runner(
+                env, planner, eval_env.episode_length, eval_env.goal_fn, mode=mode
+            )
+            t0 = time.perf_counter()
+            built[structure] = (planner, runner.lower(params, padded[:batch]).compile())
+            compile_s = time.perf_counter() - t0
+        planner, compiled = built[structure]
+        progress = (label, done, compile_s)
+        log, wall = _run_batched(compiled, params, padded, n, batch, keep, progress)
+        if last_use[structure] == i:
+            del built[structure]
         if log_plans:
             log = log._replace(plan=plans_in_obs_space(log.plan, loaded))
         logs[label] = log
-        timing[label] = {"compile_s": compile_s, "run_s": float(wall.sum()), "episodes": len(pairs)}
+        timing[label] = {"compile_s": compile_s, "run_s": float(wall.sum()), "episodes": n}
         records += episode_records(log, planner, mode, eval_env.name, label, pairs, wall)
     return EvalResult(records, logs, dict(zip(labels, settings, strict=True)), timing, pairs)
 

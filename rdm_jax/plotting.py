@@ -227,21 +227,21 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     * `maze_<setting>.png` — Maze2D plans and path of `episode`, where plans were logged.
 
     Args:
-      results_dir: a folder written by `evaluation.write_results`.
+      results_dir: a folder written by `results_io.write_results`.
       episode: row of the logs (seed-major: seed i, episode j is row i × episodes + j).
 
     Returns:
       The PNG paths written.
     """
-    from rdm_jax import envs, evaluation  # Late: keeps `plotting` importable on its own.
+    from rdm_jax import envs, results_io  # Late: keeps `plotting` importable on its own.
 
-    res = evaluation.load_results(results_dir)
+    res = results_io.load_results(results_dir)
     meta, rows = res["meta"], res["summary"]
     out = os.path.join(results_dir, "plots")
     env_name = envs.env_name_from_dataset(meta["env_name"])
     paths = [plot_budget(os.path.join(out, "budget.png"), rows, title=f"{env_name}: budget")]
     for label, setting in meta["settings"].items():
-        log, pairs = evaluation.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
+        log, pairs = results_io.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
         if not 0 <= episode < len(pairs):
             raise ValueError(f"episode={episode} is outside the {len(pairs)} logged episodes.")
         seed, ep = (int(v) for v in pairs[episode])

@@ -142,7 +142,12 @@ RUNNERS = {"map": run_map, "vmap": run_vmap}
 
 
 def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
-    """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once)."""
+    """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once).
+
+    `params` may carry `"knobs"` (`ReplanConfig.knobs()`): the planner's thresholds and
+    intervals are then traced, so one compiled runner of a planner built from
+    `config.structure()` serves every config of that structure.
+    """
     if mode not in RUNNERS:
         raise ValueError(f"Unknown runner mode {mode!r}; expected one of {sorted(RUNNERS)}.")
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)

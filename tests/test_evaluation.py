@@ -20,7 +20,7 @@ import pytest
 from test_planner import DIM, IDENTITY, KL_STEPS, X_STAR, H, N, oracle_model
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, plotting
+from rdm_jax import evaluation, plotting, results_io
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax.envs import toy
@@ -149,32 +149,32 @@ def test_summary_is_mean_and_standard_error_over_seeds():
     assert rows[0]["return_mean"] == pytest.approx(3.0)
     assert rows[0]["return_se"] == pytest.approx(math.sqrt(7 / 3))
     assert rows[1]["return_mean"] == 5.0 and math.isnan(rows[1]["return_se"])  # one seed
-    table = evaluation.format_table(rows)
+    table = results_io.format_table(rows)
     assert "3.0 ± 1.5" in table and "5.0 ± n/a" in table  # sqrt(7/3) = 1.53
 
 
 def test_write_results_round_trip_and_refuse_overwrite(result, tmp_path):
     out = str(tmp_path / "res")
-    rows = evaluation.write_results(out, result, {"env_name": "point"})
-    for f in evaluation.RESULT_FILES:
+    rows = results_io.write_results(out, result, {"env_name": "point"})
+    for f in results_io.RESULT_FILES:
         assert os.path.getsize(os.path.join(out, f)) > 0
     with open(os.path.join(out, "episodes.csv")) as f:
         assert f.readline().strip().split(",") == list(evaluation.RECORD_FIELDS)
-    loaded = evaluation.load_results(out)
+    loaded = results_io.load_results(out)
     assert len(loaded["episodes"]) == len(result.records)
     assert loaded["episodes"][0]["normalized_score"] is None  # NaN is written as null
     assert loaded["summary"][0]["setting"] == rows[0]["setting"]
     assert loaded["meta"]["settings"]["dd-s4-f2"]["scratch_interval"] == 4
-    log, pairs = evaluation.load_log(os.path.join(out, "logs", "rdm-f0.05-s50.npz"))
+    log, pairs = results_io.load_log(os.path.join(out, "logs", "rdm-f0.05-s50.npz"))
     np.testing.assert_array_equal(log.decision, result.logs["rdm-f0.05-s50"].decision)
     np.testing.assert_array_equal(pairs, result.pairs)
     before = os.path.getmtime(os.path.join(out, "episodes.json"))
     with pytest.raises(FileExistsError, match="--overwrite"):
-        evaluation.write_results(out, result, {})
+        results_io.write_results(out, result, {})
     assert os.path.getmtime(os.path.join(out, "episodes.json")) == before
-    evaluation.write_results(out, result, {}, overwrite=True)
+    results_io.write_results(out, result, {}, overwrite=True)
     with pytest.raises(FileNotFoundError, match=r"no episodes\.json"):
-        evaluation.load_results(str(tmp_path))
+        results_io.load_results(str(tmp_path))
 
 
 def test_calibration_is_quantiles_of_fresh_plan_kl():
@@ -290,6 +290,6 @@ def test_plots_write_pngs(result, tmp_path):
 
 def test_json_writer_rejects_nothing_and_cleans_nan(tmp_path):
     path = str(tmp_path / "x.json")
-    evaluation.write_json(path, {"a": float("nan"), "b": [np.float32(1.5), float("inf")]})
+    results_io.write_json(path, {"a": float("nan"), "b": [np.float32(1.5), float("inf")]})
     with open(path) as f:
         assert json.load(f) == {"a": None, "b": [1.5, None]}

@@ -207,7 +207,8 @@ def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
     with pytest.raises(ValueError, match="cannot resume"):
         ckpt.restore_train_state(out, _fresh(mc, training.TrainConfig()))
     # A float16 export loads as float32 weights equal to the float16 rounding of the EMA.
-    half = ckpt.load_planner(ckpt.export_planner(workdir, str(tmp_path / "half"), dtype="float16"))
+    ckpt.export_planner(workdir, str(tmp_path / "half"), dtype="float16")
+    half = ckpt.load_planner(str(tmp_path / "half"))
     assert half.meta["param_dtype"] == "float16"
     for got, want in zip(
         jax.tree.leaves(half.params), jax.tree.leaves(state.ema_params), strict=True
