@@ -3,6 +3,8 @@ r"""Trains a brax-PPO behavior policy on the MJX hopper / walker2d and saves its
   # GPU (one H100/H200): the real thing.
   python experiments/train_behavior.py --env=hopper
   python experiments/train_behavior.py --env=walker2d --num_timesteps=100000000
+  # CPU (a few cores): native-MuJoCo physics through a host callback.
+  python experiments/train_behavior.py --env=hopper --preset=cpu --backend=native
   # CPU smoke run (seconds to minutes).
   python experiments/train_behavior.py --env=hopper --preset=tiny --physics=fast \
       --out_dir=/tmp/hopper_tiny
@@ -23,13 +25,20 @@ import jax
 from absl import app, flags, logging
 
 from rdm_jax import behavior
-from rdm_jax.envs import locomotion
+from rdm_jax.envs import locomotion, native
 
 _ENV = flags.DEFINE_enum("env", "hopper", ["hopper", "walker2d"], "Locomotion env.")
 _PRESET = flags.DEFINE_enum("preset", "gpu", sorted(behavior.PRESETS), "PPOConfig preset.")
 _PHYSICS = flags.DEFINE_enum(
     "physics", "gym", sorted(locomotion.PHYSICS), "Env physics to train on (envs.locomotion)."
 )
+_BACKEND = flags.DEFINE_enum(
+    "backend",
+    "mjx",
+    ["mjx", "native"],
+    "Physics backend: MJX (GPU) or native MuJoCo through a host callback (CPU, envs.native).",
+)
+_THREADS = flags.DEFINE_integer("threads", None, "native: threads stepping a batch.")
 _NUM_TIMESTEPS = flags.DEFINE_integer("num_timesteps", None, "Override: env steps.")
 _NUM_ENVS = flags.DEFINE_integer("num_envs", None, "Override: parallel envs.")
 _NUM_EVALS = flags.DEFINE_integer("num_evals", None, "Override: evaluations (= checkpoints).")
@@ -57,7 +66,12 @@ def main(argv):
     logging.info("devices: %s", jax.devices())
     logging.info("config: %s", cfg)
     start = time.perf_counter()
-    curve = behavior.train_ppo(cfg, out_dir, _MEDIUM_FRACTION.value, log=logging.info)
+    env = None
+    if _BACKEND.value == "native":
+        env = native.make_native_locomotion(
+            cfg.env, cfg.physics, check_finite_actions=False, num_threads=_THREADS.value
+        )
+    curve = behavior.train_ppo(cfg, out_dir, _MEDIUM_FRACTION.value, log=logging.info, env=env)
     wall = time.perf_counter() - start
     logging.info(
         "%s: %d env steps in %.0f s (%.0f env-steps/s incl. compile and evals)",

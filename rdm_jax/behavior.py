@@ -228,9 +228,21 @@ class PPOConfig:
     seed: int = 0
 
 
-# Presets: "gpu" for real policies (one H100/H200), "tiny" for CPU tests and smoke runs.
+# Presets: "gpu" for real policies (one H100/H200), "cpu" for real policies on a few CPU
+# cores with the native-MuJoCo env (`envs.native`; SB3-like batches: 32,768 env steps and 64
+# SGD steps per iteration), "tiny" for tests and smoke runs.
 PRESETS = {
     "gpu": {},
+    "cpu": {
+        "num_timesteps": 5_000_000,
+        "num_evals": 21,
+        "num_envs": 64,
+        "num_eval_envs": 16,
+        "batch_size": 64,
+        "num_minibatches": 16,
+        "unroll_length": 32,
+        "num_updates_per_batch": 4,
+    },
     "tiny": {
         "num_timesteps": 160,
         "num_evals": 3,
@@ -354,7 +366,12 @@ def train_ppo(
     spec = PolicySpec(
         cfg.env, cfg.physics, env.observation_size, env.action_size, cfg.hidden_layer_sizes
     )
-    curve = {"config": dataclasses.asdict(cfg), "spec": spec.to_json(), "checkpoints": []}
+    curve = {
+        "config": dataclasses.asdict(cfg),
+        "spec": spec.to_json(),
+        "backend": str(getattr(env, "backend", type(env).__name__)),
+        "checkpoints": [],
+    }
     pending: dict[int, dict] = {}  # env_steps -> {"params": ..., "metrics": ...}
     start = time.perf_counter()
 

@@ -20,7 +20,7 @@ import pytest
 from test_planner import DIM, IDENTITY, KL_STEPS, X_STAR, H, N, oracle_model
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, plotting, results_io
+from rdm_jax import evaluation, plotting, results_io, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax.envs import toy
@@ -124,6 +124,42 @@ def test_plans_are_logged_in_observation_space(result):
     # The first plan starts at the observed state (inpainted) and then follows x*.
     np.testing.assert_allclose(log.plan[:, 0, 0], log.obs[:2, 0], atol=1e-6)
     np.testing.assert_allclose(log.plan[0, 0, 1:], X_STAR[1:], atol=1e-5)
+
+
+def _comparable(records):
+    """Records without wall_time_s and normalized_score (NaN on the toy env; NaN != NaN)."""
+    drop = ("wall_time_s", "normalized_score")
+    return [{k: v for k, v in r.items() if k not in drop} for r in records]
+
+
+def test_settings_differing_only_in_knobs_compile_once(result, monkeypatch):
+    # KL >= 0 (a squared norm over 2 β̃), so a future threshold of -1 repairs at every
+    # checked step: the second setting decides differently from BASE on the same episodes.
+    every = dataclasses.replace(BASE, future_threshold=-1.0)
+    runners = []
+    make_runner = rollout.make_runner
+    monkeypatch.setattr(
+        rollout, "make_runner", lambda *a, **kw: runners.append(1) or make_runner(*a, **kw)
+    )
+    both = evaluation.evaluate(LOADED, (BASE, every), ENV, SEEDS, 2, model=MODEL, log_plans=True)
+    assert len(runners) == 1  # one planner + runner for the two settings
+    label_a, label_b = both.logs
+    assert both.timing[label_a]["compile_s"] > 0 and both.timing[label_b]["compile_s"] == 0
+    # Each setting's records and logs equal those of evaluating it alone.
+    alone_b = evaluation.evaluate(LOADED, (every,), ENV, SEEDS, 2, model=MODEL, log_plans=True)
+    n = len(result.pairs)
+    alone_a = [r for r in result.records if r["setting"] == label_a]
+    assert _comparable(both.records[:n]) == _comparable(alone_a)
+    assert _comparable(both.records[n:]) == _comparable(alone_b.records)
+    for field in ("obs", "decision", "kl", "plan"):
+        np.testing.assert_array_equal(
+            getattr(both.logs[label_a], field), getattr(result.logs[label_a], field)
+        )
+        np.testing.assert_array_equal(
+            getattr(both.logs[label_b], field), getattr(alone_b.logs[label_b], field)
+        )
+    assert all(r["replans_future"] == 0 for r in both.records[:n])
+    assert all(r["replans_future"] > 0 for r in both.records[n:])
 
 
 def _rec(setting, seed, value):

@@ -6,6 +6,8 @@ is 0 for x* and positive for any plan that deviates, and the inverse dynamics
 a = s_{t+1} − s_t of the point env follow the plan exactly.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -242,3 +244,103 @@ def test_thresholds_from_kl_quantiles():
         rp.thresholds_from_kl(np.array([np.nan]))
     with pytest.raises(ValueError, match=r"future_quantile=1\.5"):
         rp.thresholds_from_kl(np.ones(3), future_quantile=1.5)
+
+
+# --- Traced replanning knobs -------------------------------------------------------------
+
+KL_PAIRS = ((0.05, 50.0), (0.05, 0.06), (0.0, 0.7), (0.5, 0.7))  # (future, scratch)
+KNOB_GRID = {  # per method: configs that differ only in knobs (interval 0 = off)
+    "rdm": [dict(future_threshold=f, scratch_threshold=s) for f, s in KL_PAIRS],
+    "rpdm": [dict(future_threshold=f, scratch_threshold=s) for f, s in KL_PAIRS],
+    "dd": [
+        dict(scratch_interval=s, future_interval=f) for s, f in ((0, 0), (4, 2), (0, 3), (3, 0))
+    ],
+    "diffuser": [dict(scratch_interval=s) for s in (0, 1, 3)],
+    "sdm": [dict(distance_threshold=d) for d in (0.0, 0.05, 0.1)],
+}
+EPISODE_FIELDS = ("obs", "action", "decision", "kl", "distance", "forwards", "plan")
+
+
+def test_knobs_and_structure():
+    a = rp.ReplanConfig(method="rdm", future_threshold=0.1, scratch_threshold=0.2)
+    b = rp.ReplanConfig(method="rdm", future_threshold=0.3, scratch_threshold=0.4)
+    assert a != b and a.structure() == b.structure()
+    assert hash(a.structure()) == hash(b.structure())
+    assert a.structure() != rp.ReplanConfig(method="rdm", n_future=41).structure()
+    assert a.structure() != dataclasses.replace(a, method="rpdm").structure()
+    k = rp.ReplanConfig(method="dd", scratch_interval=4, future_interval=2).knobs()
+    assert (k.scratch_interval, k.future_interval) == (4, 2)
+    assert k.scratch_interval.dtype == np.int32 and k.future_threshold.dtype == np.float32
+    # Same pytree structure for every config: one jit cache entry serves them all.
+    assert jax.tree.structure(a.knobs()) == jax.tree.structure(k)
+
+
+@pytest.mark.parametrize("method", rp.METHODS)
+def test_decide_with_traced_knobs_equals_static_config(method):
+    # Every combination of a grid of inputs, including the thresholds' own values (the
+    # comparisons are strict: kl == threshold keeps) and NaN (no KL / no plan yet).
+    kl = [np.nan, 0.0, 0.04, 0.05, 0.06, 0.5, 0.6, 0.7, 1.0, 60.0]
+    dist = [np.nan, 0.0, 0.05, 0.07, 0.1, 0.2]
+    grid = np.meshgrid(kl, dist, np.arange(6), np.arange(6), [False, True], [False, True])
+    kl, dist, since_s, since_r, has_plan, exhausted = (g.ravel() for g in grid)
+    inputs = dict(
+        has_plan=jnp.asarray(has_plan),
+        exhausted=jnp.asarray(exhausted),
+        kl=jnp.asarray(kl, jnp.float32),
+        distance=jnp.asarray(dist, jnp.float32),
+        since_scratch=jnp.asarray(since_s, jnp.int32),
+        since_replan=jnp.asarray(since_r, jnp.int32),
+    )
+    configs = [rp.ReplanConfig(method=method, **kw) for kw in KNOB_GRID[method]]
+    (structure,) = {c.structure() for c in configs}
+    traced = jax.jit(lambda knobs, x: rp.decide(structure, knobs=knobs, **x))
+    outs = []
+    for cfg in configs:
+        static = np.asarray(rp.decide(cfg, **inputs))
+        np.testing.assert_array_equal(np.asarray(traced(cfg.knobs(), inputs)), static)
+        outs.append(static.tobytes())
+    assert traced._cache_size() == 1  # one trace for all knob values
+    assert len(set(outs)) == len(configs)  # every knob setting decides differently
+
+
+def _counting(planner):
+    """The planner with a counter of how often its `step` is traced."""
+    traces = []
+
+    def step(params, state, obs, goal=None):
+        traces.append(1)
+        return planner.step(params, state, obs, goal)
+
+    return planner._replace(step=step), traces
+
+
+@pytest.mark.parametrize(
+    "method,kw_a,kw_b,delta",
+    [
+        ("rdm", {}, dict(future_threshold=0.01, scratch_threshold=0.03), [0.3, 0.3]),
+        ("dd", dict(scratch_interval=4, future_interval=2), dict(scratch_interval=3), [0, 0]),
+        ("sdm", dict(distance_threshold=0.1), dict(distance_threshold=0.2), [0.15, 0.0]),
+    ],
+)
+def test_structure_planner_with_knobs_equals_planner_of_the_config(method, kw_a, kw_b, delta):
+    env = teleport_env(delta)
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    cfg_a = make(method, **kw_a).replan_config
+    cfg_b = make(method, **kw_b).replan_config
+    assert cfg_a.structure() == cfg_b.structure()
+    build = lambda cfg: planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
+    shared, traces = _counting(build(cfg_a.structure()))
+    runner = rollout.make_runner(env, shared, 6)
+
+    def check(cfg):
+        with_knobs = jax.tree.map(np.asarray, runner({**P, "knobs": cfg.knobs()}, keys))
+        direct = jax.tree.map(np.asarray, rollout.make_runner(env, build(cfg), 6)(P, keys))
+        for field in EPISODE_FIELDS:
+            np.testing.assert_array_equal(getattr(with_knobs, field), getattr(direct, field))
+        return with_knobs
+
+    log_a = check(cfg_a)
+    n_traces = len(traces)
+    log_b = check(cfg_b)
+    assert len(traces) == n_traces and runner._cache_size() == 1  # traced once for both
+    assert not np.array_equal(log_a.decision, log_b.decision)  # the knobs mattered

@@ -1,0 +1,192 @@
+"""Hopper / Walker2d with native MuJoCo physics behind the same brax `Env` (a CPU backend).
+
+`NativeLocomotionEnv` is `locomotion.LocomotionEnv` with one change: the FRAME_SKIP physics
+steps run in native MuJoCo (float64, the gym XML as shipped) through `jax.pure_callback`
+instead of MJX. Observation, reward, termination and reset are the parent's JAX code, so the
+env still jits, vmaps and scans (brax PPO trains on it unchanged); only the physics leaves
+XLA. The carried `pipeline_state` is a small `NativeData` (qpos, qvel and the solver's warm
+start), so a step is a pure function of the state: the same state and action give the same
+next state, and a trajectory equals gymnasium's sequential stepping of the same XML (tested
+against `mujoco.mj_step` directly).
+
+Why: on a CPU, MJX runs every solver and line-search iteration for every env (~260
+env-steps/s per env with the gym solver settings), while native MuJoCo steps hopper in tens
+of microseconds. Use it for CPU training of behavior policies (`behavior.train_ppo(...,
+env=...)`) and CPU rollouts; it does not run on an accelerator (the callback returns to the
+host every step). Batched calls (under `vmap`) arrive as one callback that steps every env in
+a loop split over `num_threads` threads (MuJoCo releases the GIL inside `mj_step`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import State
+from flax import struct
+
+from rdm_jax.envs import locomotion
+
+_STACK_BYTES = 64 * 1024 * 1024  # C stack of the stepping threads
+
+
+@struct.dataclass
+class NativeData:
+    """The physics state carried by `NativeLocomotionEnv` (one env; batch with vmap).
+
+    Attributes:
+      qpos: [nq] float32 joint positions.
+      qvel: [nv] float32 joint velocities.
+      qacc_warmstart: [nv] float32 solver warm start (MuJoCo carries it between steps).
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    qacc_warmstart: jax.Array
+
+
+class _NativeStepper:
+    """Steps batches of (qpos, qvel, warm start, ctrl) in native MuJoCo, thread-parallel."""
+
+    def __init__(self, mj_model: mujoco.MjModel, frame_skip: int, num_threads: int):
+        self.model = mj_model
+        self.frame_skip = frame_skip
+        self.num_threads = max(1, num_threads)
+        self._local = threading.local()
+        # MuJoCo runs in our own threads with a large C stack: called directly on XLA's
+        # callback thread, mj_step crashed (segfault) inside scanned, wrapped envs.
+        old = threading.stack_size(_STACK_BYTES)
+        try:
+            self._pool = concurrent.futures.ThreadPoolExecutor(self.num_threads)
+            # Threads start lazily; start them now, while the stack size is set.
+            list(self._pool.map(lambda _: self._data(), range(self.num_threads)))
+        finally:
+            threading.stack_size(old)
+
+    def _data(self) -> mujoco.MjData:
+        data = getattr(self._local, "data", None)
+        if data is None:
+            data = self._local.data = mujoco.MjData(self.model)
+        return data
+
+    def _run(self, qpos, qvel, warm, ctrl, out, rows) -> None:
+        d = self._data()
+        nq, nv = self.model.nq, self.model.nv
+        for i in rows:
+            d.qpos[:] = qpos[i]
+            d.qvel[:] = qvel[i]
+            d.qacc_warmstart[:] = warm[i]
+            d.ctrl[:] = ctrl[i]
+            mujoco.mj_step(self.model, d, nstep=self.frame_skip)
+            out[i, :nq] = d.qpos
+            out[i, nq : nq + nv] = d.qvel
+            out[i, nq + nv :] = d.qacc_warmstart
+
+    def __call__(self, qpos, qvel, warm, ctrl) -> np.ndarray:
+        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32."""
+        args = [np.asarray(x, np.float64) for x in (qpos, qvel, warm, ctrl)]
+        lead = np.broadcast_shapes(*(x.shape[:-1] for x in args))
+        qpos, qvel, warm, ctrl = (
+            np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1]) for x in args
+        )
+        n = qpos.shape[0]
+        out = np.empty((n, self.model.nq + 2 * self.model.nv), np.float64)
+        if n < 2 * self.num_threads:
+            self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, range(n)).result()
+        else:
+            chunks = np.array_split(np.arange(n), self.num_threads)
+            futures = [self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, c) for c in chunks]
+            for f in futures:
+                f.result()
+        return out.astype(np.float32).reshape(*lead, -1)
+
+
+class NativeLocomotionEnv(locomotion.LocomotionEnv):
+    """`LocomotionEnv` whose physics is native MuJoCo via a host callback (CPU only).
+
+    Attributes (beyond the parent's): num_threads, threads stepping a batch.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        physics: str = "gym",
+        reset_noise_scale: float = 5e-3,
+        check_finite_actions: bool = True,
+        num_threads: int | None = None,
+    ):
+        super().__init__(name, physics, reset_noise_scale, check_finite_actions)
+        self.num_threads = int(num_threads or os.cpu_count() or 1)
+        self._stepper = _NativeStepper(self.mj_model, locomotion.FRAME_SKIP, self.num_threads)
+
+    @property
+    def backend(self) -> str:
+        """Always "native" (MuJoCo C library through a host callback)."""
+        return "native"
+
+    def reset(self, rng: jax.Array) -> State:
+        """Gym reset (as the parent): qpos0 + U(±noise), qvel = U(±noise), zero warm start.
+
+        Returns:
+          State whose pipeline_state is a `NativeData`.
+        """
+        key_qpos, key_qvel = jax.random.split(rng)
+        noise = self.reset_noise_scale
+        nq, nv = self.mj_model.nq, self.mj_model.nv
+        qpos = self._qpos0 + jax.random.uniform(key_qpos, (nq,), minval=-noise, maxval=noise)
+        qvel = jax.random.uniform(key_qvel, (nv,), minval=-noise, maxval=noise)
+        data = NativeData(qpos, qvel, jnp.zeros((nv,), jnp.float32))
+        zero = jnp.zeros((), dtype=jnp.float32)
+        metrics = {
+            "x_position": qpos[0],
+            "x_velocity": zero,
+            "reward_forward": zero,
+            "reward_ctrl": zero,
+            "reward_healthy": zero,
+        }
+        return State(data, self.observation(data), zero, zero, metrics, {})
+
+    def physics_step(self, data: NativeData, ctrl: jax.Array) -> NativeData:
+        """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (a `pure_callback`)."""
+        nq, nv = self.mj_model.nq, self.mj_model.nv
+        out_shape = jax.ShapeDtypeStruct((nq + 2 * nv,), jnp.float32)
+        out = jax.pure_callback(
+            self._stepper,
+            out_shape,
+            data.qpos,
+            data.qvel,
+            data.qacc_warmstart,
+            ctrl,
+            vmap_method="broadcast_all",  # the callback gets [batch, ...] arrays
+        )
+        return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
+
+
+def make_native_locomotion(
+    name: str,
+    physics: str = "gym",
+    reset_noise_scale: float = 5e-3,
+    check_finite_actions: bool = True,
+    num_threads: int | None = None,
+) -> NativeLocomotionEnv:
+    """A native-physics hopper / walker2d (see the module doc).
+
+    Args:
+      name: "hopper" or "walker2d".
+      physics: XML options, a key of `locomotion.PHYSICS` ("gym" = gymnasium's).
+      reset_noise_scale, check_finite_actions: as `locomotion.make_locomotion`.
+      num_threads: threads stepping a batch (default: the CPU count).
+
+    Raises:
+      ValueError: unknown name or physics.
+    """
+    if name not in locomotion.SPECS:
+        raise ValueError(
+            f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
+        )
+    return NativeLocomotionEnv(name, physics, reset_noise_scale, check_finite_actions, num_threads)
