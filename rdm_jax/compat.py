@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-_AXIS = "replica"
+_AXIS = "i"  # brax's pmap axis name: arrays from both then share one mesh
 
 
 def _leading_axis_sharding(devices: Sequence[Any], fn_name: str) -> NamedSharding:
