@@ -40,6 +40,11 @@ _ACTION_NOISE = flags.DEFINE_float(
 _POLICY_DIR = flags.DEFINE_string(
     "policy_dir", None, "Locomotion: directory of behavior policies (default rdm_jax/policies)."
 )
+_NUM_ENVS = flags.DEFINE_integer(
+    "num_envs",
+    None,
+    "Locomotion: episodes rolled out in lockstep (the data does not depend on it).",
+)
 
 
 def _options() -> dict:
@@ -48,6 +53,8 @@ def _options() -> dict:
         options["action_noise"] = _ACTION_NOISE.value
     if _POLICY_DIR.value is not None:
         options["policy_dir"] = _POLICY_DIR.value
+    if _NUM_ENVS.value is not None:
+        options["num_envs"] = _NUM_ENVS.value
     return options
 
 
