@@ -57,6 +57,7 @@ def run_demo(config, workdir: str, overwrite: bool = False) -> tuple[list[dict],
     checkpoint = shipped_checkpoint(config.demo.checkpoint_name)
     if checkpoint:
         logging.info("Using the shipped checkpoint %s", checkpoint)
+        config.replan.update(config.demo.get("shipped_replan", {}))
     else:
         logging.info(
             "No shipped checkpoint %r: training a small planner.", config.demo.checkpoint_name

@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import jax
+import ml_collections
 import pytest
 
 import experiments
@@ -208,7 +209,7 @@ def test_sweep_writes_a_budget_grid(pipeline):
     (label,) = meta["settings"]
     assert [r["setting"] for r in rows] == [label] and label.startswith("rdm")
     assert meta["settings"][label]["future_threshold"] == meta["calibration"]["future_threshold"]
-    assert len(_json(os.path.join(out, "episodes.json"))) == len(cfg.eval.seeds)
+    assert len(_json(os.path.join(out, "episodes.json"))) == len(cfg.sweep.seeds)
     paths = plotting.plot_results(out)
     assert os.path.getsize(os.path.join(out, "plots", "budget.png")) > 5000
     assert len(paths) == 3  # budget, kl, maze
@@ -238,8 +239,10 @@ def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
     )
     monkeypatch.setattr(plotting, "plot_results", lambda out: [out])
     other = str(tmp_path / "demo2")
+    cfg.demo.shipped_replan = ml_collections.ConfigDict({"n_future": 3})
     assert demo_script.run_demo(cfg, other)[:2] == ([], ["/out"])
     assert calls[0][0][1:3] == (other, "/shipped/planner")
+    assert calls[0][0][0].replan.n_future == 3  # the shipped model's replanning settings
     assert not os.path.exists(other)  # nothing generated, trained or written
 
 

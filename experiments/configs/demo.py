@@ -43,4 +43,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.demo.checkpoint_name = "maze2d-umaze"  # shipped checkpoint rdm_jax/checkpoints/<name>/.
     c.demo.dataset_steps = 100_000  # transitions generated when no checkpoint is shipped.
     c.demo.dataset_seed = 0  # seed of the generated dataset.
+    # Replanning for the shipped checkpoint (paper Maze2D settings for its N = 256 model);
+    # the small settings above are for the planner the demo trains itself (N = 32).
+    c.demo.shipped_replan = ml_collections.ConfigDict()
+    c.demo.shipped_replan.n_scratch = 256  # N_s = the shipped model's N.
+    c.demo.shipped_replan.n_future = 80  # N_f (paper Maze2D).
+    c.demo.shipped_replan.n_past = 80  # N_p.
+    c.demo.shipped_replan.kl_steps = (5, 10, 15)  # I (paper).
     return c

@@ -101,7 +101,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.scratch_margin = 1.5  # multiplier of the scratch quantile (>= 1).
 
     c.sweep = ml_collections.ConfigDict()  # return-vs-diffusion-budget grid (sweep.py).
-    c.sweep.seeds = ()  # sweep seeds (() = c.eval.seeds).
+    c.sweep.seeds = (200, 201, 202, 203, 204)  # tuning seeds, disjoint from c.eval.seeds.
     c.sweep.episodes_per_seed = 1  # episodes per seed and setting.
     c.sweep.rdm_quantiles = ((0.5, 0.9), (0.8, 0.95), (0.9, 0.99), (0.97, 0.999))  # RDM points.
     c.sweep.rpdm_quantiles = ()  # RPDM points, as rdm_quantiles.

@@ -41,6 +41,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.plan_episodes = 1  # plans of the first episode.
     c.eval.calibration_states = 8  # M = 8 calibration plans.
 
+    c.sweep.seeds = (200, 201)  # two tuning seeds (disjoint from c.eval.seeds).
     c.sweep.episodes_per_seed = 1  # one episode per seed and setting.
     c.sweep.rdm_quantiles = ((0.5, 0.9), (0.9, 0.99))  # two RDM points.
     c.sweep.dd_intervals = ((6, 2),)  # one DD point.
