@@ -1,0 +1,64 @@
+"""The checkpoints and behavior policies shipped inside the package load and fit their envs."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rdm_jax
+from rdm_jax import behavior, envs
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import diffusion as diff
+from rdm_jax import model as model_lib
+
+_ROOT = os.path.dirname(rdm_jax.__file__)
+_CHECKPOINTS = sorted(os.listdir(os.path.join(_ROOT, "checkpoints")))
+_POLICY_ENVS = sorted(
+    d for d in os.listdir(os.path.join(_ROOT, "policies")) if not d.endswith(".md")
+)
+
+
+def test_something_is_shipped():
+    assert {"maze2d-umaze", "hopper-medium-expert"} <= set(_CHECKPOINTS)
+    assert {"hopper", "walker2d"} <= set(_POLICY_ENVS)
+
+
+@pytest.mark.parametrize("name", _CHECKPOINTS)
+def test_shipped_planner_loads_and_denoises(name):
+    loaded = ckpt.load_planner(os.path.join(_ROOT, "checkpoints", name))
+    mc = loaded.config
+    assert loaded.meta["kind"] == "planner" and loaded.meta["param_dtype"] == "float16"
+    env = envs.make(mc.env_name, check_finite_actions=False)
+    model_lib.check_env_dims(mc, env.observation_size, env.action_size)  # raises on mismatch
+    assert set(loaded.normalizers) >= {"observations"}
+    # Every weight was cast back to float32 and is finite.
+    assert all(
+        x.dtype == np.float32 and np.isfinite(x).all() for x in jax.tree.leaves(loaded.params)
+    )
+    # One denoiser call on a noisy batch gives a finite x0 estimate of the right shape.
+    planner = model_lib.build_planner(mc)
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, mc.horizon, mc.transition_dim))
+    t = jnp.full((2,), mc.n_diffusion_steps // 2, jnp.int32)
+    cond = jnp.ones((2, 1)) if mc.condition == "returns" else None
+    x0 = diff.model_x0(planner.diffusion, loaded.params["denoiser"], x, t, cond)
+    assert x0.shape == x.shape and np.isfinite(np.asarray(x0)).all()
+
+
+@pytest.mark.parametrize("env_name", _POLICY_ENVS)
+def test_shipped_policies_have_roles_and_act(env_name):
+    policy_dir = os.path.join(_ROOT, "policies", env_name)
+    curve = behavior.read_curve(policy_dir)
+    roles = curve["roles"]
+    by_file = {c["file"]: c for c in curve["checkpoints"]}
+    expert, medium = by_file[roles["expert"]], by_file[roles["medium"]]
+    assert expert["eval_return"] == max(c["eval_return"] for c in curve["checkpoints"])
+    # D4RL's recipe: medium at about a third of the expert's return, trained before it.
+    assert 0.2 < medium["eval_return"] / expert["eval_return"] < 0.5
+    assert medium["env_steps"] < expert["env_steps"]
+    assert roles["replay"][-1] == roles["medium"]
+    env = envs.make(env_name, check_finite_actions=False)
+    act = behavior.load_policy(os.path.join(policy_dir, roles["expert"]))
+    a = act(jnp.zeros((env.observation_size,)), jax.random.PRNGKey(0))
+    assert a.shape == (env.action_size,) and np.all(np.abs(np.asarray(a)) <= 1.0)
