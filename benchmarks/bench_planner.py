@@ -75,23 +75,12 @@ CONFIGS = {
         repair_steps=40,
         guidance_w=1.2,
     ),
-    # The shipped locomotion planners (experiments/configs/locomotion.py, dim 32).
-    "rdm_shipped": dict(
-        model=dict(
-            env_name="hopper",
-            obs_dim=11,
-            act_dim=3,
-            horizon=64,
-            n_diffusion_steps=200,
-            predict_epsilon=True,
-            include_actions=False,
-            dim=32,
-            dim_mults=(1, 4, 8),
-            condition="returns",
-        ),
-        repair_steps=40,
-        guidance_w=1.2,
-    ),
+}
+
+# The shipped locomotion planners (experiments/configs/locomotion.py): the same at dim 32.
+CONFIGS["rdm_shipped"] = {
+    **CONFIGS["rdm_locomotion"],
+    "model": {**CONFIGS["rdm_locomotion"]["model"], "dim": 32},
 }
 
 _CONFIG = flags.DEFINE_enum("config", "rdm_locomotion", list(CONFIGS), "Planner configuration.")

@@ -207,6 +207,10 @@ class LocomotionEnv(Env):
         data = data.replace(ctrl=ctrl)
         return jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(self.sys, d), data)
 
+    def initial_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """The physics state at qpos [nq], qvel [nv] (`mjx.forward` applied); reset's hook."""
+        return mjx.forward(self.sys, mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel))
+
     def reset(self, rng: jax.Array) -> State:
         """Gym reset: qpos0 + U(±noise), qvel = U(±noise), then forward kinematics.
 
@@ -221,8 +225,7 @@ class LocomotionEnv(Env):
         nq, nv = self.mj_model.nq, self.mj_model.nv
         qpos = self._qpos0 + jax.random.uniform(key_qpos, (nq,), minval=-noise, maxval=noise)
         qvel = jax.random.uniform(key_qvel, (nv,), minval=-noise, maxval=noise)
-        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel)
-        data = mjx.forward(self.sys, data)
+        data = self.initial_data(qpos, qvel)
         zero = jnp.zeros((), dtype=jnp.float32)
         metrics = {
             "x_position": data.qpos[0],

@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import State
 from flax import struct
 
 from rdm_jax.envs import locomotion
@@ -129,27 +128,9 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         """Always "native" (MuJoCo C library through a host callback)."""
         return "native"
 
-    def reset(self, rng: jax.Array) -> State:
-        """Gym reset (as the parent): qpos0 + U(±noise), qvel = U(±noise), zero warm start.
-
-        Returns:
-          State whose pipeline_state is a `NativeData`.
-        """
-        key_qpos, key_qvel = jax.random.split(rng)
-        noise = self.reset_noise_scale
-        nq, nv = self.mj_model.nq, self.mj_model.nv
-        qpos = self._qpos0 + jax.random.uniform(key_qpos, (nq,), minval=-noise, maxval=noise)
-        qvel = jax.random.uniform(key_qvel, (nv,), minval=-noise, maxval=noise)
-        data = NativeData(qpos, qvel, jnp.zeros((nv,), jnp.float32))
-        zero = jnp.zeros((), dtype=jnp.float32)
-        metrics = {
-            "x_position": qpos[0],
-            "x_velocity": zero,
-            "reward_forward": zero,
-            "reward_ctrl": zero,
-            "reward_healthy": zero,
-        }
-        return State(data, self.observation(data), zero, zero, metrics, {})
+    def initial_data(self, qpos: jax.Array, qvel: jax.Array) -> NativeData:
+        """The parent's reset draws qpos / qvel; the state starts with a zero warm start."""
+        return NativeData(qpos, qvel, jnp.zeros_like(qvel))
 
     def physics_step(self, data: NativeData, ctrl: jax.Array) -> NativeData:
         """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (a `pure_callback`)."""
