@@ -18,6 +18,8 @@ import os
 import shutil
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
@@ -56,15 +58,20 @@ def train(
     workdir: str,
     overwrite: bool = False,
     max_wall_s: float | None = None,
+    init_from: str | None = None,
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
 
     `max_wall_s` stops training (and saves) at the first log point past that many seconds;
-    rerunning the same command resumes exactly.
+    rerunning the same command resumes exactly. `init_from` (an exported planner or a
+    workdir of the same model config) warm-starts an empty workdir: params = EMA = its
+    weights, the step count continues from its step, and Adam starts fresh (exports carry
+    no optimizer state), so this is a continuation, not an exact resume.
 
     Raises:
       ValueError: no dataset configured, unknown env, or a workdir of another config.
       FileNotFoundError: the dataset file does not exist.
+      ValueError: `init_from` holds a different model config.
     """
     if not config.dataset:
         raise ValueError(
@@ -105,6 +112,8 @@ def train(
     if ckpt.latest_step(workdir) is not None:
         state, meta = ckpt.restore_train_state(workdir, state)
         logging.info("Resuming from step %d of %s.", meta["step"], workdir)
+    elif init_from:
+        state = _warm_start(state, init_from, mc)
     if int(state.step) >= tc.num_steps:
         logging.info("Already trained to step %d >= num_steps=%d.", int(state.step), tc.num_steps)
         return state
@@ -130,6 +139,24 @@ def train(
     )
     _append_history(os.path.join(workdir, "train_history.json"), history)
     return state
+
+
+def _warm_start(
+    state: training.TrainState, init_from: str, mc: model_lib.ModelConfig
+) -> training.TrainState:
+    """`state` with params = EMA = the weights of `init_from` and its step (fresh Adam)."""
+    loaded = ckpt.load_planner(init_from)
+    if loaded.config != mc:
+        raise ValueError(
+            f"--init_from={init_from} has model config {loaded.config}; expected {mc}."
+        )
+    params = jax.tree.map(jnp.asarray, loaded.params)
+    logging.info("Warm start from step %d of %s (fresh Adam).", loaded.meta["step"], init_from)
+    return state.replace(
+        step=jnp.asarray(loaded.meta["step"], jnp.int32),
+        params=params,
+        ema_params=jax.tree.map(jnp.copy, params),
+    )
 
 
 def _append_history(path: str, history: list[dict[str, float]]) -> None:
@@ -160,6 +187,11 @@ def define_flags() -> None:
     flags.DEFINE_enum(
         "export_dtype", "float16", list(ckpt.EXPORT_DTYPES), "Weight dtype of the export."
     )
+    flags.DEFINE_string(
+        "init_from",
+        None,
+        "Warm-start an empty workdir from this export / workdir (same model; fresh Adam).",
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -168,7 +200,7 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     experiments.quiet_library_logs()
     f = flags.FLAGS
-    train(f.config, f.workdir, f.overwrite, f.max_wall_s)
+    train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from)
     if f.export_dir:
         path = ckpt.export_planner(f.workdir, f.export_dir, dtype=f.export_dtype)
         logging.info("Exported the planner to %s", path)

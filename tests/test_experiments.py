@@ -15,6 +15,7 @@ import sys
 
 import jax
 import ml_collections
+import numpy as np
 import pytest
 
 import experiments
@@ -153,6 +154,28 @@ def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
     cfg.train.num_steps = 20
     state = train_script.train(cfg, workdir, overwrite=True)  # starts over
     assert int(state.step) == 20 and ckpt.latest_step(workdir) == 20
+
+
+def test_train_warm_starts_from_an_export(pipeline, tmp_path):
+    workdir = pipeline[0]
+    export = str(tmp_path / "export")
+    ckpt.export_planner(workdir, export, dtype="float16")
+    cfg = tiny.get_config()
+    cfg.dataset = ckpt.read_meta(workdir)["extra"]["dataset"]
+    cfg.train.num_steps = 60  # = the export's step: nothing to train, the warm state returns
+    state = train_script.train(cfg, str(tmp_path / "wd"), init_from=export)
+    exported = ckpt.load_planner(export).params
+    assert int(state.step) == 60
+    for tree in (state.params, state.ema_params):
+        for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(exported), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), b)
+    cfg.train.num_steps = 70  # continues: 10 more steps from the exported weights
+    state = train_script.train(cfg, str(tmp_path / "wd2"), init_from=export)
+    assert int(state.step) == 70 and ckpt.latest_step(str(tmp_path / "wd2")) == 70
+    other = cfg.copy_and_resolve_references()
+    other.model.dim = 16
+    with pytest.raises(ValueError, match="init_from=.*expected"):
+        train_script.train(other, str(tmp_path / "wd3"), init_from=export)
 
 
 def test_bad_input_fails_clearly_before_any_work(pipeline, tmp_path, dataset):
