@@ -7,12 +7,20 @@ forwards needed vs executed.
 
   python benchmarks/bench_runners.py --net=tiny --batch=8 --steps=20
   python benchmarks/bench_runners.py --net=rdm_locomotion --batch=64 --steps=200   # GPU
+  # A trained planner (its env, normalizers and experiments/configs/locomotion.py settings):
+  python benchmarks/bench_runners.py --checkpoint=rdm_jax/checkpoints/hopper-medium-expert \
+      --batch=64 --steps=100
+
+Each row also records the process's peak resident memory so far (`peak_rss_mb`, Linux
+ru_maxrss), and on GPU the device's peak bytes in use (`gpu_peak_mb`) where JAX reports it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
+import resource
 import time
 
 import jax
@@ -20,6 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 
+import experiments
+from experiments.configs import locomotion
+from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
@@ -44,11 +55,44 @@ _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners t
 _PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
 _EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
 _QUANTILES = flags.DEFINE_list("quantiles", ["0.5", "0.9"], "Calibration quantiles.")
+_CHECKPOINT = flags.DEFINE_string(
+    "checkpoint", None, "A trained locomotion planner (overrides --net; its env and weights)."
+)
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
+def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
+    """Env, calibrated RDM planner and params of a trained locomotion checkpoint.
+
+    The replanning settings are experiments/configs/locomotion.py's RDM settings (N_s, N_f,
+    I, guidance, target return); the thresholds are `quantiles` of fresh-plan KL.
+    """
+    loaded = ckpt.load_planner(path)
+    mc = loaded.config
+    env = StochasticActionWrapper(
+        make(mc.env_name, physics=physics, check_finite_actions=False), epsilon
+    )
+    model = model_lib.build_planner(mc)
+    cfg = locomotion.get_config()
+    base = experiments.replan_config(cfg, "rdm")
+    probe = planner_lib.make_planner(model, loaded.normalizers, base)
+    starts = jax.vmap(lambda k: env.reset(k).obs)(jax.random.split(jax.random.PRNGKey(1), 8))
+    kl = planner_lib.fresh_plan_kl(probe, loaded.params, starts, jax.random.PRNGKey(2))
+    future, scratch = rp.thresholds_from_kl(np.asarray(kl), *quantiles)
+    cfg = dataclasses.replace(base, future_threshold=future, scratch_threshold=scratch)
+    return (
+        env,
+        planner_lib.make_planner(model, loaded.normalizers, cfg),
+        loaded.params,
+        (
+            future,
+            scratch,
+        ),
+    )
+
+
 def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
-    """Env, calibrated RDM planner and params for the benchmark."""
+    """Env, calibrated RDM planner and untrained params of network preset `net`."""
     spec = dict(NETS[net])
     n_future = spec.pop("n_future")
     env = StochasticActionWrapper(
@@ -109,18 +153,34 @@ def time_runner(name, env, planner, params, keys, steps):
         forwards_executed=executed,
         executed_over_needed=executed / max(needed, 1),
         mean_return=float(np.asarray(log.reward).sum(axis=1).mean()),
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        gpu_peak_mb=_device_peak_mb(),
     )
+
+
+def _device_peak_mb() -> float | None:
+    """Peak bytes in use on device 0 (MB), where the backend reports it (GPU), else None."""
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 2**20
 
 
 def main(argv):
     del argv  # Unused.
+    experiments.quiet_library_logs()
     q = tuple(float(x) for x in _QUANTILES.value)
-    env, planner, params, thresholds = build(_NET.value, _PHYSICS.value, _EPSILON.value, q)
+    if _CHECKPOINT.value:
+        built = build_trained(_CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q)
+        net = _CHECKPOINT.value.rstrip("/")
+    else:
+        built = build(_NET.value, _PHYSICS.value, _EPSILON.value, q)
+        net = _NET.value
+    env, planner, params, thresholds = built
     keys = jax.random.split(jax.random.PRNGKey(0), _BATCH.value)
     rows = []
     for name in _RUNNERS.value:
         row = time_runner(name, env, planner, params, keys, _STEPS.value)
-        row.update(net=_NET.value, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
+        row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}

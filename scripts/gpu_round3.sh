@@ -5,7 +5,8 @@
 #   source scripts/gpu_setup.sh && bash scripts/gpu_round3.sh "$OUT" hopper-medium-expert ...
 # Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget),
 # DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
-# warm-start from), BENCH_RUNNERS=0 to skip the closed-loop benchmark.
+# warm-start from), BENCH_RUNNERS=0 to skip the closed-loop benchmark, TRAIN_ARGS (extra
+# experiments.train flags for every planner, e.g. --config.train.batch_size=256).
 set -u
 OUT_DIR=${1:?usage: gpu_round3.sh OUT_DIR DATASET...}
 shift
@@ -47,7 +48,9 @@ for ds in "$@"; do
   esac
   init=()
   [ -n "${INIT_DIR:-}" ] && init=(--init_from="$INIT_DIR/$ds")
+  # shellcheck disable=SC2086
   XLA_PYTHON_CLIENT_MEM_FRACTION=$frac python -m experiments.train "${cfg[@]}" "${init[@]}" \
+    ${TRAIN_ARGS:-} \
     --config.dataset="$W/data/$ds.hdf5" --workdir="$W/wd/$ds" \
     --config.train.log_every=1000 --config.train.save_every=1000000 \
     --max_wall_s="$((TRAIN_END - ($(date +%s) - T0) - 45))" --export_dir="$W/export/$ds" \
