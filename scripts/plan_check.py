@@ -23,6 +23,8 @@ _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Planner checkpoint or exp
 _DATASET = flags.DEFINE_string("dataset", None, "The D4RL-layout HDF5 it was trained on.")
 _PLANS = flags.DEFINE_integer("plans", 16, "Fresh plans (from random dataset states).")
 _TARGET = flags.DEFINE_float("target_return", 0.9, "Returns condition of the plans.")
+_TEMPERATURE = flags.DEFINE_float("temperature", 0.5, "Sampling noise scale of the plans.")
+_W = flags.DEFINE_float("guidance_w", 1.2, "Classifier-free guidance weight of the plans.")
 
 
 def main(argv):
@@ -63,8 +65,8 @@ def main(argv):
         (b, h, mc.transition_dim),
         cond=jnp.full((b, 1), _TARGET.value),
         inpaint=inpaint,
-        temperature=0.5,
-        guidance_w=1.2,
+        temperature=_TEMPERATURE.value,
+        guidance_w=_W.value or None,
     )
     states = np.asarray(plans.x0)[..., mc.obs_offset : mc.obs_offset + mc.obs_dim]
     windows = np.stack(
