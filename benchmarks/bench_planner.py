@@ -18,70 +18,10 @@ import time
 import jax
 import jax.numpy as jnp
 from absl import app, flags
+from planner_configs import CONFIGS
 
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
-
-CONFIGS = {
-    # Diffuser hopper: x0-prediction over (action, state) transitions, no guidance.
-    "diffuser_hopper": dict(
-        model=dict(
-            env_name="hopper",
-            obs_dim=11,
-            act_dim=3,
-            horizon=32,
-            n_diffusion_steps=20,
-            predict_epsilon=False,
-            include_actions=True,
-            dim=32,
-            dim_mults=(1, 2, 4, 8),
-            condition="none",
-            use_inverse_dynamics=False,
-        ),
-        repair_steps=5,
-        guidance_w=None,
-    ),
-    # Decision Diffuser hopper: states only, returns guidance w = 1.2.
-    "dd_hopper": dict(
-        model=dict(
-            env_name="hopper",
-            obs_dim=11,
-            act_dim=3,
-            horizon=100,
-            n_diffusion_steps=200,
-            predict_epsilon=True,
-            include_actions=False,
-            dim=128,
-            dim_mults=(1, 4, 8),
-            condition="returns",
-        ),
-        repair_steps=40,
-        guidance_w=1.2,
-    ),
-    # RDM locomotion: the DD network at horizon 64, N_s = 200, N_f = 40.
-    "rdm_locomotion": dict(
-        model=dict(
-            env_name="hopper",
-            obs_dim=11,
-            act_dim=3,
-            horizon=64,
-            n_diffusion_steps=200,
-            predict_epsilon=True,
-            include_actions=False,
-            dim=128,
-            dim_mults=(1, 4, 8),
-            condition="returns",
-        ),
-        repair_steps=40,
-        guidance_w=1.2,
-    ),
-}
-
-# The shipped locomotion planners (experiments/configs/locomotion.py): the same at dim 32.
-CONFIGS["rdm_shipped"] = {
-    **CONFIGS["rdm_locomotion"],
-    "model": {**CONFIGS["rdm_locomotion"]["model"], "dim": 32},
-}
 
 _CONFIG = flags.DEFINE_enum("config", "rdm_locomotion", list(CONFIGS), "Planner configuration.")
 _BATCH = flags.DEFINE_list("batch", ["1", "64"], "Batch sizes to time.")

@@ -174,7 +174,7 @@ def test_train_warm_starts_from_an_export(pipeline, tmp_path):
     assert int(state.step) == 70 and ckpt.latest_step(str(tmp_path / "wd2")) == 70
     other = cfg.copy_and_resolve_references()
     other.model.dim = 16
-    with pytest.raises(ValueError, match="init_from=.*expected"):
+    with pytest.raises(ValueError, match=r"init_from=.*expected"):
         train_script.train(other, str(tmp_path / "wd3"), init_from=export)
 
 

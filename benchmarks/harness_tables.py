@@ -1,0 +1,281 @@
+"""Benchmark rows -> merged rows and markdown tables (pure functions, used by harness.py).
+
+Rows are the dicts the benchmark scripts write under "rows" in their JSON. Their kind is
+read from their fields: "runner" (bench_runners.py), "train_steps_per_s"
+(bench_training.py), else "config" + "batch" (bench_planner.py). Rows of one key (planner /
+train: config and batch; runners: net, runner, batch, steps, physics) from several files
+are merged in file order, so a later file's fields win and each file may hold a subset of
+the measurements (e.g. batch-64 plans timed in a separate run).
+"""
+
+from __future__ import annotations
+
+import math
+
+from planner_configs import CONFIGS
+
+# PyTorch reference code, torch CPU with 2 threads, this 2-core machine type, median of 5
+# (issue 8). {config: {batch: {row field: value}}}; units are those of the row field.
+REFERENCE_SOURCE = (
+    "PyTorch reference code, torch CPU 2 threads, this 2-core machine type, median of 5"
+)
+REFERENCE = {
+    # Diffuser hopper: H 32, N 20, dim 32, mults (1, 2, 4, 8).
+    "diffuser_hopper": {
+        1: {"plan_s": 0.12, "ms_per_forward": 5.3},
+        64: {"plan_s": 0.72, "ms_per_forward": 33.0},
+    },
+    # Decision Diffuser hopper: H 100, N 200, dim 128, mults (1, 4, 8), w = 1.2.
+    "dd_hopper": {1: {"plan_s": 19.1, "ms_per_forward": 55.0}},
+    # RDM locomotion (the DD net at H 64): full plan N = 200, 40-step repair, and one
+    # forward at batch 3 (RDM's likelihood check with |I| = 3), compared with our KL check.
+    "rdm_locomotion": {1: {"plan_s": 12.4, "ms_per_forward": 30.0, "repair_s": 2.6, "kl_ms": 65.0}},
+}
+REFERENCE_NOTES = {("rdm_locomotion", 1, "kl_ms"): "ref.: one forward at batch 3"}
+
+# (row field, label, compile-time field) of the planner table, in display order.
+PLANNER_FIELDS = (
+    ("ms_per_forward", "ms per denoiser forward", "step_compile_s"),
+    ("in_plan_ms_per_forward", "ms per forward inside a plan", None),
+    ("plan_s", "s per plan from scratch (N = {plan_steps})", "plan_compile_s"),
+    ("repair_s", "s per {repair_steps}-step repair", "repair_compile_s"),
+    ("kl_ms", "ms per likelihood check (|I| = 3)", "kl_compile_s"),
+)
+DASH = "—"
+
+
+def row_kind(row: dict) -> str | None:
+    """ "runners" | "train" | "planner" from the row's fields; None if none fits."""
+    if "runner" in row:
+        return "runners"
+    if "train_steps_per_s" in row:
+        return "train"
+    if "config" in row and "batch" in row:
+        return "planner"
+    return None
+
+
+def _key(kind: str, row: dict) -> tuple:
+    if kind == "runners":
+        return tuple(row.get(k) for k in ("net", "batch", "steps", "physics", "runner"))
+    return (row["config"], row["batch"])
+
+
+def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
+    """Merged rows by kind from [(file name, loaded JSON)] in file order (later wins).
+
+    Returns:
+      {"planner": [...], "train": [...], "runners": [...]}, each sorted by its key; every
+      merged row lists its files under "sources".
+    """
+    merged: dict[str, dict[tuple, dict]] = {"planner": {}, "train": {}, "runners": {}}
+    for name, data in files:
+        for row in data.get("rows", []):
+            kind = row_kind(row)
+            if kind is None:
+                continue
+            if kind == "runners" and "thresholds" in data:
+                row = {"thresholds": data["thresholds"], **row}
+            old = merged[kind].setdefault(_key(kind, row), {"sources": []})
+            sources = old.pop("sources")
+            old.update(row)
+            old["sources"] = [*sources, name]
+    return {
+        kind: [rows[k] for k in sorted(rows, key=lambda k: tuple(map(str, k)))]
+        for kind, rows in merged.items()
+    }
+
+
+def fmt(x, digits: int = 3) -> str:
+    """`x` to about `digits` significant digits; None / NaN / missing -> "—"."""
+    if x is None or isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        return DASH
+    if isinstance(x, int) or abs(x) >= 10 ** (digits - 1):
+        return f"{x:,.0f}"
+    return f"{x:#.{digits}g}".rstrip(".")
+
+
+def speedup(reference, ours) -> str:
+    """reference / ours as "1.23×" (a time ratio: > 1 means we are faster), else "—"."""
+    if fmt(reference) == DASH or fmt(ours) == DASH or ours <= 0:
+        return DASH
+    return f"{reference / ours:.2f}×"
+
+
+def _in_plan_ms(row: dict):
+    """ms per denoiser forward inside a full plan: plan_s / (N × forwards per step)."""
+    if not all(k in row for k in ("plan_s", "plan_steps", "step_ms", "ms_per_forward")):
+        return None
+    passes = round(row["step_ms"] / row["ms_per_forward"])
+    return 1e3 * row["plan_s"] / (row["plan_steps"] * passes)
+
+
+def planner_table(config: str, rows: list[dict], reference: dict = REFERENCE) -> list[str]:
+    """Markdown lines: one line per (batch, measurement) with ours, ref. and speed-up.
+
+    Args:
+      rows: planner rows of `config` (one per batch).
+      reference: {config: {batch: {field: value}}}.
+    """
+    ref = reference.get(config, {})
+    by_batch = {r["batch"]: r for r in rows}
+    lines = [
+        f"#### {config}",
+        "",
+        "| measurement | batch | ours | compile s | reference | speed-up (ref. / ours) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for b in sorted(set(by_batch) | set(ref)):
+        row, rref = by_batch.get(b, {}), ref.get(b, {})
+        values = {**row, "in_plan_ms_per_forward": _in_plan_ms(row)}
+        for field, label, compile_field in PLANNER_FIELDS:
+            ours, theirs = values.get(field), rref.get(field)
+            if ours is None and theirs is None:
+                continue
+            spec = CONFIGS.get(config, {})
+            label = label.format(
+                plan_steps=row.get("plan_steps", spec.get("model", {}).get("n_diffusion_steps")),
+                repair_steps=row.get("repair_steps", spec.get("repair_steps")),
+            )
+            note = REFERENCE_NOTES.get((config, b, field))
+            ref_text = fmt(theirs) + (f" ({note})" if note else "")
+            lines.append(
+                f"| {label} | {b} | {fmt(ours)} | {fmt(row.get(compile_field))} | "
+                f"{ref_text} | {speedup(theirs, ours)} |"
+            )
+    return [*lines, ""]
+
+
+def train_table(rows: list[dict]) -> list[str]:
+    """Markdown lines of training throughput, one line per (config, batch)."""
+    lines = [
+        "| config | batch | train steps/s | ms per step | compile s | params |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['config']} | {r['batch']} | {fmt(r.get('train_steps_per_s'))} | "
+            f"{fmt(r.get('train_step_ms'))} | {fmt(r.get('train_compile_s'))} | "
+            f"{fmt(r.get('params'))} |"
+        )
+    return [*lines, ""]
+
+
+def _executed(r: dict) -> str:
+    if "forwards_executed" not in r or "forwards_needed" not in r:
+        return DASH
+    return f"{r['forwards_executed']:,} / {r['forwards_needed']:,}"
+
+
+def closed_loop_table(rows: list[dict]) -> list[str]:
+    """Markdown lines of batch-1 episodes: env steps/s of one episode, planning included."""
+    lines = [
+        "| net | runner | T | env steps | wall s | env steps/s | forwards executed / needed "
+        "| peak RSS MB | GPU peak MB |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.get('net')} | {r['runner']} | {r.get('steps')} | {fmt(r.get('env_steps'))} | "
+            f"{fmt(r.get('wall_s'))} | {fmt(r.get('env_steps_per_s'))} | {_executed(r)} | "
+            f"{fmt(r.get('peak_rss_mb'))} | {fmt(r.get('gpu_peak_mb'))} |"
+        )
+    return [*lines, ""]
+
+
+def memory_lines(rows: list[dict]) -> list[str]:
+    """Peak-memory growth between the shortest and longest batch-1 map episode of a net."""
+    lines = []
+    for net in sorted({str(r.get("net")) for r in rows}):
+        runs = sorted(
+            (r for r in rows if str(r.get("net")) == net and r["runner"] == "map"),
+            key=lambda r: r.get("steps", 0),
+        )
+        if len(runs) < 2 or fmt(runs[0].get("peak_rss_mb")) == DASH:
+            continue
+        a, b = runs[0], runs[-1]
+        text = (
+            f"- {net}: peak RSS {fmt(a['peak_rss_mb'])} MB at T = {a['steps']}, "
+            f"{fmt(b.get('peak_rss_mb'))} MB at T = {b['steps']} (growth "
+            f"{fmt(b.get('peak_rss_mb', math.nan) - a['peak_rss_mb'])} MB)"
+        )
+        if fmt(a.get("gpu_peak_mb")) != DASH and fmt(b.get("gpu_peak_mb")) != DASH:
+            text += f"; GPU peak {fmt(a['gpu_peak_mb'])} -> {fmt(b['gpu_peak_mb'])} MB"
+        lines.append(text + ".")
+    return [*lines, ""] if lines else []
+
+
+def runners_table(rows: list[dict]) -> list[str]:
+    """Markdown lines for one (net, batch, steps) group: the runners side by side."""
+    vmap = next((r for r in rows if r["runner"] == "vmap"), {})
+    lines = [
+        "| runner | wall s | env steps/s | forwards executed / needed | speed-up vs vmap "
+        "| peak RSS MB | GPU peak MB |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['runner']} | {fmt(r.get('wall_s'))} | {fmt(r.get('env_steps_per_s'))} | "
+            f"{_executed(r)} | {speedup(vmap.get('wall_s'), r.get('wall_s'))} | "
+            f"{fmt(r.get('peak_rss_mb'))} | {fmt(r.get('gpu_peak_mb'))} |"
+        )
+    return [*lines, ""]
+
+
+def env_lines(env: dict) -> list[str]:
+    """Hardware and versions, one bullet line each."""
+    v = env.get("versions", {})
+    versions = ", ".join(f"{k} {v[k]}" for k in v) or f"jax {env.get('jax', DASH)}"
+    load = ", ".join(f"{x:.2f}" for x in env.get("loadavg", [])) or DASH
+    return [
+        f"- Date: {env.get('date', DASH)}. Backend {env.get('backend', DASH)}, device "
+        f"{env.get('device', DASH)} ({env.get('device_kind', DASH)}).",
+        f"- CPU: {env.get('cpu_model', DASH)}, {env.get('cpu_count', DASH)} cores; load "
+        f"average at start (1, 5, 15 min) {load}.",
+        f"- Versions: {versions}; Python {env.get('python', DASH)}.",
+        f"- Reference: {REFERENCE_SOURCE}. Speed-up = reference time / our time.",
+        "",
+    ]
+
+
+def runs_table(runs: list[dict]) -> list[str]:
+    """Markdown lines of the benchmark subprocesses: wall time, exit code, load average."""
+    lines = ["| JSON | piece | wall s | exit code | load average before (1, 5, 15 min) |"]
+    lines.append("| --- | --- | --- | --- | --- |")
+    for r in runs:
+        load = ", ".join(f"{x:.2f}" for x in r.get("loadavg_before", [])) or DASH
+        lines.append(
+            f"| {r.get('json')} | {r.get('piece')} | {fmt(r.get('wall_s'))} | "
+            f"{r.get('rc', DASH)} | {load} |"
+        )
+    return [*lines, ""]
+
+
+def build_table(rows: dict[str, list[dict]], env: dict, runs: list[dict] = ()) -> str:
+    """The TABLE.md text for merged `rows` (from `load_rows`), `env` and the run records."""
+    lines = ["# Benchmarks", "", *env_lines(env)]
+    planner = rows.get("planner", [])
+    if planner:
+        lines += ["### Planner (median after warm-up; compile is AOT, apart)", ""]
+        for config in dict.fromkeys(r["config"] for r in planner):
+            lines += planner_table(config, [r for r in planner if r["config"] == config])
+    if rows.get("train"):
+        lines += [
+            "### Training (full step: loss, grad, Adam, EMA)",
+            "",
+            *train_table(rows["train"]),
+        ]
+    runners = rows.get("runners", [])
+    single = [r for r in runners if r.get("batch") == 1]
+    if single:
+        lines += ["### Closed loop, one episode (batch 1)", "", *closed_loop_table(single)]
+        lines += memory_lines(single)
+    groups = {}
+    for r in runners:
+        if r.get("batch") != 1:
+            groups.setdefault((str(r.get("net")), r.get("batch"), r.get("steps")), []).append(r)
+    for (net, b, t), group in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
+        lines += [f"### Runners: {net}, batch {b}, T = {t}", "", *runners_table(group)]
+    if runs:
+        lines += ["### Runs (each piece is its own process)", "", *runs_table(list(runs))]
+    return "\n".join(lines).rstrip() + "\n"

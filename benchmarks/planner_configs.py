@@ -1,0 +1,66 @@
+"""Planner configurations shared by the benchmark scripts (importable: no absl flags).
+
+bench_planner.py, bench_training.py and harness.py time these; each entry is a
+`ModelConfig` dict plus the repair length N_f and the guidance weight w (None: unguided).
+"""
+
+CONFIGS = {
+    # Diffuser hopper: x0-prediction over (action, state) transitions, no guidance.
+    "diffuser_hopper": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=32,
+            n_diffusion_steps=20,
+            predict_epsilon=False,
+            include_actions=True,
+            dim=32,
+            dim_mults=(1, 2, 4, 8),
+            condition="none",
+            use_inverse_dynamics=False,
+        ),
+        repair_steps=5,
+        guidance_w=None,
+    ),
+    # Decision Diffuser hopper: states only, returns guidance w = 1.2.
+    "dd_hopper": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=100,
+            n_diffusion_steps=200,
+            predict_epsilon=True,
+            include_actions=False,
+            dim=128,
+            dim_mults=(1, 4, 8),
+            condition="returns",
+        ),
+        repair_steps=40,
+        guidance_w=1.2,
+    ),
+    # RDM locomotion: the DD network at horizon 64, N_s = 200, N_f = 40.
+    "rdm_locomotion": dict(
+        model=dict(
+            env_name="hopper",
+            obs_dim=11,
+            act_dim=3,
+            horizon=64,
+            n_diffusion_steps=200,
+            predict_epsilon=True,
+            include_actions=False,
+            dim=128,
+            dim_mults=(1, 4, 8),
+            condition="returns",
+        ),
+        repair_steps=40,
+        guidance_w=1.2,
+    ),
+}
+
+# The shipped locomotion planners (experiments/configs/locomotion.py): the same at dim 32.
+CONFIGS["rdm_shipped"] = {
+    **CONFIGS["rdm_locomotion"],
+    "model": {**CONFIGS["rdm_locomotion"]["model"], "dim": 32},
+}

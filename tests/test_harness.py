@@ -1,0 +1,219 @@
+"""The benchmark harness: tables and speed-ups from rows, --table_only, bench_training."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import jax
+import pytest
+
+BENCH = os.path.join(os.path.dirname(__file__), "..", "benchmarks")
+sys.path.insert(0, os.path.abspath(BENCH))
+
+import bench_training  # noqa: E402
+import harness  # noqa: E402
+import harness_tables as ht  # noqa: E402
+
+from rdm_jax import model as model_lib  # noqa: E402
+
+HARNESS = os.path.join(BENCH, "harness.py")
+
+
+def _planner_row(config, batch, **fields):
+    return dict(config=config, batch=batch, **fields)
+
+
+def _line(table: str, *starts: str) -> str:
+    """The one table line that starts with `| starts[0] | starts[1] |...`."""
+    prefix = "| " + " | ".join(starts) + " |"
+    hits = [ln for ln in table.splitlines() if ln.startswith(prefix)]
+    assert len(hits) == 1, (prefix, table)
+    return hits[0]
+
+
+def test_speedup_is_reference_over_ours():
+    # 30 ms / 20 ms = 1.50; 12.4 s / 10 s = 1.24; a 200 ms forward vs 30 ms = 0.15.
+    assert ht.speedup(30.0, 20.0) == "1.50×"
+    assert ht.speedup(12.4, 10.0) == "1.24×"
+    assert ht.speedup(30.0, 200.0) == "0.15×"
+    assert ht.speedup(None, 20.0) == ht.DASH
+    assert ht.speedup(30.0, None) == ht.DASH
+    assert ht.speedup(30.0, math.nan) == ht.DASH
+
+
+def test_planner_table_ratios_and_missing_values():
+    # Guided: step 40 ms = 2 forwards of 20 ms. In-plan: 10 s / (200 steps × 2) = 25 ms.
+    rdm = _planner_row(
+        "rdm_locomotion",
+        1,
+        ms_per_forward=20.0,
+        step_ms=40.0,
+        step_compile_s=1.5,
+        plan_s=10.0,
+        plan_steps=200,
+        repair_s=2.0,
+        repair_steps=40,
+    )
+    table = "\n".join(ht.planner_table("rdm_locomotion", [rdm]))
+    fwd = _line(table, "ms per denoiser forward", "1")
+    assert fwd == "| ms per denoiser forward | 1 | 20.0 | 1.50 | 30.0 | 1.50× |"
+    assert _line(table, "ms per forward inside a plan", "1").startswith(
+        "| ms per forward inside a plan | 1 | 25.0 |"
+    )
+    # 12.4 / 10 = 1.24; 2.6 / 2 = 1.30; the plan's compile time was not measured.
+    assert _line(table, "s per plan from scratch (N = 200)", "1").endswith(
+        "| 10.0 | — | 12.4 | 1.24× |"
+    )
+    assert _line(table, "s per 40-step repair", "1").endswith("| 2.00 | — | 2.60 | 1.30× |")
+    # The KL check was not measured: ours and the ratio are "—", the reference stays.
+    kl = _line(table, "ms per likelihood check (|I| = 3)", "1")
+    assert kl.startswith("| ms per likelihood check (|I| = 3) | 1 | — | — | 65.0")
+    assert kl.endswith("| — |")
+
+    # Diffuser batch 64 without a plan (skipped on CPU); batch 1 not measured at all.
+    dif = _planner_row("diffuser_hopper", 64, ms_per_forward=66.0, step_ms=66.0)
+    table = "\n".join(ht.planner_table("diffuser_hopper", [dif]))
+    # 33 / 66 = 0.50; the plan's reference 0.72 s stays beside "—".
+    assert _line(table, "ms per denoiser forward", "64").endswith("| 66.0 | — | 33.0 | 0.50× |")
+    assert _line(table, "s per plan from scratch (N = 20)", "64").endswith("| — | — | 0.720 | — |")
+    assert _line(table, "ms per denoiser forward", "1").endswith("| — | — | 5.30 | — |")
+    # A whole table through build_table: both configurations get a section.
+    full = ht.build_table({"planner": [rdm, dif]}, env={})
+    assert "#### diffuser_hopper" in full and "#### rdm_locomotion" in full
+
+
+def test_merge_later_file_wins_and_sources_listed():
+    a = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=100.0, kl_ms=900.0)]}
+    b = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=90.0, plan_s=50.0)]}
+    rows = ht.load_rows([("a.json", a), ("b.json", b)])
+    (row,) = rows["planner"]
+    assert row["ms_per_forward"] == 90.0 and row["kl_ms"] == 900.0 and row["plan_s"] == 50.0
+    assert row["sources"] == ["a.json", "b.json"]
+    assert rows["train"] == [] and rows["runners"] == []
+
+
+def test_runner_tables_speedup_and_memory_growth():
+    base = dict(net="ckpt", physics="gym", forwards_needed=100, forwards_executed=150)
+    runners = [
+        dict(base, runner="vmap", batch=64, steps=100, wall_s=10.0, peak_rss_mb=900.0),
+        dict(base, runner="scheduler", batch=64, steps=100, wall_s=4.0, peak_rss_mb=950.0),
+        dict(base, runner="map", batch=1, steps=250, wall_s=5.0, peak_rss_mb=300.0),
+        dict(base, runner="map", batch=1, steps=1000, wall_s=20.0, peak_rss_mb=350.0),
+    ]
+    rows = ht.load_rows([("r.json", {"rows": runners, "thresholds": [0.1, 0.2]})])
+    table = ht.build_table(rows, env={})
+    # vmap 10 s / scheduler 4 s = 2.50; vmap against itself 1.00.
+    assert _line(table, "scheduler").split(" | ")[4] == "2.50×"
+    assert _line(table, "vmap").split(" | ")[4] == "1.00×"
+    assert "150 / 100" in _line(table, "scheduler")
+    # Peak RSS 350 - 300 = 50 MB over T = 250 -> 1000.
+    assert "(growth 50.0 MB)" in table
+    assert "### Runners: ckpt, batch 64, T = 100" in table
+    # A train row without compile time shows "—".
+    rows["train"] = [dict(config="x", batch=8, train_steps_per_s=2.0, train_step_ms=500.0)]
+    assert "| x | 8 | 2.00 | 500 | — | — |" in ht.build_table(rows, env={})
+    # Run records (a failed one included) are listed with their exit code and load.
+    run = dict(json="a.json", piece="planner", wall_s=12.0, rc=1, loadavg_before=[1, 0.5, 0.25])
+    assert "| a.json | planner | 12.0 | 1 | 1.00, 0.50, 0.25 |" in ht.build_table(rows, {}, [run])
+
+
+def test_table_only_end_to_end(tmp_path):
+    env = dict(backend="cpu", device="cpu:0", cpu_model="Test CPU", versions={"jax": "9.9"})
+    files = {
+        "env.json": env,
+        "planner_rdm_locomotion_b1.json": {
+            "rows": [_planner_row("rdm_locomotion", 1, ms_per_forward=15.0, step_ms=30.0)]
+        },
+        "train_rdm_locomotion.json": {
+            "rows": [dict(config="rdm_locomotion", batch=64, train_steps_per_s=0.5)]
+        },
+    }
+    for name, data in files.items():
+        (tmp_path / name).write_text(json.dumps(data))
+    out = subprocess.run(
+        [sys.executable, HARNESS, "--table_only", f"--out={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    table = (tmp_path / "TABLE.md").read_text()
+    # 30 ms reference / 15 ms = 2.00.
+    assert "| ms per denoiser forward | 1 | 15.0 | — | 30.0 | 2.00× |" in table
+    assert "| rdm_locomotion | 64 | 0.500 |" in table
+    assert "Test CPU" in table and "jax 9.9" in table
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["env"]["cpu_model"] == "Test CPU"
+    assert len(summary["rows"]["planner"]) == 1 and len(summary["rows"]["train"]) == 1
+
+
+def test_bad_pieces_names_the_value():
+    with pytest.raises(ValueError, match="bogus"):
+        harness.parse_choices(["planner", "bogus"], harness.PIECES, "pieces")
+    with pytest.raises(ValueError, match="0"):
+        harness.parse_batches(["1", "0"])
+    out = subprocess.run(
+        [sys.executable, HARNESS, "--pieces=planner,bogus", "--table_only", "--out=/nonexistent"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode != 0 and "bogus" in out.stdout + out.stderr
+
+
+def test_plan_commands_dedupes_and_passes_flags():
+    jobs = harness.plan_commands(
+        ["planner", "closed_loop", "memory"],
+        ["diffuser_hopper"],
+        [1, 64],
+        repeats=3,
+        measure=["forward", "plan"],
+        skip_plan_above=1,
+        train_steps=5,
+        checkpoint="ckpt",
+        closed_loop_steps=1000,
+        memory_steps=[250, 1000],
+        runner_batch=64,
+        runner_steps=100,
+    )
+    names = [name for _, name, _ in jobs]
+    # The closed-loop episode and the T = 1000 memory episode are one run.
+    assert names == [
+        "planner_diffuser_hopper_b1_fp.json",
+        "planner_diffuser_hopper_b64_fp.json",
+        "runners_map_b1_T1000.json",
+        "runners_map_b1_T250.json",
+    ]
+    argv = jobs[1][2]
+    assert "--batch=64" in argv and "--skip_plan_above=1" in argv and "--repeats=3" in argv
+    assert "--measure=forward" in argv and "--measure=plan" in argv
+    assert "--checkpoint=ckpt" in jobs[2][2] and "--runners=map" in jobs[2][2]
+
+
+def test_bench_training_tiny():
+    mc = model_lib.ModelConfig(
+        env_name="toy",
+        obs_dim=2,
+        act_dim=2,
+        horizon=8,
+        n_diffusion_steps=10,
+        dim=8,
+        dim_mults=(1, 2),
+        condition="returns",
+        inv_hidden_dim=16,
+    )
+    row = bench_training.benchmark_training(mc, batch=4, steps=4, chunks=2, name="tiny")
+    assert row["config"] == "tiny" and row["batch"] == 4 and row["steps"] == 4
+    assert len(row["chunk_steps_per_s"]) == 2
+    assert math.isfinite(row["train_steps_per_s"]) and row["train_steps_per_s"] > 0
+    assert row["train_step_ms"] == pytest.approx(1e3 / row["train_steps_per_s"])
+    assert row["train_compile_s"] > 0 and math.isfinite(row["loss"])
+    # Parameter count, independently: denoiser + inverse dynamics of a fresh init.
+    params = jax.eval_shape(lambda k: model_lib.init_params(mc, k), jax.random.PRNGKey(0))
+    assert row["params"] == sum(a.size for a in jax.tree.leaves(params))
+    with pytest.raises(ValueError, match="steps=1, chunks=2"):
+        bench_training.benchmark_training(mc, batch=4, steps=1, chunks=2)
+    with pytest.raises(ValueError, match="nope"):
+        bench_training.run("nope")
