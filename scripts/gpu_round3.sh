@@ -5,7 +5,7 @@
 #   source scripts/gpu_setup.sh && bash scripts/gpu_round3.sh "$OUT" hopper-medium-expert ...
 # Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget),
 # DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
-# warm-start from), BENCH_RUNNERS=0 to skip the closed-loop benchmark, TRAIN_ARGS (extra
+# warm-start from), BENCH_PIECES / BENCH_CONFIGS (harness pieces and configs), TRAIN_ARGS (extra
 # experiments.train flags for every planner, e.g. --config.train.batch_size=256).
 set -u
 OUT_DIR=${1:?usage: gpu_round3.sh OUT_DIR DATASET...}
@@ -21,18 +21,18 @@ steps=()
 [ -n "${DATA_STEPS:-}" ] && steps=(--num_steps="$DATA_STEPS")
 
 for ds in "$@"; do
-  JAX_PLATFORMS=cpu python experiments/make_dataset.py --dataset="$ds" --num_envs=64 \
+  lockstep=()
+  case "$ds" in hopper-* | walker2d-*) lockstep=(--num_envs=64) ;; esac
+  JAX_PLATFORMS=cpu python experiments/make_dataset.py --dataset="$ds" "${lockstep[@]}" \
     "${steps[@]}" --out="$W/data/$ds.hdf5" >"$W/logs/data_$ds.log" 2>&1 &
 done
 
 (
-  timeout "$BENCH_S" python benchmarks/bench_planner.py --config=rdm_shipped --batch=1,64 \
-    --repeats=3 --json="$W/bench/planner_rdm_shipped_gpu.json"
-  if [ "${BENCH_RUNNERS:-1}" = 1 ]; then
-    timeout "$((BENCH_S - ($(date +%s) - T0)))" python benchmarks/bench_runners.py \
-      --net=shipped --batch=1 --steps=200 --runners=map \
-      --json="$W/bench/runners_shipped_b1_gpu.json"
-  fi
+  # The harness (benchmarks/harness.py) on the GPU; BENCH_PIECES picks its pieces.
+  timeout "$BENCH_S" python benchmarks/harness.py --out="$W/bench/gpu" \
+    --pieces="${BENCH_PIECES:-planner,closed_loop}" --repeats=3 \
+    --configs="${BENCH_CONFIGS:-rdm_locomotion,dd_hopper,diffuser_hopper}" \
+    --timeout_s="$((BENCH_S - 10))"
 ) >"$W/logs/bench.log" 2>&1
 echo "benchmarks done at $(($(date +%s) - T0)) s"
 wait # datasets
