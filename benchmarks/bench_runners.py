@@ -51,6 +51,9 @@ NETS = {
 _NET = flags.DEFINE_enum("net", "tiny", list(NETS), "Planner network size.")
 _BATCH = flags.DEFINE_integer("batch", 8, "Episodes in flight (B).")
 _STEPS = flags.DEFINE_integer("steps", 20, "Env steps per episode (T).")
+_SLOTS = flags.DEFINE_integer(
+    "slots", None, "Scheduler slots S (episodes in flight, refilled); default all --batch."
+)
 _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
 _PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
 _EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
@@ -123,10 +126,10 @@ def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]
     return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
 
 
-def time_runner(name, env, planner, params, keys, steps):
+def time_runner(name, env, planner, params, keys, steps, slots=None):
     """Compile + run one runner; returns a result row."""
     if name == "scheduler":
-        fn = scheduler.make_scheduler(env, planner, steps)
+        fn = scheduler.make_scheduler(env, planner, steps, slots=slots)
     else:
         fn = rollout.make_runner(env, planner, steps, mode=name)
     t0 = time.perf_counter()
@@ -179,8 +182,9 @@ def main(argv):
     keys = jax.random.split(jax.random.PRNGKey(0), _BATCH.value)
     rows = []
     for name in _RUNNERS.value:
-        row = time_runner(name, env, planner, params, keys, _STEPS.value)
+        row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value)
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
+        row.update(slots=_SLOTS.value if name == "scheduler" else None)
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}

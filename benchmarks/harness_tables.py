@@ -57,7 +57,7 @@ def row_kind(row: dict) -> str | None:
 
 def _key(kind: str, row: dict) -> tuple:
     if kind == "runners":
-        return tuple(row.get(k) for k in ("net", "batch", "steps", "physics", "runner"))
+        return tuple(row.get(k) for k in ("net", "batch", "steps", "physics", "runner", "slots"))
     return (row["config"], row["batch"])
 
 
@@ -214,8 +214,9 @@ def runners_table(rows: list[dict]) -> list[str]:
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
+        name = r["runner"] + (f" (S = {r['slots']})" if r.get("slots") else "")
         lines.append(
-            f"| {r['runner']} | {fmt(r.get('wall_s'))} | {fmt(r.get('env_steps_per_s'))} | "
+            f"| {name} | {fmt(r.get('wall_s'))} | {fmt(r.get('env_steps_per_s'))} | "
             f"{_executed(r)} | {speedup(vmap.get('wall_s'), r.get('wall_s'))} | "
             f"{fmt(r.get('peak_rss_mb'))} | {fmt(r.get('gpu_peak_mb'))} |"
         )

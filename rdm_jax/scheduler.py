@@ -1,9 +1,9 @@
-"""A batched scheduler: B episodes in flight, one useful denoiser row per episode per tick.
+"""A batched scheduler: S episode slots, one useful denoiser row per slot per tick.
 
 `vmap` over whole episodes makes every episode pay for every replan branch at every step
 (DESIGN.md §4). Here each episode is a small state machine and a *tick* is one batched
-network call of B rows (2B with guidance) in which every episode advances by one unit of
-its own work:
+network call of S rows (2S with guidance) in which every episode in flight advances by one
+unit of its own work:
 
 * `KL`: one level j of its likelihood check (|I| ticks per check);
 * `DENOISE`: one reverse step of the plan update it decided on (n ticks per update);
@@ -11,13 +11,22 @@ its own work:
   row is wasted.
 
 When an episode's check ends in "keep", or its update finishes, it acts and steps its env
-in the same tick, observes, and sets up its next work. The per-episode math and keys are
-those of `planner.step` (same `PlannerCore` pieces), so for the same episode keys the
-episodes equal the single-episode runner's up to float rounding of differently shaped
-batches.
+in the same tick, observes, and sets up its next work; the step is written straight into
+the output log at (episode, t). The per-episode math and keys are those of `planner.step`
+(same `PlannerCore` pieces), so for the same episode keys the episodes equal the
+single-episode runner's up to float rounding of differently shaped batches, whichever
+slot and tick they run in.
 
-Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = B every tick. Both
-are reported (× passes for guidance).
+Continuous batching (refill). A run lasts as long as its slowest episode (a scratch plan
+is ~N ticks, a kept step ~|I|), and slots whose episode has ended (died or reached T)
+still occupy rows. With N episodes and S < N slots, an ended episode's slot is refilled
+with the next not-yet-started episode (keys in order), so every row does useful work
+until the queue is empty and only the last wave's tail is wasted. The refill (env reset,
+planner init, observe, first decision) runs under a batch-level `lax.cond` on "some slot
+is free and the queue is not empty", inside the same jitted `while_loop`.
+
+Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = S every tick.
+Both are reported (× passes for guidance).
 """
 
 from __future__ import annotations
@@ -36,11 +45,12 @@ KL, DENOISE, IDLE = 0, 1, 2
 
 
 class Slot(NamedTuple):
-    """One episode in flight (a leading [B] axis under the scheduler's vmap)."""
+    """One episode in flight (a leading [S] axis under the scheduler's vmap)."""
 
     env_state: Any
     pstate: planner_lib.PlannerState
     ob: planner_lib.Observed
+    episode: jax.Array  # int32 index of the episode (into keys and the output log)
     alive: jax.Array  # bool
     phase: jax.Array  # int32 KL / DENOISE / IDLE
     kl_j: jax.Array  # int32 next likelihood level
@@ -52,29 +62,45 @@ class Slot(NamedTuple):
     inpaint: diff.Inpaint
     loop_key: jax.Array
     new_index: jax.Array  # int32 plan index once the update is done
-    log: rollout.EpisodeLog  # [T, ...]
 
 
 class ScheduleStats(NamedTuple):
-    """Totals of a scheduler run (scalars).
+    """Totals of a scheduler run (int32 scalars).
 
     Attributes:
       ticks: batched network calls made.
       rows_needed: rows that did useful work (× passes = per-sample forwards).
-      rows_executed: ticks × B (× passes).
+      rows_executed: ticks × S (× passes).
+      episodes_started: episodes that got a slot (N unless the tick bound was hit).
     """
 
     ticks: jax.Array
     rows_needed: jax.Array
     rows_executed: jax.Array
+    episodes_started: jax.Array
 
 
-def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, goal_fn=None):
-    """Returns a jitted `run(params, keys [B]) -> (EpisodeLog [B, T, ...], ScheduleStats)`.
+class _Carry(NamedTuple):
+    """The scheduler's while_loop state."""
+
+    slots: Slot  # [S, ...]
+    log: rollout.EpisodeLog  # [N, T, ...]
+    next_episode: jax.Array  # int32 first episode not started yet
+    ticks: jax.Array  # int32
+    needed: jax.Array  # int32 useful rows so far
+
+
+def make_scheduler(
+    env, planner: planner_lib.PlannerFns, episode_length: int, goal_fn=None, slots=None
+):
+    """Returns a jitted `run(params, keys [N]) -> (EpisodeLog [N, T, ...], ScheduleStats)`.
 
     Episode keys are used exactly as `rollout.make_episode_fn` uses them; `params` may carry
-    `"knobs"` (traced thresholds/intervals) as in `planner.step`.
+    `"knobs"` (traced thresholds/intervals) as in `planner.step`. `slots` = S episodes in
+    flight (None or >= N: all N at once); with S < N, ended episodes' slots are refilled.
     """
+    if slots is not None and slots < 1:
+        raise ValueError(f"slots must be >= 1 or None; got {slots}.")
     core = planner.core
     config = planner.replan_config
     mc = planner.model.config
@@ -83,6 +109,8 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
     updates = [b for b in config.branches if b != rp.Decision.KEEP]
     passes = 2 if (mc.condition == "returns" and config.guidance_w is not None) else 1
     t_max = episode_length
+    # Worst case per env step: a full likelihood check, the largest update, one idle tick.
+    per_episode = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)
 
     def goal_of(env_state):
         return goal_fn(env_state) if goal_fn is not None else None
@@ -112,7 +140,8 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         check = dict(direct, phase=jnp.int32(KL), kl_j=jnp.int32(0), kl_acc=jnp.float32(0))
         return jax.tree.map(lambda a, b: jnp.where(ob.check, a, b), check, direct)
 
-    def init_slot(params, key, log_template):
+    def init_slot(params, key, episode):
+        """Episode `episode` (int32) from its key, set up for its first tick."""
         env_key, plan_key = jax.random.split(key)
         env_state = env.reset(env_key)
         pstate = planner.init(plan_key)
@@ -121,10 +150,10 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
             env_state=env_state,
             pstate=pstate,
             ob=ob,
+            episode=jnp.asarray(episode, jnp.int32),
             alive=jnp.ones((), bool),
             kl_j=jnp.int32(0),
             kl_acc=jnp.float32(0),
-            log=log_template,
         )
         return Slot(**after_observe(params, fields, pstate, ob))
 
@@ -170,7 +199,7 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
         return fields, act, action, pstate, info, needed
 
     def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
-        """Logs an acted step, observes the new state and sets up the next work."""
+        """Observes after an acted step and sets up the next work; returns (Slot, log entry)."""
         t = slot.pstate.t
         entry = rollout.EpisodeLog(
             obs=slot.ob.obs,
@@ -185,48 +214,73 @@ def make_scheduler(env, planner: planner_lib.PlannerFns, episode_length: int, go
             plan=info.plan,
             plan_index=info.index,
         )
-        log = jax.tree.map(lambda arr, v: arr.at[t].set(jnp.where(act, v, arr[t])), slot.log, entry)
         alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
         ob = core.observe(pstate, env_state.obs, goal_of(env_state))
-        acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, log=log, alive=alive)
+        acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, alive=alive)
         acted = after_observe(params, acted, pstate, ob)
-        fields = dict(fields, log=log, alive=alive)
-        return Slot(**jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields))
+        fields = dict(fields, alive=alive)
+        return Slot(**jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields)), entry
 
     def run(params, keys):
-        b = keys.shape[0]
-        template = _empty_log(env, planner, params, keys[0], t_max, goal_fn)
-        slots = jax.vmap(lambda k: init_slot(params, k, template))(keys)
+        n = keys.shape[0]
+        s = n if slots is None else min(slots, n)
+        # List scheduling: while episodes wait, all S rows work, so the last episode starts
+        # by tick (N - 1) · per_episode / S and ends at most per_episode ticks later.
+        max_ticks = per_episode + (0 if s == n else (n - 1) * per_episode // s)
+        init_all = jax.vmap(init_slot, in_axes=(None, 0, 0))
         think_all = jax.vmap(think, in_axes=(None, 0))
         settle_all = jax.vmap(settle, in_axes=(None,) + (0,) * 7)
         step_all = jax.vmap(env.step)
 
-        def batched_tick(params, slots):
-            fields, act, action, pstate, info, needed = think_all(params, slots)
+        def refill(slots, next_episode):
+            """Free slots (in slot order) take the next episodes of the queue."""
+            free = ~slots.alive
+            episode = next_episode + jnp.cumsum(free) - 1  # [S]
+            take = free & (episode < n)
+            fresh = init_all(params, keys[jnp.minimum(episode, n - 1)], episode)
+            pick = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m, x, y), a, b)
+            return jax.vmap(pick)(take, fresh, slots), next_episode + take.sum(dtype=jnp.int32)
+
+        def cond(c: _Carry):
+            return jnp.any(c.slots.alive) & (c.ticks < max_ticks)
+
+        def body(c: _Carry):
+            fields, act, action, pstate, info, needed = think_all(params, c.slots)
             # Envs step only on ticks where some episode acts (a batch-level cond).
             env_state = jax.lax.cond(
-                jnp.any(act), lambda: step_all(slots.env_state, action), lambda: slots.env_state
+                jnp.any(act), lambda: step_all(c.slots.env_state, action), lambda: c.slots.env_state
             )
-            return settle_all(params, slots, fields, act, action, pstate, info, env_state), needed
+            slots, entry = settle_all(params, c.slots, fields, act, action, pstate, info, env_state)
+            # Acted steps go to (episode, t); other rows get index N and are dropped.
+            row = jnp.where(act, c.slots.episode, n)
+            t = c.slots.pstate.t
+            log = jax.tree.map(lambda a, v: a.at[row, t].set(v, mode="drop"), c.log, entry)
+            # Refill only on ticks where a slot is free and episodes wait (batch-level cond).
+            next_episode = c.next_episode
+            if s < n:
+                slots, next_episode = jax.lax.cond(
+                    jnp.any(~slots.alive) & (next_episode < n),
+                    refill,
+                    lambda sl, ne: (sl, ne),
+                    slots,
+                    next_episode,
+                )
+            needed = c.needed + needed.sum(dtype=jnp.int32)
+            return _Carry(slots, log, next_episode, c.ticks + 1, needed)
 
-        def cond(carry):
-            slots, ticks, _ = carry
-            return jnp.any(slots.alive) & (ticks < max_ticks)
-
-        def body(carry):
-            slots, ticks, needed = carry
-            slots, used = batched_tick(params, slots)
-            return slots, ticks + 1, needed + used.sum()
-
-        carry = (slots, jnp.int32(0), jnp.int32(0))
-        slots, ticks, needed = jax.lax.while_loop(cond, body, carry)
-        stats = ScheduleStats(
-            ticks=ticks, rows_needed=needed * passes, rows_executed=ticks * b * passes
+        first = init_all(params, keys[:s], jnp.arange(s, dtype=jnp.int32))
+        log = _empty_log(env, planner, params, keys[0], t_max, goal_fn, n)
+        c = jax.lax.while_loop(
+            cond, body, _Carry(first, log, jnp.int32(s), jnp.int32(0), jnp.int32(0))
         )
-        return slots.log, stats
+        stats = ScheduleStats(
+            ticks=c.ticks,
+            rows_needed=c.needed * passes,
+            rows_executed=c.ticks * s * passes,
+            episodes_started=c.next_episode,
+        )
+        return c.log, stats
 
-    # Worst case per env step: a full likelihood check, the largest update, one idle tick.
-    max_ticks = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)
     return jax.jit(run)
 
 
@@ -238,9 +292,8 @@ def _select_by(decision, kinds, values):
     return out
 
 
-def _empty_log(env, planner, params, key, t_max, goal_fn):
-    """A zero EpisodeLog [T, ...] with the shapes the single-episode runner produces."""
+def _empty_log(env, planner, params, key, t_max, goal_fn, n):
+    """A zero EpisodeLog [N, T, ...] with the shapes the single-episode runner produces."""
     episode_fn = rollout.make_episode_fn(env, planner, t_max, goal_fn)
     shapes = jax.eval_shape(episode_fn, params, key)
-    log = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    return log._replace(alive=jnp.zeros((t_max,), bool))
+    return jax.tree.map(lambda s: jnp.zeros((n, *s.shape), s.dtype), shapes)

@@ -2,54 +2,74 @@
 
 import jax
 import numpy as np
+import pytest
 import test_planner as tp
 
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout, scheduler
+from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 T = 9
+N_EPISODES = 5
+SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
 
 
-def _compare(method, knobs=False, **kw):
-    """Scheduler vs map runner; with `knobs`, the scheduler's planner is built from the
-    config's structure and gets the thresholds / intervals as traced `params["knobs"]`."""
-    env = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
+def _compare(method, knobs=False, slots=(None,), env=SHIFTED, **kw):
+    """Scheduler (for each S in `slots`) vs map runner on N_EPISODES episodes; with `knobs`,
+    the scheduler's planner is built from the config's structure and gets the thresholds /
+    intervals as traced `params["knobs"]`. Returns the map log and {S: ScheduleStats}."""
     planner = tp.make(method, **kw)
-    keys = jax.random.split(jax.random.PRNGKey(5), 5)
+    keys = jax.random.split(jax.random.PRNGKey(5), N_EPISODES)
     by_map = jax.tree.map(np.asarray, rollout.make_runner(env, planner, T, mode="map")(tp.P, keys))
+    needed = rollout.summarize(by_map, planner, "map").forwards_needed.sum()
     cfg = planner.replan_config
     sched_planner, params = planner, tp.P
     if knobs:
         sched_planner = planner_lib.make_planner(tp.oracle_model(), tp.IDENTITY, cfg.structure())
         params = {**tp.P, "knobs": cfg.knobs()}
-    log, stats = scheduler.make_scheduler(env, sched_planner, T)(params, keys)
-    log = jax.tree.map(np.asarray, log)
-    np.testing.assert_array_equal(log.alive, by_map.alive)
-    alive = by_map.alive
-    for field in ("obs", "action", "reward", "kl", "distance"):
-        a, b = getattr(log, field)[alive], getattr(by_map, field)[alive]
-        np.testing.assert_allclose(a, b, atol=1e-5, equal_nan=True, err_msg=field)
-    for field in ("decision", "forwards", "plan_index"):
-        np.testing.assert_array_equal(getattr(log, field)[alive], getattr(by_map, field)[alive])
-    needed = rollout.summarize(by_map, planner, "map").forwards_needed.sum()
-    assert int(stats.rows_needed) == int(needed)
-    assert int(stats.rows_executed) == int(stats.ticks) * len(keys)
-    assert int(stats.rows_executed) >= int(stats.rows_needed)
-    return by_map, stats
+    all_stats = {}
+    for s in slots:
+        run = scheduler.make_scheduler(env, sched_planner, T, slots=s)
+        log, stats = jax.tree.map(np.asarray, run(params, keys))
+        np.testing.assert_array_equal(log.alive, by_map.alive, err_msg=f"slots={s}")
+        alive = by_map.alive
+        for field in ("obs", "action", "reward", "kl", "distance"):
+            a, b = getattr(log, field)[alive], getattr(by_map, field)[alive]
+            np.testing.assert_allclose(a, b, atol=1e-5, equal_nan=True, err_msg=f"{field} {s}")
+        for field in ("decision", "forwards", "plan_index"):
+            a, b = getattr(log, field)[alive], getattr(by_map, field)[alive]
+            np.testing.assert_array_equal(a, b, err_msg=f"{field} slots={s}")
+        in_flight = N_EPISODES if s is None else min(s, N_EPISODES)
+        assert int(stats.rows_needed) == int(needed)
+        assert int(stats.rows_executed) == int(stats.ticks) * in_flight
+        assert int(stats.rows_executed) >= int(stats.rows_needed)
+        assert int(stats.episodes_started) == N_EPISODES
+        all_stats[s] = stats
+    return by_map, all_stats
 
 
 def test_scheduler_matches_map_runner_rdm():
-    by_map, stats = _compare("rdm")
+    # 5 episodes in 2 slots: three waves, the last one a single episode (5 % 2 = 1). A tight
+    # bound ends episodes at different steps (the plan moves 0.1 per step in x, the random
+    # shifts ±0.2), so slots are freed before T and at different ticks.
+    env = InterventionWrapper(toy.PointEnv(dim=tp.DIM, bound=0.45), random=(0.3, "shift", 0.2))
+    by_map, stats = _compare("rdm", slots=(None, 2, 1), env=env)
+    lengths = by_map.alive.sum(axis=1)
+    assert lengths.max() < T and len(set(lengths.tolist())) > 1
     assert len(set(by_map.decision[by_map.alive].tolist())) > 1  # replans happened
     # RDM checks its likelihood every step, so rows are idle only in the tail.
-    assert int(stats.rows_executed) <= 1.5 * int(stats.rows_needed)
+    assert int(stats[None].rows_executed) <= 1.5 * int(stats[None].rows_needed)
+    # One slot, refilled in the tick its episode ends, never idles (RDM has no IDLE phase)
+    # and has no tail: every tick is one needed row.
+    assert int(stats[1].rows_executed) == int(stats[1].rows_needed) == int(stats[1].ticks)
+    assert int(stats[2].ticks) > int(stats[None].ticks)  # 2 rows a tick instead of 5
 
 
 def test_scheduler_matches_map_runner_dd_and_rpdm():
-    _compare("dd", scratch_interval=4, future_interval=2)
-    _compare("rpdm")
+    _compare("dd", slots=(2,), scratch_interval=4, future_interval=2)
+    _compare("rpdm", slots=(3,))
 
 
 def test_scheduler_reads_traced_knobs():
@@ -58,3 +78,8 @@ def test_scheduler_reads_traced_knobs():
     assert (by_map.decision[:, 1:][by_map.alive[:, 1:]] == rp.Decision.SCRATCH).any()
     by_map, _ = _compare("dd", knobs=True, scratch_interval=3, future_interval=2)
     assert (by_map.decision == rp.Decision.FUTURE).any()
+
+
+def test_scheduler_rejects_bad_slots():
+    with pytest.raises(ValueError, match="slots"):
+        scheduler.make_scheduler(SHIFTED, tp.make("rdm"), T, slots=0)
