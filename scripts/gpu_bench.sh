@@ -21,13 +21,19 @@ phase "train + closed loop + memory"
 timeout 130 "${H[@]}" --pieces=closed_loop,memory,train --timeout_s=90 \
   --configs=rdm_locomotion,rdm_shipped,diffuser_hopper --checkpoint="$CK"
 phase runners
-for r in scheduler map vmap; do
-  left=$((555 - ($(date +%s) - T0)))
+# A sweep of N = RUNNER_N episodes: the scheduler with 64 slots in flight (refilled), vmap
+# and lax.map over all N, then the scheduler with all N in flight.
+N=${RUNNER_N:-256}
+for spec in "scheduler 64" "vmap 0" "map 0" "scheduler 0"; do
+  set -- $spec
+  left=$((560 - ($(date +%s) - T0)))
   [ "$left" -lt 30 ] && break
-  timeout "$left" python benchmarks/bench_runners.py --checkpoint="$CK" --batch=64 \
-    --steps="${RUNNER_STEPS:-100}" --runners="$r" ${RUNNER_ARGS:-} \
-    --json="$B/runners_b64_${r}.json" >"$B/runners_$r.log" 2>&1
-  grep -v "^W\|^I1\|warp" "$B/runners_$r.log" | tail -3
+  slots=()
+  [ "$2" != 0 ] && slots=(--slots="$2")
+  timeout "$left" python benchmarks/bench_runners.py --checkpoint="$CK" --batch="$N" \
+    --steps="${RUNNER_STEPS:-64}" --runners="$1" "${slots[@]}" \
+    --json="$B/runners_N${N}_$1_S$2.json" >"$B/runners_$1_S$2.log" 2>&1
+  grep -v "^W\|^I1\|warp" "$B/runners_$1_S$2.log" | tail -3
 done
 phase tables
 "${H[@]}" --table_only
