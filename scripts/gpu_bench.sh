@@ -15,10 +15,10 @@ H=(python benchmarks/harness.py --out="$B")
 phase() { echo "== $1 at $(($(date +%s) - T0)) s"; }
 
 phase planner
-timeout 230 "${H[@]}" --pieces=planner --repeats=3 --timeout_s=120 \
+timeout "${PLANNER_S:-230}" "${H[@]}" --pieces=planner --repeats=3 --timeout_s=120 \
   --configs=rdm_locomotion,rdm_shipped,dd_hopper,diffuser_hopper
 phase "train + closed loop + memory"
-timeout 130 "${H[@]}" --pieces=closed_loop,memory,train --timeout_s=90 \
+timeout "${TRAIN_S:-130}" "${H[@]}" --pieces=closed_loop,memory,train --timeout_s=90 \
   --configs=rdm_locomotion,rdm_shipped,diffuser_hopper --checkpoint="$CK"
 phase runners
 # A sweep of N = RUNNER_N episodes: the scheduler with 64 slots in flight (refilled), vmap
@@ -26,7 +26,7 @@ phase runners
 N=${RUNNER_N:-256}
 for spec in "scheduler 64" "vmap 0" "map 0" "scheduler 0"; do
   set -- $spec
-  left=$((560 - ($(date +%s) - T0)))
+  left=$((${BUDGET:-560} - ($(date +%s) - T0)))
   [ "$left" -lt 30 ] && break
   slots=()
   [ "$2" != 0 ] && slots=(--slots="$2")
