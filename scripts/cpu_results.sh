@@ -12,7 +12,10 @@ case "${1:?usage: cpu_results.sh maze|hopper}" in
     ck=rdm_jax/checkpoints/maze2d-umaze
     python -m experiments.evaluate --config=experiments/configs/maze2d.py \
       --workdir=results/maze2d-umaze --checkpoint=$ck --name=table --overwrite \
-      --config.eval.methods="$ALL"
+      --config.eval.methods="$ALL" --config.eval.episodes_per_seed=4
+    python -m experiments.evaluate --config=experiments/configs/maze2d.py \
+      --workdir=results/maze2d-umaze --checkpoint=$ck --name=table20 --overwrite \
+      --config.eval.methods="('rdm','dd','diffuser')" --config.eval.episodes_per_seed=20
     python -m experiments.sweep --config=experiments/configs/maze2d.py \
       --workdir=results/maze2d-umaze --checkpoint=$ck --name=budget --overwrite
     ;;
