@@ -127,16 +127,16 @@ def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]
 
 
 def time_runner(name, env, planner, params, keys, steps, slots=None):
-    """Compile + run one runner; returns a result row."""
+    """AOT-compiles one runner, then times one run of it; returns a result row."""
     if name == "scheduler":
         fn = scheduler.make_scheduler(env, planner, steps, slots=slots)
     else:
         fn = rollout.make_runner(env, planner, steps, mode=name)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(params, keys))
-    first = time.perf_counter() - t0
+    compiled = fn.lower(params, keys).compile()  # AOT: compile apart from the timed run
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(params, jax.random.split(jax.random.PRNGKey(99), len(keys))))
+    out = jax.block_until_ready(compiled(params, keys))
     wall = time.perf_counter() - t0
     if name == "scheduler":
         log, stats = out
@@ -148,7 +148,7 @@ def time_runner(name, env, planner, params, keys, steps, slots=None):
     env_steps = int(np.asarray(log.alive).sum())
     return dict(
         runner=name,
-        compile_and_first_run_s=first,
+        compile_s=compile_s,
         wall_s=wall,
         env_steps=env_steps,
         env_steps_per_s=env_steps / wall,
