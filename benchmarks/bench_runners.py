@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
+from brax.envs.base import Wrapper
 
 import experiments
 from experiments.configs import locomotion
@@ -61,7 +62,21 @@ _QUANTILES = flags.DEFINE_list("quantiles", ["0.5", "0.9"], "Calibration quantil
 _CHECKPOINT = flags.DEFINE_string(
     "checkpoint", None, "A trained locomotion planner (overrides --net; its env and weights)."
 )
+_IGNORE_DONE = flags.DEFINE_bool(
+    "ignore_done",
+    False,
+    "Never end an episode on a fall (every episode runs all --steps; for memory checks).",
+)
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
+
+
+class IgnoreDone(Wrapper):
+    """Reports done = 0 on every step, so an episode runs its full length (a fallen hopper
+    keeps planning). Used to check memory over long episodes, not for scores."""
+
+    def step(self, state, action):
+        state = self.env.step(state, action)
+        return state.replace(done=jnp.zeros_like(state.done))
 
 
 def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
@@ -179,12 +194,15 @@ def main(argv):
         built = build(_NET.value, _PHYSICS.value, _EPSILON.value, q)
         net = _NET.value
     env, planner, params, thresholds = built
+    if _IGNORE_DONE.value:
+        env = IgnoreDone(env)
     keys = jax.random.split(jax.random.PRNGKey(0), _BATCH.value)
     rows = []
     for name in _RUNNERS.value:
         row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value)
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
+        row.update(ignore_done=_IGNORE_DONE.value)
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}

@@ -8,7 +8,8 @@ between measurements) and writes its own JSON into `--out`:
   train        bench_training.py per configuration: train steps/s (paper batch).
   closed_loop  bench_runners.py --runners=map --batch=1: env steps/s of one full RDM
                episode, planning included (the decision frequency).
-  memory       the same at two episode lengths, one process each: peak RSS growth.
+  memory       the same at two episode lengths with --ignore_done (every step plans),
+               one process each: peak RSS growth.
   runners      bench_runners.py at --runner_batch: scheduler vs lax.map vs vmap.
 
 Then every JSON in `--out` is loaded (rows of one configuration and batch from several
@@ -143,10 +144,13 @@ def plan_commands(
                 argv = [script("bench_training.py"), f"--config={c}", f"--steps={train_steps}"]
                 jobs.append((piece, f"train_{c}.json", argv))
         elif piece in ("closed_loop", "memory"):
+            # Memory episodes never end on a fall (--ignore_done): all T steps plan.
             lengths = [closed_loop_steps] if piece == "closed_loop" else memory_steps
+            full = [] if piece == "closed_loop" else ["--ignore_done"]
             for t in lengths:
-                argv = [script("bench_runners.py"), *source, "--batch=1", f"--steps={t}"]
-                jobs.append((piece, f"runners_map_b1_T{t}.json", [*argv, "--runners=map"]))
+                argv = [script("bench_runners.py"), *source, "--batch=1", f"--steps={t}", *full]
+                name = f"runners_map_b1_T{t}{'_full' if full else ''}.json"
+                jobs.append((piece, name, [*argv, "--runners=map"]))
         elif piece == "runners":
             argv = [script("bench_runners.py"), *source, f"--batch={runner_batch}"]
             argv += [f"--steps={runner_steps}", "--runners=scheduler,map,vmap"]

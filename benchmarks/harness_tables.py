@@ -57,7 +57,10 @@ def row_kind(row: dict) -> str | None:
 
 def _key(kind: str, row: dict) -> tuple:
     if kind == "runners":
-        return tuple(row.get(k) for k in ("net", "batch", "steps", "physics", "runner", "slots"))
+        return tuple(
+            row.get(k)
+            for k in ("net", "batch", "steps", "physics", "runner", "slots", "ignore_done")
+        )
     return (row["config"], row["batch"])
 
 
@@ -187,16 +190,17 @@ def memory_lines(rows: list[dict]) -> list[str]:
     """Peak-memory growth between the shortest and longest batch-1 map episode of a net."""
     lines = []
     for net in sorted({str(r.get("net")) for r in rows}):
-        runs = sorted(
-            (r for r in rows if str(r.get("net")) == net and r["runner"] == "map"),
-            key=lambda r: r.get("steps", 0),
-        )
+        runs = [r for r in rows if str(r.get("net")) == net and r["runner"] == "map"]
+        if any(r.get("ignore_done") for r in runs):  # full-length episodes when measured
+            runs = [r for r in runs if r.get("ignore_done")]
+        runs.sort(key=lambda r: r.get("steps", 0))
         if len(runs) < 2 or fmt(runs[0].get("peak_rss_mb")) == DASH:
             continue
         a, b = runs[0], runs[-1]
         text = (
-            f"- {net}: peak RSS {fmt(a['peak_rss_mb'])} MB at T = {a['steps']}, "
-            f"{fmt(b.get('peak_rss_mb'))} MB at T = {b['steps']} (growth "
+            f"- {net}: peak RSS {fmt(a['peak_rss_mb'])} MB at T = {a['steps']} "
+            f"({a.get('env_steps')} env steps), {fmt(b.get('peak_rss_mb'))} MB at "
+            f"T = {b['steps']} ({b.get('env_steps')} env steps) (growth "
             f"{fmt(b.get('peak_rss_mb', math.nan) - a['peak_rss_mb'])} MB)"
         )
         if fmt(a.get("gpu_peak_mb")) != DASH and fmt(b.get("gpu_peak_mb")) != DASH:

@@ -179,13 +179,15 @@ def test_plan_commands_dedupes_and_passes_flags():
         runner_steps=100,
     )
     names = [name for _, name, _ in jobs]
-    # The closed-loop episode and the T = 1000 memory episode are one run.
+    # Memory episodes run full length (--ignore_done), so they are not the closed-loop run.
     assert names == [
         "planner_diffuser_hopper_b1_fp.json",
         "planner_diffuser_hopper_b64_fp.json",
         "runners_map_b1_T1000.json",
-        "runners_map_b1_T250.json",
+        "runners_map_b1_T250_full.json",
+        "runners_map_b1_T1000_full.json",
     ]
+    assert "--ignore_done" in jobs[3][2] and "--ignore_done" not in jobs[2][2]
     argv = jobs[1][2]
     assert "--batch=64" in argv and "--skip_plan_above=1" in argv and "--repeats=3" in argv
     assert "--measure=forward" in argv and "--measure=plan" in argv
