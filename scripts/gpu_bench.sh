@@ -18,7 +18,7 @@ phase planner
 timeout "${PLANNER_S:-230}" "${H[@]}" --pieces=planner --repeats=3 --timeout_s=120 \
   --configs=rdm_locomotion,rdm_shipped,dd_hopper,diffuser_hopper
 phase "train + closed loop + memory"
-timeout "${TRAIN_S:-130}" "${H[@]}" --pieces=closed_loop,memory,train --timeout_s=90 \
+timeout "${TRAIN_S:-130}" "${H[@]}" --pieces="${PHASE2_PIECES:-closed_loop,memory,train}" --timeout_s=90 \
   --configs=rdm_locomotion,rdm_shipped,diffuser_hopper --checkpoint="$CK"
 phase runners
 # A sweep of N = RUNNER_N episodes: the scheduler with 64 slots in flight (refilled), vmap
