@@ -18,6 +18,10 @@ case "${1:?usage: cpu_results.sh maze|hopper}" in
       --config.eval.methods="('rdm','dd','diffuser')" --config.eval.episodes_per_seed=20
     python -m experiments.sweep --config=experiments/configs/maze2d.py \
       --workdir=results/maze2d-umaze --checkpoint=$ck --name=budget --overwrite
+    python -m experiments.evaluate --config=experiments/configs/maze2d.py \
+      --workdir=results/multi2d-umaze --checkpoint=$ck --name=table --overwrite \
+      --config.eval.env_name=multi2d-umaze --config.eval.methods="('rdm','dd','diffuser')" \
+      --config.eval.episodes_per_seed=4 --config.eval.log_plans=False
     ;;
   hopper)
     ck=rdm_jax/checkpoints/hopper-medium-expert
