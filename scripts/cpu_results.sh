@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Re-creates the committed results under results/ from the shipped checkpoints (CPU).
-#   bash scripts/cpu_results.sh maze      # Maze2D U-Maze: method table + budget sweep
+#   bash scripts/cpu_results.sh maze      # Maze2D U-Maze tables + budget sweep, Multi2D U-Maze
 #   bash scripts/cpu_results.sh hopper    # hopper medium-expert, ε = 0.03: method table
 # Each table row's seeds × episodes run in one compiled call per method; times are in
 # BUILD_NOTES.md. The checkpoints themselves come from the commands in BUILD_NOTES.md
