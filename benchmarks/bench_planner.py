@@ -11,14 +11,13 @@ once; compile time is reported separately; the rest is the median of `--repeats`
 from __future__ import annotations
 
 import json
-import platform
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 from absl import app, flags
-from planner_configs import CONFIGS
+from planner_configs import CONFIGS, device_info
 
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
@@ -119,13 +118,7 @@ def main(argv):
         _REPEATS.value,
         tuple(int(s) for s in _KL_STEPS.value),
     )
-    env = dict(
-        jax=jax.__version__,
-        backend=jax.default_backend(),
-        device=str(jax.devices()[0]),
-        machine=platform.machine(),
-        processor=platform.processor(),
-    )
+    env = device_info()
     nan = float("nan")
     print(f"{'config':16s} {'B':>4s} {'ms/fwd':>8s} {'KL ms':>8s} {'repair s':>9s} {'plan s':>8s}")
     for r in rows:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import platform
 import resource
 import time
 
@@ -28,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 from brax.envs.base import Wrapper
+from planner_configs import device_info
 
 import experiments
 from experiments.configs import locomotion
@@ -93,20 +93,7 @@ def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[floa
     model = model_lib.build_planner(mc)
     cfg = locomotion.get_config()
     base = experiments.replan_config(cfg, "rdm")
-    probe = planner_lib.make_planner(model, loaded.normalizers, base)
-    starts = jax.vmap(lambda k: env.reset(k).obs)(jax.random.split(jax.random.PRNGKey(1), 8))
-    kl = planner_lib.fresh_plan_kl(probe, loaded.params, starts, jax.random.PRNGKey(2))
-    future, scratch = rp.thresholds_from_kl(np.asarray(kl), *quantiles)
-    cfg = dataclasses.replace(base, future_threshold=future, scratch_threshold=scratch)
-    return (
-        env,
-        planner_lib.make_planner(model, loaded.normalizers, cfg),
-        loaded.params,
-        (
-            future,
-            scratch,
-        ),
-    )
+    return _calibrated(env, model, loaded.normalizers, loaded.params, base, quantiles)
 
 
 def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
@@ -126,18 +113,26 @@ def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]
         "observations": LimitsNormalizer(mins=-jnp.full(11, 3.0), maxs=jnp.full(11, 3.0)),
         "actions": LimitsNormalizer(mins=-jnp.ones(3), maxs=jnp.ones(3)),
     }
-    base = dict(
+    base = rp.ReplanConfig(
         method="rdm",
         n_scratch=mc.n_diffusion_steps,
         n_future=n_future,
         n_past=n_future,
         guidance_w=1.2,
     )
-    probe = planner_lib.make_planner(model, norms, rp.ReplanConfig(**base))
+    return _calibrated(env, model, norms, params, base, quantiles)
+
+
+def _calibrated(env, model, norms, params, base: rp.ReplanConfig, quantiles):
+    """(env, RDM planner with thresholds at `quantiles` of fresh-plan KL, params, thresholds).
+
+    The KL comes from 8 fresh plans at env resets (PRNG keys 1 and 2).
+    """
+    probe = planner_lib.make_planner(model, norms, base)
     starts = jax.vmap(lambda k: env.reset(k).obs)(jax.random.split(jax.random.PRNGKey(1), 8))
     kl = planner_lib.fresh_plan_kl(probe, params, starts, jax.random.PRNGKey(2))
     future, scratch = rp.thresholds_from_kl(np.asarray(kl), *quantiles)
-    cfg = rp.ReplanConfig(**base, future_threshold=future, scratch_threshold=scratch)
+    cfg = dataclasses.replace(base, future_threshold=future, scratch_threshold=scratch)
     return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
 
 
@@ -223,12 +218,7 @@ def main(argv):
             f"{base['vmap']['wall_s'] / base['scheduler']['wall_s']:.2f}x"
         )
     if _JSON.value:
-        env_info = dict(
-            jax=jax.__version__,
-            backend=jax.default_backend(),
-            device=str(jax.devices()[0]),
-            machine=platform.machine(),
-        )
+        env_info = device_info()
         with open(_JSON.value, "w") as f:
             json.dump(dict(env=env_info, thresholds=thresholds, rows=rows), f, indent=1)
 

@@ -13,14 +13,13 @@ over `--chunks` timed chunks after a warm-up.
 from __future__ import annotations
 
 import json
-import platform
 import statistics
 import time
 
 import jax
 import numpy as np
 from absl import app, flags
-from planner_configs import CONFIGS
+from planner_configs import CONFIGS, device_info
 
 from rdm_jax import model as model_lib
 from rdm_jax import training
@@ -157,12 +156,7 @@ def main(argv):
         f"{row['params']:,} params"
     )
     if f.json:
-        env = dict(
-            jax=jax.__version__,
-            backend=jax.default_backend(),
-            device=str(jax.devices()[0]),
-            machine=platform.machine(),
-        )
+        env = device_info()
         with open(f.json, "w") as fh:
             json.dump(dict(env=env, rows=[row]), fh, indent=1)
 

@@ -1,4 +1,4 @@
-"""Planner configurations shared by the benchmark scripts (importable: no absl flags).
+"""Planner configurations and run metadata shared by the benchmark scripts (no absl flags).
 
 bench_planner.py, bench_training.py and harness.py time these; each entry is a
 `ModelConfig` dict plus the repair length N_f and the guidance weight w (None: unguided).
@@ -40,27 +40,30 @@ CONFIGS = {
         repair_steps=40,
         guidance_w=1.2,
     ),
-    # RDM locomotion: the DD network at horizon 64, N_s = 200, N_f = 40.
-    "rdm_locomotion": dict(
-        model=dict(
-            env_name="hopper",
-            obs_dim=11,
-            act_dim=3,
-            horizon=64,
-            n_diffusion_steps=200,
-            predict_epsilon=True,
-            include_actions=False,
-            dim=128,
-            dim_mults=(1, 4, 8),
-            condition="returns",
-        ),
-        repair_steps=40,
-        guidance_w=1.2,
-    ),
 }
 
+
+def _with_model(base: str, **model) -> dict:
+    """CONFIGS[base] with some of its ModelConfig fields replaced."""
+    return {**CONFIGS[base], "model": {**CONFIGS[base]["model"], **model}}
+
+
+# RDM locomotion: the DD network at horizon 64, N_s = 200, N_f = 40.
+CONFIGS["rdm_locomotion"] = _with_model("dd_hopper", horizon=64)
 # The shipped locomotion planners (experiments/configs/locomotion.py): the same at dim 32.
-CONFIGS["rdm_shipped"] = {
-    **CONFIGS["rdm_locomotion"],
-    "model": {**CONFIGS["rdm_locomotion"]["model"], "dim": 32},
-}
+CONFIGS["rdm_shipped"] = _with_model("rdm_locomotion", dim=32)
+
+
+def device_info() -> dict:
+    """jax version, backend, first device and machine, for the `env` of benchmark JSONs."""
+    import platform
+
+    import jax
+
+    return dict(
+        jax=jax.__version__,
+        backend=jax.default_backend(),
+        device=str(jax.devices()[0]),
+        machine=platform.machine(),
+        processor=platform.processor(),
+    )
