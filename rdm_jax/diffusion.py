@@ -550,11 +550,11 @@ def plan_kl(
     trajectory's elements (or over `mask`), so it does not grow with H or D. All K steps
     (and both guidance passes) run as one batched forward.
 
-    Step i = 1 is degenerate: β̃_1 = 0 (clamped to 1e-20), so its KL is enormous; use i ≥ 2.
+    Step i = 1 is refused: β̃_1 = 0 (clamped to 1e-20), so its KL is ~1e20 whatever the plan.
 
     Args:
       x0: [B, H, D] plans (normalized).
-      steps: the step set I (static), each in [1, N].
+      steps: the step set I (static), each in [2, N].
       cond, guidance_w: as in `denoise`.
       inpaint: applied to each noised τ^i, as in training and sampling.
       mask: optional [B, H, D] or [H, D] weights of the elements to average over.
@@ -566,8 +566,11 @@ def plan_kl(
     if not steps:
         raise ValueError("steps must name at least one diffusion step; got ().")
     for s in steps:
-        if not 1 <= s <= diffusion.n_steps:
-            raise ValueError(f"KL step {s} is outside [1, {diffusion.n_steps}] (N).")
+        if not 2 <= s <= diffusion.n_steps:
+            raise ValueError(
+                f"KL step {s} is outside [2, {diffusion.n_steps}] (N = {diffusion.n_steps}); "
+                "step 1 has posterior variance β̃_1 = 0, so its KL is ~1e20."
+            )
     k = len(steps)
     b, h, d = x0.shape
     sched = diffusion.schedule

@@ -86,6 +86,8 @@ class Observed(NamedTuple):
     Attributes:
       obs: [obs_dim] raw observation; s: [obs_dim] normalized; g: [obs_dim] normalized goal
         (zeros if none); plan: [H, D] the plan with s written at the current position;
+      scored: [H, D] the plan the likelihood scores (`ReplanConfig.kl_context`): `plan`, or
+        the remaining plan shifted to start at s;
       distance: ‖s − planned state‖ (NaN before the first plan); exhausted: bool;
       check: bool, the likelihood is computed this step; kl_key, plan_key: this step's keys.
     """
@@ -94,6 +96,7 @@ class Observed(NamedTuple):
     s: jax.Array
     g: jax.Array
     plan: jax.Array
+    scored: jax.Array
     distance: jax.Array
     exhausted: jax.Array
     check: jax.Array
@@ -104,7 +107,9 @@ class Observed(NamedTuple):
 class ReplanStart(NamedTuple):
     """The start of a plan update: denoise `x` [1, H, D] for `n` steps with `inpaint`.
 
-    `index` is the plan position of the current state once the update is done.
+    `x` is the iterate the first denoising step reads: the noised plan with the inpainting
+    already applied. `index` is the plan position of the current state once the update is
+    done.
     """
 
     x: jax.Array
@@ -117,20 +122,32 @@ class ReplanStart(NamedTuple):
 class PlannerCore(NamedTuple):
     """The pieces `step` is made of, for runners that batch the network call themselves.
 
-    `step` = observe → (likelihood) → decide → start + denoise → finish. A scheduler can run
-    the same pieces with one network call per tick (`model_x0`) shared by many episodes and
-    `diffusion.reverse_step` / `kl_value` applied per episode. `decide(params, state, ob, kl)`
-    reads the optional `params["knobs"]` as `step` does.
+    `step` = observe → (likelihood: kl_input → model_x0 → kl_value) → decide → start →
+    n × (model_x0 → reverse) → finish, and a scheduler runs exactly these pieces, with one
+    network call per tick (`model_x0`) shared by many episodes. There is one implementation
+    of each step: `step` is built from the same functions.
+
+    * `observe(params, state, obs, goal) -> Observed` (reads the optional knobs);
+    * `kl_input(ob, j) -> (x [1, H, D], t [1])`: likelihood level j's noised, inpainted plan;
+    * `kl_value(ob, x [R, H, D], t [R], x0_hat [R, H, D]) -> [R]` KL of each row;
+    * `likelihood(params, ob) -> []` L_t, the three pieces above over all levels at once;
+    * `decide(params, state, ob, kl) -> Decision` (reads the optional `params["knobs"]`);
+    * `start(kind, state, ob) -> ReplanStart` (its `x` already inpainted);
+    * `model_x0(params, x [R, H, D], t [R]) -> [R, H, D]` (guided τ⁰ estimates);
+    * `reverse(rs, x0_hat [1, H, D], x [1, H, D], t) -> [1, H, D]`: one ancestral step from
+      network index t with the update's key and inpainting;
+    * `finish(params, state, ob, kl, decision, new_plan, index) -> (action, state, info)`.
     """
 
     observe: Callable
     kl_input: Callable
     kl_value: Callable
+    likelihood: Callable
     decide: Callable
     start: Callable
     model_x0: Callable
+    reverse: Callable
     finish: Callable
-    temperature: float
 
 
 class PlannerFns(NamedTuple):
@@ -254,7 +271,7 @@ def make_planner(
             key=key,
         )
 
-    def observe(state: PlannerState, obs: jax.Array, goal: jax.Array | None) -> Observed:
+    def observe(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None) -> Observed:
         if obs.shape != (n_obs,):
             raise ValueError(f"obs has shape {obs.shape}; expected ({n_obs},) (one env).")
         if mc.condition == "goal" and goal is None:
@@ -264,28 +281,56 @@ def make_planner(
         kl_key, plan_key = jax.random.split(jax.random.fold_in(state.key, state.t))
         planned = state.plan[state.index, obs_slice]
         exhausted = state.index >= h - 1
+        plan = state.plan.at[state.index, obs_slice].set(s)
         return Observed(
             obs=obs.astype(jnp.float32),
             s=s,
             g=g,
-            plan=state.plan.at[state.index, obs_slice].set(s),
+            plan=plan,
+            scored=scored_plan(plan, state.index, s),
             distance=jnp.where(state.has_plan, jnp.linalg.norm(s - planned), jnp.nan),
             exhausted=exhausted,
-            check=state.has_plan & ~exhausted & config.uses_likelihood,
+            # No check where a scratch plan is due anyway (Algorithm 1 checks only then).
+            check=state.has_plan
+            & ~exhausted
+            & ~periodic_due(params, state)
+            & config.uses_likelihood,
             kl_key=kl_key,
             plan_key=plan_key,
         )
 
+    def scored_plan(plan: jax.Array, index: jax.Array, s: jax.Array) -> jax.Array:
+        """[H, D] the plan the likelihood scores (`config.kl_context`)."""
+        if config.kl_context == "remaining":
+            return rp.shift_plan(plan, index).at[0, obs_slice].set(s)
+        return plan
+
     def kl_input(ob: Observed, j: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Noised plan [1, H, D] and index [1] of likelihood level j (one row of plan_kl)."""
+        """Noised, inpainted plan [1, H, D] and network index [1] of likelihood level j.
+
+        Level j's noise is drawn from fold_in(kl_key, j), as `diffusion.plan_kl` draws it.
+        """
         t = jnp.asarray(config.kl_steps, jnp.int32)[j][None] - 1
         noise = jax.random.normal(jax.random.fold_in(ob.kl_key, j), (1, h, d), jnp.float32)
-        xt = diff.q_sample(dif.schedule, ob.plan[None], t, noise)
-        return inpaint_for(ob.plan, 0, ob.g).apply(xt), t
+        xt = diff.q_sample(dif.schedule, ob.scored[None], t, noise)
+        return inpaint_for(ob.scored, 0, ob.g).apply(xt), t
 
     def kl_value(ob: Observed, xt: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
-        """KL of one likelihood level (scalar) from the model's τ⁰ estimate [1, H, D]."""
-        return diff.step_kl(dif.schedule, ob.plan[None], xt, t, x0_hat, kl_mask[None])[0]
+        """[R] KL of each row (levels) from the model's τ⁰ estimates x0_hat [R, H, D]."""
+        return diff.step_kl(dif.schedule, ob.scored[None], xt, t, x0_hat, kl_mask[None])
+
+    def likelihood(params, ob: Observed) -> jax.Array:
+        """L_t: the mean KL over the levels of I, all levels as one batched forward."""
+        levels = jnp.arange(len(config.kl_steps))
+        xs, ts = jax.vmap(lambda j: kl_input(ob, j))(levels)  # [K, 1, H, D], [K, 1]
+        xs, ts = xs[:, 0], ts[:, 0]
+        return kl_value(ob, xs, ts, model_x0(params, xs, ts)).mean()
+
+    def periodic_due(params, state: PlannerState) -> jax.Array:
+        """bool: periodic scratch is on and H − 1 steps have passed since the last one."""
+        knobs = knobs_of(params)
+        on = config.periodic if knobs is None else knobs.periodic_scratch
+        return on & (state.since_scratch >= h - 1)
 
     def decide(params, state: PlannerState, ob: Observed, kl: jax.Array) -> jax.Array:
         """The step's `Decision`; thresholds/intervals from `params["knobs"]` if present."""
@@ -298,30 +343,58 @@ def make_planner(
             distance=ob.distance,
             since_scratch=state.since_scratch,
             since_replan=state.since_replan,
+            horizon_used=state.since_scratch >= h - 1,
         )
 
     def start(kind: rp.Decision, state: PlannerState, ob: Observed) -> ReplanStart:
-        """Initial iterate of a plan update of `kind` (FUTURE, SCRATCH or PAST)."""
+        """Initial iterate of a plan update of `kind` (FUTURE, SCRATCH or PAST).
+
+        The iterate is returned inpainted: the first denoising step reads it as it is.
+        """
         zero = jnp.zeros((), jnp.int32)
         if kind == rp.Decision.SCRATCH:
             x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
             init_key, loop_key = jax.random.split(ob.plan_key)
             xn = config.temperature * jax.random.normal(init_key, (1, h, d), jnp.float32)
+            inpaint = inpaint_for(x, 0, ob.g)
             return ReplanStart(
-                xn, jnp.int32(config.n_scratch), inpaint_for(x, 0, ob.g), loop_key, zero
+                inpaint.apply(xn), jnp.int32(config.n_scratch), inpaint, loop_key, zero
             )
         if kind == rp.Decision.FUTURE:
+            # (s̄_k, s_{k+1}, ..., s_H, s_H, ...): executed states dropped, s̄_k fixed at 0.
             x = rp.shift_plan(ob.plan, state.index).at[0, obs_slice].set(ob.s)
-            p, n = zero, config.n_future
-        elif kind == rp.Decision.PAST:
+            fixed_until, index, n = zero, zero, config.n_future
+        elif kind == rp.Decision.PAST and config.past_shift:
+            # Windowed variant: the last p executed states and s̄_k shifted to the start.
             p = jnp.minimum(state.index, config.past_context).astype(jnp.int32)
             x = rp.shift_plan(ob.plan, state.index, p)
-            n = config.n_past
+            fixed_until, index, n = p, p, config.n_past
+        elif kind == rp.Decision.PAST:
+            # The paper's past context: every executed state (positions 0..k, observed)
+            # fixed in place; only the future part is re-noised and denoised.
+            x = ob.plan
+            fixed_until, index, n = state.index, state.index, config.n_past
         else:
             raise ValueError(f"No plan update starts for decision {kind!r}.")
         noise_key, loop_key = jax.random.split(ob.plan_key)
         xn = diff.noise_to_step(dif.schedule, noise_key, x[None], n, config.renoise_scale)
-        return ReplanStart(xn, jnp.int32(n), inpaint_for(x, p, ob.g), loop_key, p)
+        inpaint = inpaint_for(x, fixed_until, ob.g)
+        return ReplanStart(inpaint.apply(xn), jnp.int32(n), inpaint, loop_key, index)
+
+    def reverse(rs: ReplanStart, x0_hat: jax.Array, x: jax.Array, t: jax.Array) -> jax.Array:
+        """One ancestral step of update `rs` from network index t: [1, H, D] → [1, H, D]."""
+        return diff.reverse_step(
+            dif.schedule, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint
+        )
+
+    def run_update(params, rs: ReplanStart) -> jax.Array:
+        """Denoises `rs.x` for `rs.n` steps (network indices n−1 … 0): [1, H, D]."""
+
+        def body(i, x):
+            t = rs.n - 1 - i
+            return reverse(rs, model_x0(params, x, t[None]), x, t)
+
+        return jax.lax.fori_loop(0, rs.n, body, rs.x)
 
     def model_x0(params, x: jax.Array, t: jax.Array) -> jax.Array:
         """Guided τ⁰ estimates for rows x [R, H, D] at indices t [R] (one batched forward)."""
@@ -357,25 +430,12 @@ def make_planner(
         return action, new_state, info
 
     def step(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None = None):
-        ob = observe(state, obs, goal)
+        ob = observe(params, state, obs, goal)
         kl = jnp.full((), jnp.nan, jnp.float32)
         if config.uses_likelihood:
-
-            def likelihood(_):
-                out = diff.plan_kl(
-                    dif,
-                    params["denoiser"],
-                    ob.kl_key,
-                    ob.plan[None],
-                    config.kl_steps,
-                    cond=cond1,
-                    inpaint=inpaint_for(ob.plan, 0, ob.g),
-                    guidance_w=w,
-                    mask=kl_mask,
-                )
-                return out.mean[0]
-
-            kl = jax.lax.cond(ob.check, likelihood, lambda _: jnp.float32(jnp.nan), None)
+            kl = jax.lax.cond(
+                ob.check, lambda: likelihood(params, ob), lambda: jnp.float32(jnp.nan)
+            )
         decision = decide(params, state, ob, kl)
 
         def keep(_):
@@ -384,18 +444,7 @@ def make_planner(
         def update(kind):
             def run(_):
                 rs = start(kind, state, ob)
-                out = diff.denoise(
-                    dif,
-                    params["denoiser"],
-                    rs.loop_key,
-                    rs.x,
-                    rs.n,
-                    cond=cond1,
-                    inpaint=rs.inpaint,
-                    temperature=config.temperature,
-                    guidance_w=w,
-                )
-                return out.x0[0], rs.index
+                return run_update(params, rs)[0], rs.index
 
             return run
 
@@ -430,11 +479,12 @@ def make_planner(
             observe=observe,
             kl_input=kl_input,
             kl_value=kl_value,
+            likelihood=likelihood,
             decide=decide,
             start=start,
             model_x0=model_x0,
+            reverse=reverse,
             finish=finish,
-            temperature=config.temperature,
         ),
     )
 

@@ -15,7 +15,24 @@ Methods (DESIGN.md §3), all with the same model and the same accounting:
 | `rpdm`     | L_t > future_threshold (scratch above scratch_thr.)   | past          |
 
 Every method also replans from scratch when the plan is exhausted (no planned next state)
-and at the first step of an episode.
+and at the first step of an episode. With `periodic_scratch` (on by default for the
+likelihood methods, as Algorithm 1's (t+1) mod H = 0) it also replans from scratch once the
+horizon has been used up since the last plan from scratch: H − 1 env steps, the point where
+a plan that was only kept would be exhausted. Future-context repairs reset the plan index,
+so without it a long episode can be repaired over and over and never get a fresh plan.
+
+The likelihood scores one of two plans (`kl_context`, DESIGN.md §3):
+
+* "observed_prefix": the whole plan with the executed prefix overwritten by the observed
+  states (tracking error of every executed step stays in the score);
+* "remaining": the remaining plan re-anchored at the current state and shifted like a
+  future-context plan (the public release's choice).
+
+Past-context repair (RPDM) is the paper's by default: every executed state stays fixed
+(inpainted at its own position, the plan is not shifted) and only the future part is
+re-noised to N_p and denoised. `past_shift=True` names the windowed variant this project
+used before issue 14: keep the last `past_context` executed states, shift them to the start
+of the plan and pad the end with the final state, like a future-context repair.
 """
 
 from __future__ import annotations
@@ -30,6 +47,9 @@ import numpy as np
 from flax import struct
 
 METHODS = ("rdm", "dd", "diffuser", "sdm", "rpdm")
+KL_CONTEXTS = ("observed_prefix", "remaining")
+# The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
+MIN_KL_STEP = 2
 # The ReplanConfig fields that `ReplanKnobs` carries as traced values, with the canonical
 # values `ReplanConfig.structure()` sets them to.
 KNOB_FIELDS = types.MappingProxyType(
@@ -39,6 +59,7 @@ KNOB_FIELDS = types.MappingProxyType(
         "scratch_interval": 0,
         "future_interval": 0,
         "distance_threshold": 0.0,
+        "periodic_scratch": False,
     }
 )
 
@@ -63,6 +84,7 @@ class ReplanKnobs:
       future_threshold, scratch_threshold: [] float32, RDM/RPDM KL thresholds (nats).
       scratch_interval, future_interval: [] int32, DD/Diffuser intervals (0 = off).
       distance_threshold: [] float32, SDM state-error threshold.
+      periodic_scratch: [] bool, replan from scratch once the horizon is used up.
     """
 
     future_threshold: jax.Array
@@ -70,6 +92,7 @@ class ReplanKnobs:
     scratch_interval: jax.Array
     future_interval: jax.Array
     distance_threshold: jax.Array
+    periodic_scratch: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +113,20 @@ class ReplanConfig:
     scratch_interval: int = 0  # DD/Diffuser: scratch every k steps; 0 = only when exhausted.
     future_interval: int = 0  # DD: future-context repair every k steps; 0 = never.
     distance_threshold: float = 0.1  # SDM: normalized state error that triggers a repair.
-    past_context: int = 8  # RPDM: executed states kept fixed in a past-context repair.
+    # Algorithm 1's (t+1) mod H = 0: replan from scratch once H − 1 steps have passed since
+    # the last plan from scratch, whatever the repairs did to the plan index. None = the
+    # method's default: on for the likelihood methods (rdm, rpdm, as in the paper), off for
+    # the baselines (their intervals say when they replan). A traced knob.
+    periodic_scratch: bool | None = None
+    # Which plan the likelihood scores (KL_CONTEXTS): "observed_prefix" = the whole plan with
+    # the executed prefix overwritten by the observed states; "remaining" = the remaining
+    # plan re-anchored at the current state (shifted as for a future-context repair).
+    kl_context: str = "observed_prefix"
+    # RPDM: False = the paper's past context (all executed states fixed in place, the plan
+    # not shifted); True = the windowed variant (keep the last `past_context` executed
+    # states, shifted to the plan's start, the end padded with the final state).
+    past_shift: bool = False
+    past_context: int = 8  # RPDM with past_shift: executed states kept (window length).
     temperature: float = 0.5  # noise scale of sampling (DD 0.5, RDM release 0.1).
     renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
@@ -101,6 +137,10 @@ class ReplanConfig:
         if self.method not in METHODS:
             raise ValueError(
                 f"Unknown replanning method {self.method!r}; expected one of {METHODS}."
+            )
+        if self.kl_context not in KL_CONTEXTS:
+            raise ValueError(
+                f"Unknown kl_context {self.kl_context!r}; expected one of {KL_CONTEXTS}."
             )
         for name in ("n_scratch", "n_future", "n_past"):
             if getattr(self, name) < 1:
@@ -121,6 +161,13 @@ class ReplanConfig:
                 )
             if not self.kl_steps:
                 raise ValueError("kl_steps (I) must name at least one diffusion step.")
+            bad = [i for i in self.kl_steps if i < MIN_KL_STEP]
+            if bad:
+                raise ValueError(
+                    f"kl_steps {bad} are below {MIN_KL_STEP}; expected steps in "
+                    f"[{MIN_KL_STEP}, N]: step 1 has posterior variance β̃_1 = 0, so its KL "
+                    "is ~1e20 whatever the plan."
+                )
         for name in ("scratch_interval", "future_interval", "past_context"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}.")
@@ -138,6 +185,7 @@ class ReplanConfig:
             scratch_interval=np.int32(self.scratch_interval),
             future_interval=np.int32(self.future_interval),
             distance_threshold=np.float32(self.distance_threshold),
+            periodic_scratch=np.bool_(self.periodic),
         )
 
     def structure(self) -> ReplanConfig:
@@ -148,6 +196,13 @@ class ReplanConfig:
         decides exactly as one built from the config.
         """
         return dataclasses.replace(self, **KNOB_FIELDS)
+
+    @property
+    def periodic(self) -> bool:
+        """`periodic_scratch` resolved: None means on for rdm / rpdm, off otherwise."""
+        if self.periodic_scratch is None:
+            return self.uses_likelihood
+        return bool(self.periodic_scratch)
 
     @property
     def uses_likelihood(self) -> bool:
@@ -172,10 +227,12 @@ class ReplanConfig:
                 f"n_scratch (N_s={self.n_scratch}) exceeds the model's N={n_diffusion_steps}."
             )
         if self.uses_likelihood:
-            bad = [s for s in self.kl_steps if not 0 < s <= n_diffusion_steps]
+            bad = [s for s in self.kl_steps if not MIN_KL_STEP <= s <= n_diffusion_steps]
             if bad:
-                raise ValueError(f"kl_steps {bad} are outside (0, N] with N={n_diffusion_steps}.")
-        if self.method == "rpdm" and self.past_context >= horizon - 1:
+                raise ValueError(
+                    f"kl_steps {bad} are outside [{MIN_KL_STEP}, N] with N={n_diffusion_steps}."
+                )
+        if self.method == "rpdm" and self.past_shift and self.past_context >= horizon - 1:
             raise ValueError(
                 f"past_context={self.past_context} leaves no future to replan in a horizon of "
                 f"{horizon}; expected past_context < horizon - 1 = {horizon - 1}."
@@ -192,6 +249,7 @@ def decide(
     distance: jax.Array,
     since_scratch: jax.Array,
     since_replan: jax.Array,
+    horizon_used: jax.Array | bool = False,
 ) -> jax.Array:
     """The replanning decision (an int32 `Decision`) for one step.
 
@@ -207,6 +265,8 @@ def decide(
       distance: float scalar, ‖s̄_t − s_t‖ between observed and planned state (normalized).
       since_scratch: int scalar, env steps since the last plan from scratch.
       since_replan: int scalar, env steps since the last plan update of any kind.
+      horizon_used: bool scalar, H − 1 or more steps since the last plan from scratch
+        (with `periodic_scratch` on, this replans from scratch).
 
     Returns:
       int32 scalar in `Decision`.
@@ -229,7 +289,9 @@ def decide(
             d = jnp.where(every, future, d)
         every = (k.scratch_interval > 0) & (since_scratch >= k.scratch_interval)
         d = jnp.where(every, scratch, d)
-    return jnp.where(~has_plan | exhausted, scratch, d).astype(jnp.int32)
+    periodic = config.periodic if knobs is None else knobs.periodic_scratch
+    fresh = ~has_plan | exhausted | (periodic & horizon_used)
+    return jnp.where(fresh, scratch, d).astype(jnp.int32)
 
 
 def shift_plan(plan: jax.Array, index: jax.Array, keep_before: jax.Array | int = 0) -> jax.Array:

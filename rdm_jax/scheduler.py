@@ -57,7 +57,7 @@ class Slot(NamedTuple):
     kl_acc: jax.Array  # float32 sum of level KLs
     kl: jax.Array  # float32 L_t of the current step
     decision: jax.Array  # int32 decision of the current step
-    x: jax.Array  # [1, H, D] denoising iterate
+    x: jax.Array  # [1, H, D] denoising iterate (inpainted, as `core.start` returns it)
     remaining: jax.Array  # int32 reverse steps left
     inpaint: diff.Inpaint
     loop_key: jax.Array
@@ -104,7 +104,6 @@ def make_scheduler(
     core = planner.core
     config = planner.replan_config
     mc = planner.model.config
-    sched = planner.model.diffusion.schedule
     n_levels = len(config.kl_steps)
     updates = [b for b in config.branches if b != rp.Decision.KEEP]
     passes = 2 if (mc.condition == "returns" and config.guidance_w is not None) else 1
@@ -145,7 +144,7 @@ def make_scheduler(
         env_key, plan_key = jax.random.split(key)
         env_state = env.reset(env_key)
         pstate = planner.init(plan_key)
-        ob = core.observe(pstate, env_state.obs, goal_of(env_state))
+        ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))
         fields = dict(
             env_state=env_state,
             pstate=pstate,
@@ -169,12 +168,14 @@ def make_scheduler(
         # 2. The network (batched over episodes by the outer vmap).
         x0_hat = core.model_x0(params, row_x, row_t)
         # 3. Consume.
-        kl_acc = slot.kl_acc + jnp.where(in_kl, core.kl_value(slot.ob, row_x, row_t, x0_hat), 0.0)
+        level_kl = core.kl_value(slot.ob, row_x, row_t, x0_hat)[0]
+        kl_acc = slot.kl_acc + jnp.where(in_kl, level_kl, 0.0)
         kl_j = slot.kl_j + in_kl.astype(jnp.int32)
         in_den = slot.phase == DENOISE
-        x_new = diff.reverse_step(
-            sched, slot.loop_key, x0_hat, slot.x, t_den, core.temperature, slot.inpaint
+        update = planner_lib.ReplanStart(
+            slot.x, slot.remaining, slot.inpaint, slot.loop_key, slot.new_index
         )
+        x_new = core.reverse(update, x0_hat, slot.x, t_den)
         remaining = slot.remaining - in_den.astype(jnp.int32)
         fields = slot._asdict()
         fields.update(kl_acc=kl_acc, kl_j=kl_j, x=jnp.where(in_den, x_new, slot.x))
@@ -215,7 +216,7 @@ def make_scheduler(
             plan_index=info.index,
         )
         alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
-        ob = core.observe(pstate, env_state.obs, goal_of(env_state))
+        ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))
         acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, alive=alive)
         acted = after_observe(params, acted, pstate, ob)
         fields = dict(fields, alive=alive)

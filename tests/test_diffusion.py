@@ -190,10 +190,13 @@ def test_kl_mask_averages_over_selected_entries(linear_params):
 def test_kl_bad_steps(linear_params):
     dif = make_diffusion(n=10)
     x0 = jnp.zeros((B, H, D))
-    with pytest.raises(ValueError, match=r"KL step 11 is outside \[1, 10\]"):
+    with pytest.raises(ValueError, match=r"KL step 11 is outside \[2, 10\]"):
         diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (5, 11))
     with pytest.raises(ValueError, match=r"KL step 0"):
         diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (0,))
+    # β̃_1 = 0: step 1's KL would be ~1e20 whatever the plan.
+    with pytest.raises(ValueError, match=r"KL step 1 is outside \[2, 10\].*β̃_1 = 0"):
+        diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (1, 5))
     with pytest.raises(ValueError, match="at least one"):
         diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, ())
 

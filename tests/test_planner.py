@@ -133,6 +133,22 @@ def test_future_context_plan_shift_and_current_state_exact():
     np.testing.assert_array_equal(log.plan[s, 0], log.obs[s])
 
 
+def test_periodic_scratch_when_the_horizon_is_used_up():
+    # The teleport at step 3 triggers a future-context repair, which resets the plan index
+    # to 0: at step H - 1 = 7 the plan is not exhausted (index 4), but H - 1 steps have
+    # passed since the scratch plan of step 0, so Algorithm 1 replans from scratch.
+    on = run_episode(make("rdm"), teleport_env([0.3, 0.3]), H + 2)
+    off = run_episode(make("rdm", periodic_scratch=False), teleport_env([0.3, 0.3]), H + 2)
+    for log in (on, off):
+        assert log.decision[TELEPORT_AT] == rp.Decision.FUTURE
+        assert log.plan_index[H - 2] == H - 2 - TELEPORT_AT  # reset by the repair
+    assert on.decision[H - 1] == rp.Decision.SCRATCH
+    assert on.forwards[H - 1] == N  # a scratch plan; no likelihood check at this step
+    assert off.decision[H - 1] == rp.Decision.KEEP
+    assert make("rdm").replan_config.periodic and make("rpdm").replan_config.periodic
+    assert not make("dd").replan_config.periodic  # baselines: their intervals decide
+
+
 def test_dd_interval_rule_replans_exactly_every_k():
     log = run_episode(make("dd", scratch_interval=4, future_interval=2), POINT, 7)
     s, f, k = rp.Decision.SCRATCH, rp.Decision.FUTURE, rp.Decision.KEEP
@@ -151,8 +167,24 @@ def test_sdm_fires_exactly_when_distance_crosses_threshold():
     assert big.decision[TELEPORT_AT] == rp.Decision.FUTURE
 
 
-def test_rpdm_past_context_keeps_executed_prefix():
+def test_rpdm_past_context_keeps_every_executed_state_in_place():
+    # The paper's RPDM: after the teleport at step 3 the repair keeps positions 0..3 (the
+    # observed states of steps 0..3, in place: no shift) and re-plans positions 4..H-1.
     cfg = make("rpdm").replan_config
+    planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
+    log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
+    s = TELEPORT_AT
+    assert log.decision[s] == rp.Decision.PAST
+    assert log.plan_index[s] == s  # the current state stays at its own position
+    np.testing.assert_array_equal(log.plan[s, : s + 1], log.obs[: s + 1])  # exact prefix
+    # The oracle's future part is x* (inpainting only touches positions <= 3).
+    np.testing.assert_allclose(log.plan[s, s + 1 :], X_STAR[s + 1 :], atol=1e-5)
+
+
+def test_rpdm_windowed_variant_shifts_the_last_states():
+    # past_shift=True: the last past_context = 2 executed states and the current one move to
+    # the start of the plan.
+    cfg = make("rpdm", past_shift=True).replan_config
     planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
     log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
     s = TELEPORT_AT
@@ -213,12 +245,20 @@ def test_bad_replan_configs():
         rp.ReplanConfig(n_future=300, n_scratch=200)
     with pytest.raises(ValueError, match="Unknown replanning method 'rdn'"):
         rp.ReplanConfig(method="rdn")
-    with pytest.raises(ValueError, match=r"kl_steps \[11\] are outside \(0, N\]"):
+    with pytest.raises(ValueError, match=r"kl_steps \[11\] are outside \[2, N\]"):
         make("rdm", kl_steps=(2, 11))
-    with pytest.raises(ValueError, match=r"kl_steps \[0\]"):
+    with pytest.raises(ValueError, match=r"kl_steps \[0\] are below 2; expected steps in \[2, N\]"):
         make("rdm", kl_steps=(0, 2))
+    # Step 1: β̃_1 = 0, a KL of ~1e20 whatever the plan.
+    with pytest.raises(ValueError, match=r"kl_steps \[1\] are below 2; expected steps in \[2, N\]"):
+        rp.ReplanConfig(kl_steps=(1, 5))
+    with pytest.raises(ValueError, match="KL step 1 is outside \\[2, 10\\]"):
+        diff.plan_kl(oracle_model().diffusion, {}, jax.random.PRNGKey(0), X_STAR[None], (1,))
+    with pytest.raises(ValueError, match="Unknown kl_context 'whole'"):
+        rp.ReplanConfig(kl_context="whole")
     with pytest.raises(ValueError, match="past_context=7 leaves no future"):
-        make("rpdm", past_context=7)
+        make("rpdm", past_context=7, past_shift=True)
+    make("rpdm", past_context=7)  # the paper's past context has no window
     with pytest.raises(ValueError, match="exceeds the model's N=10"):
         make("dd", n_scratch=20, n_future=3)
     with pytest.raises(ValueError, match="obs has shape"):
@@ -258,6 +298,8 @@ KNOB_GRID = {  # per method: configs that differ only in knobs (interval 0 = off
     "diffuser": [dict(scratch_interval=s) for s in (0, 1, 3)],
     "sdm": [dict(distance_threshold=d) for d in (0.0, 0.05, 0.1)],
 }
+for _method, _grid in KNOB_GRID.items():  # periodic scratch flipped from the default (a knob)
+    _grid.append(dict(_grid[1], periodic_scratch=_method not in ("rdm", "rpdm")))
 EPISODE_FIELDS = ("obs", "action", "decision", "kl", "distance", "forwards", "plan")
 
 
@@ -281,8 +323,9 @@ def test_decide_with_traced_knobs_equals_static_config(method):
     # comparisons are strict: kl == threshold keeps) and NaN (no KL / no plan yet).
     kl = [np.nan, 0.0, 0.04, 0.05, 0.06, 0.5, 0.6, 0.7, 1.0, 60.0]
     dist = [np.nan, 0.0, 0.05, 0.07, 0.1, 0.2]
-    grid = np.meshgrid(kl, dist, np.arange(6), np.arange(6), [False, True], [False, True])
-    kl, dist, since_s, since_r, has_plan, exhausted = (g.ravel() for g in grid)
+    two = [False, True]
+    grid = np.meshgrid(kl, dist, np.arange(6), np.arange(6), two, two, two)
+    kl, dist, since_s, since_r, has_plan, exhausted, used = (g.ravel() for g in grid)
     inputs = dict(
         has_plan=jnp.asarray(has_plan),
         exhausted=jnp.asarray(exhausted),
@@ -290,6 +333,7 @@ def test_decide_with_traced_knobs_equals_static_config(method):
         distance=jnp.asarray(dist, jnp.float32),
         since_scratch=jnp.asarray(since_s, jnp.int32),
         since_replan=jnp.asarray(since_r, jnp.int32),
+        horizon_used=jnp.asarray(used),
     )
     configs = [rp.ReplanConfig(method=method, **kw) for kw in KNOB_GRID[method]]
     (structure,) = {c.structure() for c in configs}
@@ -344,3 +388,30 @@ def test_structure_planner_with_knobs_equals_planner_of_the_config(method, kw_a,
     log_b = check(cfg_b)
     assert len(traces) == n_traces and runner._cache_size() == 1  # traced once for both
     assert not np.array_equal(log_a.decision, log_b.decision)  # the knobs mattered
+
+
+@pytest.mark.parametrize("context", rp.KL_CONTEXTS)
+def test_likelihood_of_each_context_equals_plan_kl_of_its_plan(context):
+    # A plan in use at index 3 whose executed states went off x*: the planner's L_t must be
+    # diffusion.plan_kl (a separate implementation) of the plan the context names, with the
+    # same key and the current state inpainted.
+    planner = make("rdm", kl_context=context)
+    state = planner.init(jax.random.PRNGKey(0))
+    plan = X_STAR + 0.05 * jnp.arange(H)[:, None] * jnp.array([1.0, -1.0])
+    state = state.replace(plan=plan, index=jnp.int32(3), has_plan=jnp.ones((), bool))
+    obs = X_STAR[3] + jnp.array([0.1, 0.0])
+    ob = planner.core.observe(P, state, obs, None)
+    observed = plan.at[3].set(obs)
+    if context == "remaining":  # (s̄_3, s_4, ..., s_7, s_7, s_7, s_7)
+        want = jnp.concatenate([obs[None], plan[4:], jnp.tile(plan[-1:], (3, 1))])
+    else:
+        want = observed
+    np.testing.assert_array_equal(ob.scored, want)
+    _, _, info = planner.step(P, state, obs)
+    mask = jnp.ones((H, DIM)).at[0].set(0.0)  # position 0 is inpainted, not scored
+    inpaint = diff.Inpaint(values=want[None], mask=(mask == 0)[None])
+    ref = diff.plan_kl(
+        oracle_model().diffusion, {}, ob.kl_key, want[None], KL_STEPS, inpaint=inpaint, mask=mask
+    )
+    np.testing.assert_allclose(info.kl, ref.mean[0], rtol=1e-6)
+    assert info.kl > 1e-3  # the deviation is visible

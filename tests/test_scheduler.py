@@ -1,6 +1,9 @@
 """The batched scheduler runs the same episodes as the single-episode runners."""
 
+import dataclasses
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import test_planner as tp
@@ -55,7 +58,8 @@ def test_scheduler_matches_map_runner_rdm():
     # bound ends episodes at different steps (the plan moves 0.1 per step in x, the random
     # shifts ±0.2), so slots are freed before T and at different ticks.
     env = InterventionWrapper(toy.PointEnv(dim=tp.DIM, bound=0.45), random=(0.3, "shift", 0.2))
-    by_map, stats = _compare("rdm", slots=(None, 2, 1), env=env)
+    # (No periodic scratch plan: it would replan at t = H - 1 and keep one episode in bounds.)
+    by_map, stats = _compare("rdm", slots=(None, 2, 1), env=env, periodic_scratch=False)
     lengths = by_map.alive.sum(axis=1)
     assert lengths.max() < T and len(set(lengths.tolist())) > 1
     assert len(set(by_map.decision[by_map.alive].tolist())) > 1  # replans happened
@@ -83,3 +87,62 @@ def test_scheduler_reads_traced_knobs():
 def test_scheduler_rejects_bad_slots():
     with pytest.raises(ValueError, match="slots"):
         scheduler.make_scheduler(SHIFTED, tp.make("rdm"), T, slots=0)
+
+
+# --- A denoiser that mixes plan positions ------------------------------------------------
+# The oracle above ignores its input, so any iterate gives the same τ⁰ estimate and a step
+# that skips the inpainting cannot show. This one's ε also depends on the neighbouring
+# positions of its input (a roll along the horizon), so an un-inpainted entry of the first
+# iterate leaks into the estimates of its neighbours.
+MIX = 0.3
+
+
+def mixing_model():
+    """The oracle of test_planner with ε += MIX · (x[h−1] − x[h]) along the horizon."""
+    base = tp.oracle_model()
+
+    def apply(params, x, t, cond, cond_mask):
+        eps = base.diffusion.apply_fn(params, x, t, cond, cond_mask)
+        return eps + MIX * (jnp.roll(x, 1, axis=1) - x)
+
+    return base.replace(diffusion=base.diffusion.replace(apply_fn=apply))
+
+
+def _mixing_planner(method, **kw):
+    cfg = dataclasses.replace(tp.make(method).replan_config, **kw)
+    return planner_lib.make_planner(mixing_model(), tp.IDENTITY, cfg)
+
+
+@pytest.mark.parametrize(
+    "method,kw,repair",
+    [
+        ("rdm", dict(future_threshold=0.04, scratch_threshold=0.09), rp.Decision.FUTURE),
+        ("rpdm", dict(future_threshold=0.04, scratch_threshold=0.09), rp.Decision.PAST),
+        ("rpdm", dict(future_threshold=0.04, scratch_threshold=0.09, past_shift=True), None),
+    ],
+)
+def test_scheduler_matches_map_with_a_position_mixing_denoiser(method, kw, repair):
+    planner = _mixing_planner(method, **kw)
+    keys = jax.random.split(jax.random.PRNGKey(7), N_EPISODES)
+    by_map = jax.tree.map(
+        np.asarray, rollout.make_runner(SHIFTED, planner, T, mode="map")(tp.P, keys)
+    )
+    alive = by_map.alive
+    decisions = set(by_map.decision[:, 1:][alive[:, 1:]].tolist())
+    # Scratch plans after t = 0 and the method's repair both happen in these episodes.
+    assert rp.Decision.SCRATCH in decisions, decisions
+    assert repair is None or repair in decisions, decisions
+    for s in (None, 2):
+        run = scheduler.make_scheduler(SHIFTED, planner, T, slots=s)
+        log, _ = jax.tree.map(np.asarray, run(tp.P, keys))
+        np.testing.assert_array_equal(log.alive, alive)
+        np.testing.assert_array_equal(log.decision[alive], by_map.decision[alive])
+        for field in ("obs", "action", "kl", "distance"):
+            np.testing.assert_allclose(
+                getattr(log, field)[alive],
+                getattr(by_map, field)[alive],
+                atol=1e-6,
+                rtol=1e-6,
+                equal_nan=True,
+                err_msg=f"{method} {kw} {field} slots={s}",
+            )
