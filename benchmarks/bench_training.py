@@ -59,6 +59,8 @@ def benchmark_training(
     chunks: int = 5,
     warmup_steps: int = 2,
     name: str = "custom",
+    steps_per_call: int = 1,
+    inv_pairs: int = 0,
 ) -> dict:
     """Compile time and median steps/s of the train step of `model_config` at `batch`.
 
@@ -69,6 +71,9 @@ def benchmark_training(
       chunks: timed chunks; the rate is the median of their steps/s.
       warmup_steps: untimed steps after compiling.
       name: the `config` field of the row.
+      steps_per_call: train steps per jitted call (`TrainConfig.steps_per_call`); each
+        chunk runs ceil(steps / chunks / steps_per_call) calls.
+      inv_pairs: inverse-dynamics pairs per step (`TrainConfig.inv_pairs`; 0 = all).
 
     Returns:
       A row: config, batch, train_compile_s, train_steps_per_s, train_step_ms, params
@@ -83,7 +88,8 @@ def benchmark_training(
             f"batch={batch}, steps={steps}, chunks={chunks}; expected batch >= 1 and "
             "steps >= chunks >= 1."
         )
-    per_chunk = -(-steps // chunks)
+    calls = -(-steps // (chunks * steps_per_call))  # calls per chunk
+    per_chunk = calls * steps_per_call
     data = synthetic_data(model_config.obs_dim, model_config.act_dim)
     seq = SequenceConfig(
         horizon=model_config.horizon,
@@ -92,7 +98,7 @@ def benchmark_training(
         goal_conditioned=model_config.condition == "goal",
     )
     dataset = make_sequence_dataset(data, seq)
-    tc = training.TrainConfig(batch_size=batch)
+    tc = training.TrainConfig(batch_size=batch, steps_per_call=steps_per_call, inv_pairs=inv_pairs)
     planner = model_lib.build_planner(model_config)
     state = training.init_train_state(model_config, tc)
     n_params = sum(int(a.size) for a in jax.tree.leaves(state.params))
@@ -105,7 +111,7 @@ def benchmark_training(
     rates = []
     for _ in range(chunks):
         t0 = time.perf_counter()
-        for _ in range(per_chunk):
+        for _ in range(calls):
             state, metrics = step(state, dataset)
         jax.block_until_ready(state)
         rates.append(per_chunk / (time.perf_counter() - t0))
@@ -113,6 +119,7 @@ def benchmark_training(
     return dict(
         config=name,
         batch=batch,
+        steps_per_call=steps_per_call,
         train_compile_s=compile_s,
         train_steps_per_s=rate,
         train_step_ms=1e3 / rate,
@@ -123,14 +130,26 @@ def benchmark_training(
     )
 
 
-def run(config_name: str, batch: int | None = None, steps: int = 20, chunks: int = 5) -> dict:
-    """`benchmark_training` of `CONFIGS[config_name]` (batch None: its paper batch)."""
+def run(
+    config_name: str,
+    batch: int | None = None,
+    steps: int = 20,
+    chunks: int = 5,
+    overrides: dict | None = None,
+    steps_per_call: int = 1,
+    inv_pairs: int = 0,
+) -> dict:
+    """`benchmark_training` of `CONFIGS[config_name]` with model `overrides` (batch None: the
+    paper's)."""
     if config_name not in CONFIGS:
         raise ValueError(f"unknown config {config_name!r}; expected one of {sorted(CONFIGS)}.")
     if batch is None:
         batch = PAPER_BATCH.get(config_name, DEFAULT_BATCH)
-    mc = model_lib.ModelConfig(**CONFIGS[config_name]["model"])
-    return benchmark_training(mc, batch, steps, chunks, name=config_name)
+    mc = model_lib.ModelConfig(**{**CONFIGS[config_name]["model"], **(overrides or {})})
+    name = config_name + (json.dumps(overrides, sort_keys=True) if overrides else "")
+    return benchmark_training(
+        mc, batch, steps, chunks, name=name, steps_per_call=steps_per_call, inv_pairs=inv_pairs
+    )
 
 
 def define_flags() -> None:
@@ -142,13 +161,19 @@ def define_flags() -> None:
     flags.DEFINE_integer("steps", 20, "Timed train steps in all (split into --chunks).")
     flags.DEFINE_integer("chunks", 5, "Timed chunks; steps/s is their median.")
     flags.DEFINE_string("json", None, "Write the result row to this JSON file.")
+    flags.DEFINE_string(
+        "model", None, 'JSON of ModelConfig overrides, e.g. \'{"architecture": "mlp"}\'.'
+    )
+    flags.DEFINE_integer("steps_per_call", 1, "Train steps per jitted call (lax.scan).")
+    flags.DEFINE_integer("inv_pairs", 0, "Inverse-dynamics pairs per step (0 = all).")
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     f = flags.FLAGS
-    row = run(f.config, f.batch, f.steps, f.chunks)
+    overrides = json.loads(f.model) if f.model else None
+    row = run(f.config, f.batch, f.steps, f.chunks, overrides, f.steps_per_call, f.inv_pairs)
     print(json.dumps(row), flush=True)
     print(
         f"{row['config']}: batch {row['batch']}, {row['train_steps_per_s']:.2f} steps/s "

@@ -31,7 +31,7 @@ from rdm_jax import model as model_lib
 from rdm_jax.data import load_d4rl, make_sequence_dataset
 
 # TrainConfig fields that may change between a run and its resumption.
-_RESUMABLE = ("num_steps", "log_every", "save_every")
+_RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call")
 
 
 def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
@@ -136,6 +136,7 @@ def train(
         save_every=tc.save_every,
         save_fn=save,
         max_wall_s=max_wall_s,
+        steps_per_call=tc.steps_per_call,
     )
     _append_history(os.path.join(workdir, "train_history.json"), history)
     return state

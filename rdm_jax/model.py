@@ -22,6 +22,7 @@ from rdm_jax import diffusion as diff
 from rdm_jax import networks
 
 CONDITIONS = ("none", "returns", "goal")
+ARCHITECTURES = ("unet", "mlp")
 
 
 def dataclass_from_dict(cls, d: dict[str, Any]):
@@ -55,6 +56,12 @@ class ModelConfig:
     condition: str = "none"
     use_inverse_dynamics: bool = True  # train an inverse-dynamics model (s_t, s_t+1) -> a_t.
     inv_hidden_dim: int = 256  # hidden width of the inverse-dynamics MLP.
+    # Denoiser: "unet" (Diffuser's temporal U-Net: dim, dim_mults) or "mlp"
+    # (networks.TrajectoryMLP over the flattened plan: dim = embedding width, mlp_width,
+    # mlp_depth; dim_mults unused).
+    architecture: str = "unet"
+    mlp_width: int = 512  # hidden width of the MLP denoiser's residual blocks.
+    mlp_depth: int = 3  # residual blocks of the MLP denoiser.
 
     def __post_init__(self):
         object.__setattr__(self, "dim_mults", tuple(int(m) for m in self.dim_mults))
@@ -66,12 +73,17 @@ class ModelConfig:
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer; got {v!r}.")
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(
+                f"architecture {self.architecture!r} is unknown; expected one of {ARCHITECTURES}."
+            )
         if not self.include_actions and not self.use_inverse_dynamics:
             raise ValueError(
                 "A states-only planner (include_actions=False) needs use_inverse_dynamics=True "
                 "to produce actions."
             )
-        networks.check_horizon(self.horizon, self.dim_mults)
+        if self.architecture == "unet":
+            networks.check_horizon(self.horizon, self.dim_mults)
 
     @property
     def transition_dim(self) -> int:
@@ -128,7 +140,17 @@ def condition_mask(config: ModelConfig) -> jax.Array:
     return mask
 
 
-def _unet(config: ModelConfig) -> networks.TemporalUnet:
+def _unet(config: ModelConfig) -> networks.TemporalUnet | networks.TrajectoryMLP:
+    """The denoiser network of `config.architecture`."""
+    if config.architecture == "mlp":
+        return networks.TrajectoryMLP(
+            horizon=config.horizon,
+            transition_dim=config.transition_dim,
+            dim=config.dim,
+            width=config.mlp_width,
+            depth=config.mlp_depth,
+            cond_dim=config.cond_dim,
+        )
     return networks.TemporalUnet(
         horizon=config.horizon,
         transition_dim=config.transition_dim,

@@ -224,6 +224,45 @@ def _dense(features: int, fan_in: int, dtype: Any, name: str | None = None) -> n
     return nn.Dense(features, dtype=dtype, kernel_init=init, bias_init=init, name=name)
 
 
+def _check_call(x, t, cond, cond_mask, horizon: int, transition_dim: int, cond_dim: int) -> None:
+    """Raises ValueError unless a denoiser's inputs have the shapes its config expects."""
+    if x.ndim != 3 or x.shape[1:] != (horizon, transition_dim):
+        raise ValueError(f"x has shape {x.shape}; expected [batch, {horizon}, {transition_dim}].")
+    batch = x.shape[0]
+    if t.shape != (batch,):
+        raise ValueError(f"t has shape {t.shape}; expected ({batch},).")
+    if cond is not None:
+        if cond_dim == 0:
+            raise ValueError("cond was given but the network has cond_dim=0.")
+        if cond.shape != (batch, cond_dim):
+            raise ValueError(f"cond has shape {cond.shape}; expected ({batch}, {cond_dim}).")
+    if cond_mask is not None and cond_mask.shape != (batch,):
+        raise ValueError(f"cond_mask has shape {cond_mask.shape}; expected ({batch},).")
+
+
+def _embedding(t, cond, cond_mask, dim: int, cond_dim: int, dt) -> jax.Array:
+    """Time (and condition) embedding of the denoisers, created in the calling module.
+
+    sinusoidal(t, dim) -> Dense(4·dim) -> Mish -> Dense(dim); with cond_dim > 0 also
+    cond -> Dense(dim) -> Mish -> Dense(4·dim) -> Mish -> Dense(dim), times cond_mask,
+    concatenated. t: [B] -> [B, dim] or [B, 2·dim]. cond None means fully dropped.
+    """
+    emb = sinusoidal_embedding(t, dim)
+    emb = _dense(dim, 4 * dim, dt, "time_1")(mish(_dense(4 * dim, dim, dt, "time_0")(emb)))
+    if cond_dim > 0:
+        batch = t.shape[0]
+        if cond is None:
+            cond = jnp.zeros((batch, cond_dim), dt)
+            cond_mask = jnp.zeros((batch,), dt)
+        c = mish(_dense(dim, cond_dim, dt, "cond_0")(cond.astype(dt)))
+        c = mish(_dense(4 * dim, dim, dt, "cond_1")(c))
+        c = _dense(dim, 4 * dim, dt, "cond_2")(c)
+        if cond_mask is not None:
+            c = c * cond_mask.astype(c.dtype)[:, None]
+        emb = jnp.concatenate([emb, c], axis=-1)  # [B, 2·dim]
+    return emb
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d (K, 'same') -> GroupNorm(8) -> Mish. [B, L, C] -> [B, L, features]."""
 
@@ -298,24 +337,6 @@ class TemporalUnet(nn.Module):
         if self.kernel_size % 2 == 0:
             raise ValueError(f"kernel_size {self.kernel_size} must be odd ('same' padding).")
 
-    def _check_inputs(self, x, t, cond, cond_mask) -> None:
-        if x.ndim != 3 or x.shape[1:] != (self.horizon, self.transition_dim):
-            raise ValueError(
-                f"x has shape {x.shape}; expected [batch, {self.horizon}, {self.transition_dim}]."
-            )
-        batch = x.shape[0]
-        if t.shape != (batch,):
-            raise ValueError(f"t has shape {t.shape}; expected ({batch},).")
-        if cond is not None:
-            if self.cond_dim == 0:
-                raise ValueError("cond was given but the network has cond_dim=0.")
-            if cond.shape != (batch, self.cond_dim):
-                raise ValueError(
-                    f"cond has shape {cond.shape}; expected ({batch}, {self.cond_dim})."
-                )
-        if cond_mask is not None and cond_mask.shape != (batch,):
-            raise ValueError(f"cond_mask has shape {cond_mask.shape}; expected ({batch},).")
-
     @nn.compact
     def __call__(
         self,
@@ -330,21 +351,9 @@ class TemporalUnet(nn.Module):
         cond_dim > 0 means fully dropped. Guidance: stack cond and uncond rows in one batch.
         """
         self._check_config()
-        self._check_inputs(x, t, cond, cond_mask)
+        _check_call(x, t, cond, cond_mask, self.horizon, self.transition_dim, self.cond_dim)
         dim, dt = self.dim, self.dtype
-        emb = sinusoidal_embedding(t, dim)
-        emb = _dense(dim, 4 * dim, dt, "time_1")(mish(_dense(4 * dim, dim, dt, "time_0")(emb)))
-        if self.cond_dim > 0:
-            batch = x.shape[0]
-            if cond is None:
-                cond = jnp.zeros((batch, self.cond_dim), dt)
-                cond_mask = jnp.zeros((batch,), dt)
-            c = mish(_dense(dim, self.cond_dim, dt, "cond_0")(cond.astype(dt)))
-            c = mish(_dense(4 * dim, dim, dt, "cond_1")(c))
-            c = _dense(dim, 4 * dim, dt, "cond_2")(c)
-            if cond_mask is not None:
-                c = c * cond_mask.astype(c.dtype)[:, None]
-            emb = jnp.concatenate([emb, c], axis=-1)  # [B, 2·dim]
+        emb = _embedding(t, cond, cond_mask, dim, self.cond_dim, dt)
 
         block = dict(kernel_size=self.kernel_size, impl=self.conv_impl, dtype=dt)
         chans = [dim * m for m in self.dim_mults]
@@ -368,6 +377,56 @@ class TemporalUnet(nn.Module):
         h = Conv1dBlock(dim, **block, name="final_block")(h)
         out = Conv1d(self.transition_dim, 1, impl=self.conv_impl, dtype=dt, name="final_conv")(h)
         return out.astype(x.dtype)  # [B, H, D]
+
+
+class TrajectoryMLP(nn.Module):
+    """A residual MLP denoiser over the whole flattened plan (same call as `TemporalUnet`).
+
+    For short horizons on CPUs a few wide matmuls beat a U-Net of convolutions over a
+    sequence of length 16-32 (BUILD_NOTES.md, "CPU recipe"). Layout: x [B, H, D] is flattened
+    to [B, H·D] and concatenated with the time (and condition) embedding of `TemporalUnet`
+    (sinusoidal(t, dim) -> Dense(4·dim) -> Mish -> Dense(dim); condition MLP × cond_mask);
+    Dense(width); `depth` pre-norm residual blocks h + Dense(Mish(Dense(LayerNorm(h) +
+    Dense(emb)))); LayerNorm -> Dense(H·D) -> [B, H, D]. Returns x0 or ε.
+    """
+
+    horizon: int
+    transition_dim: int
+    dim: int = 32  # width of the time / condition embeddings.
+    width: int = 512  # hidden width of the residual blocks.
+    depth: int = 3  # number of residual blocks.
+    cond_dim: int = 0
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(
+        self,
+        x: jax.Array,
+        t: jax.Array,
+        cond: jax.Array | None = None,
+        cond_mask: jax.Array | None = None,
+    ) -> jax.Array:
+        """x: [B, H, D], t: [B] int, cond: [B, cond_dim] | None, cond_mask: [B] -> [B, H, D]."""
+        if self.width <= 0 or self.depth < 0 or self.dim <= 1:
+            raise ValueError(
+                f"TrajectoryMLP needs width > 0, depth >= 0, dim > 1; got width={self.width}, "
+                f"depth={self.depth}, dim={self.dim}."
+            )
+        _check_call(x, t, cond, cond_mask, self.horizon, self.transition_dim, self.cond_dim)
+        dt = self.dtype
+        emb = _embedding(t, cond, cond_mask, self.dim, self.cond_dim, dt)  # [B, E]
+        batch = x.shape[0]
+        flat = x.astype(dt).reshape(batch, -1)  # [B, H·D]
+        h = jnp.concatenate([flat, emb], axis=-1)
+        h = _dense(self.width, h.shape[-1], dt, "in")(h)  # [B, width]
+        for i in range(self.depth):  # Static structure, unrolled at trace time.
+            z = nn.LayerNorm(dtype=dt, name=f"block_{i}_norm")(h)
+            z = z + _dense(self.width, emb.shape[-1], dt, f"block_{i}_emb")(mish(emb))
+            z = mish(_dense(self.width, self.width, dt, f"block_{i}_0")(z))
+            h = h + _dense(self.width, self.width, dt, f"block_{i}_1")(z)
+        h = nn.LayerNorm(dtype=dt, name="out_norm")(h)
+        out = _dense(flat.shape[-1], self.width, dt, "out")(h)
+        return out.reshape(x.shape).astype(x.dtype)  # [B, H, D]
 
 
 class InverseDynamics(nn.Module):

@@ -37,10 +37,17 @@ class TrainConfig:
     action_weight: float = 10.0  # loss weight of the first action (Diffuser; include_actions).
     cond_dropout: float = 0.25  # probability of dropping the returns condition (CFG).
     inv_loss_weight: float = 1.0  # weight of the inverse-dynamics loss.
+    # Transition pairs per step for the inverse-dynamics loss, drawn uniformly from the
+    # batch's B·(H−1) pairs; 0 = all of them (DD). At large B·H the inverse model can cost as
+    # much as the denoiser; a few hundred pairs per step train it as well.
+    inv_pairs: int = 0
     grad_clip_norm: float = 0.0  # global-norm gradient clipping; 0 disables.
     seed: int = 0  # root seed of parameter init, batches and diffusion noise.
     log_every: int = 100  # steps between progress logs.
     save_every: int = 5000  # steps between checkpoints (and at the end).
+    # Train steps per jitted call (a `lax.scan`; the dataset stays on device): cuts the
+    # per-call overhead of small networks. Must divide num_steps, log_every and save_every.
+    steps_per_call: int = 1
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable dict."""
@@ -131,6 +138,7 @@ def compute_losses(
     x0 = batch.trajectories
     b = x0.shape[0]
     t_key, noise_key, drop_key = jax.random.split(key, 3)
+    pair_key = jax.random.fold_in(key, 1)  # apart, so inv_pairs=0 keeps the old streams
     t = jax.random.randint(t_key, (b,), 0, dif.n_steps)
     noise = jax.random.normal(noise_key, x0.shape, jnp.float32)
     cmask = model_lib.condition_mask(mc)[None]
@@ -149,9 +157,13 @@ def compute_losses(
     if mc.use_inverse_dynamics:
         s = batch.observations  # [B, H, obs]
         flat = lambda x: x.reshape(-1, x.shape[-1])  # [B*(H-1), k]
-        a_pred = planner.inv_apply(params["inverse_dynamics"], flat(s[:, :-1]), flat(s[:, 1:]))
+        s_t, s_next, a_t = flat(s[:, :-1]), flat(s[:, 1:]), flat(batch.actions[:, :-1])
         pair_ok = (batch.valid[:, :-1] & batch.valid[:, 1:]).reshape(-1, 1).astype(jnp.float32)
-        err = jnp.square(a_pred - flat(batch.actions[:, :-1])) * pair_ok
+        if config.inv_pairs > 0:  # a uniform subsample of the pairs: [inv_pairs, k]
+            idx = jax.random.randint(pair_key, (config.inv_pairs,), 0, s_t.shape[0])
+            s_t, s_next, a_t, pair_ok = (x[idx] for x in (s_t, s_next, a_t, pair_ok))
+        a_pred = planner.inv_apply(params["inverse_dynamics"], s_t, s_next)
+        err = jnp.square(a_pred - a_t) * pair_ok
         inv_loss = jnp.sum(err) / jnp.maximum(jnp.sum(pair_ok) * mc.act_dim, 1.0)
     loss = diffusion_loss + config.inv_loss_weight * inv_loss
     return loss, {"loss": loss, "diffusion_loss": diffusion_loss, "inv_loss": inv_loss}
@@ -195,8 +207,24 @@ def train_step_fn(
 def make_train_step(
     planner: model_lib.Planner, config: TrainConfig, optimizer=None
 ) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
-    """Returns a jitted `train_step(state, dataset) -> (state, metrics)` (state donated)."""
-    return jax.jit(train_step_fn(planner, config, optimizer), donate_argnums=0)
+    """Returns a jitted `train_step(state, dataset) -> (state, metrics)` (state donated).
+
+    With `config.steps_per_call = K > 1` one call runs K steps under `lax.scan` (each step
+    draws its batch from `fold_in(step_root, step)` as before, so K calls of 1 step and one
+    call of K steps train alike) and returns the mean of the K steps' metrics.
+    """
+    step = train_step_fn(planner, config, optimizer)
+    k = int(config.steps_per_call)
+    if k < 1:
+        raise ValueError(f"steps_per_call={config.steps_per_call!r}; expected an integer >= 1.")
+    if k == 1:
+        return jax.jit(step, donate_argnums=0)
+
+    def multi_step(state: TrainState, dataset: sequence.SequenceDataset):
+        state, metrics = jax.lax.scan(lambda s, _: step(s, dataset), state, length=k)
+        return state, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+
+    return jax.jit(multi_step, donate_argnums=0)
 
 
 def run_training(
@@ -209,6 +237,7 @@ def run_training(
     save_every: int = 0,
     save_fn: Callable[[TrainState], None] | None = None,
     max_wall_s: float | None = None,
+    steps_per_call: int = 1,
 ) -> tuple[TrainState, list[dict[str, float]]]:
     """Runs `train_step` until `state.step == num_steps`, logging progress through absl.
 
@@ -224,21 +253,33 @@ def run_training(
       save_every: steps between `save_fn` calls (0: only at the end).
       save_fn: called with the state at save points and at the end.
       max_wall_s: wall-clock budget in seconds (None: none), checked at log points.
+      steps_per_call: steps one `train_step` call runs (`TrainConfig.steps_per_call`); it
+        must divide the steps to go, `log_every` and `save_every`.
 
     Returns:
       (final state, list of logged metric dicts with "step").
 
     Raises:
-      ValueError: `max_wall_s` is not positive.
+      ValueError: `max_wall_s` is not positive, or `steps_per_call` does not divide the
+        steps to go, `log_every` or `save_every`.
     """
     if max_wall_s is not None and not max_wall_s > 0:
         raise ValueError(f"max_wall_s={max_wall_s!r}; expected a positive number of seconds.")
-    history: list[dict[str, float]] = []
     start = int(state.step)
+    k = steps_per_call
+    for name, v in (("steps to go", num_steps - start), ("log_every", log_every)) + (
+        (("save_every", save_every),) if save_every else ()
+    ):
+        if v % k:
+            raise ValueError(
+                f"steps_per_call={k} does not divide {name}={v} (from step {start} to "
+                f"{num_steps}); expected multiples of {k}."
+            )
+    history: list[dict[str, float]] = []
     t0 = time.perf_counter()
-    for s in range(start, num_steps):
+    for s in range(start, num_steps, k):
         state, metrics = train_step(state, dataset)
-        done = s + 1
+        done = s + k
         if done % log_every == 0 or done == num_steps:
             m = {k: float(v) for k, v in metrics.items()}
             m["step"] = done

@@ -277,3 +277,78 @@ def test_model_config_errors():
     with pytest.raises(ValueError, match="act_dim"):
         model_lib.check_env_dims(mc, obs_dim=2, act_dim=3)
     model_lib.check_env_dims(mc, obs_dim=2, act_dim=2)
+
+
+def test_steps_per_call_trains_like_single_steps(dataset):
+    # One call of K scanned steps draws the batches and noise of steps s..s+K-1 from
+    # fold_in(root, step) like K single calls, so 2 calls of 3 steps see the same losses as
+    # 6 calls of 1 step. (Parameters agree only to ~lr: Adam's first updates are ±lr for
+    # near-zero gradients, whose sign float reassociation can flip.) Wrong batch keys would
+    # change the losses by the batch-to-batch spread, ~10%, not ~1e-4.
+    mc = tiny_model()
+    planner = model_lib.build_planner(mc)
+    single = training.make_train_step(planner, TC_SMALL)
+    a, hist_a = training.run_training(single, _fresh(mc, TC_SMALL), dataset, 6, log_every=1)
+    tc3 = training.TrainConfig(**{**TC_SMALL.to_dict(), "steps_per_call": 3})
+    multi = training.make_train_step(planner, tc3)
+    b, hist = training.run_training(
+        multi, _fresh(mc, tc3), dataset, 6, log_every=3, steps_per_call=3
+    )
+    assert int(b.step) == 6 and [h["step"] for h in hist] == [3, 6]
+    for i, h in enumerate(hist):
+        want = np.mean([x["loss"] for x in hist_a[3 * i : 3 * i + 3]])
+        np.testing.assert_allclose(h["loss"], want, rtol=2e-3)
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=6 * TC_SMALL.learning_rate)
+    with pytest.raises(ValueError, match="steps_per_call=3 does not divide log_every=2"):
+        training.run_training(multi, b, dataset, 12, log_every=2, steps_per_call=3)
+    with pytest.raises(ValueError, match="steps_per_call=0"):
+        training.make_train_step(planner, training.TrainConfig(steps_per_call=0))
+
+
+def test_inv_pairs_subsample_trains_inverse_dynamics(dataset):
+    # With inv_pairs the inverse-dynamics loss uses a random subsample of the batch's pairs:
+    # a different (noisier) loss value than all pairs, but the same diffusion loss.
+    mc = tiny_model()
+    planner = model_lib.build_planner(mc)
+    params = _fresh(mc, TC_SMALL).params
+    batch = sample_batch(dataset, jax.random.PRNGKey(0), 8)
+    key = jax.random.PRNGKey(1)
+    _, full = training.compute_losses(planner, params, key, batch, TC_SMALL)
+    sub_tc = training.TrainConfig(**{**TC_SMALL.to_dict(), "inv_pairs": 5})
+    _, sub = training.compute_losses(planner, params, key, batch, sub_tc)
+    np.testing.assert_allclose(sub["diffusion_loss"], full["diffusion_loss"], rtol=1e-6)
+    assert float(sub["inv_loss"]) != float(full["inv_loss"])
+    assert np.isfinite(float(sub["inv_loss"])) and float(sub["inv_loss"]) > 0
+
+
+def test_mlp_denoiser_trains_and_samples(dataset):
+    # The MLP denoiser is a drop-in for the U-Net: same call, same planner pieces. A short
+    # training run on straight-line windows must lower the loss clearly.
+    mc = tiny_model(architecture="mlp", mlp_width=64, mlp_depth=2, predict_epsilon=False)
+    tc = training.TrainConfig(
+        learning_rate=2e-3, batch_size=32, num_steps=150, ema_decay=0.9, ema_start=20
+    )
+    planner = model_lib.build_planner(mc)
+    state, hist = training.run_training(
+        training.make_train_step(planner, tc), _fresh(mc, tc), dataset, 150, log_every=25
+    )
+    assert hist[-1]["diffusion_loss"] < 0.5 * hist[0]["diffusion_loss"], hist
+    x = jnp.zeros((3, HORIZON, mc.transition_dim))
+    out = planner.diffusion.apply_fn(
+        state.params["denoiser"], x, jnp.zeros((3,), jnp.int32), jnp.ones((3, 1)), None
+    )
+    assert out.shape == (3, HORIZON, mc.transition_dim)
+    with pytest.raises(ValueError, match=r"x has shape \(3, 4, 2\)"):
+        planner.diffusion.apply_fn(
+            state.params["denoiser"], x[:, :4], jnp.zeros((3,), jnp.int32), None, None
+        )
+
+
+def test_architecture_is_validated():
+    with pytest.raises(ValueError, match="architecture 'transformer' is unknown"):
+        tiny_model(architecture="transformer")
+    # The MLP has no pooling, so any horizon works (the U-Net needs H divisible by 2).
+    assert tiny_model(architecture="mlp", horizon=7).horizon == 7
+    with pytest.raises(ValueError, match="horizon 7 is not divisible"):
+        tiny_model(horizon=7)

@@ -32,6 +32,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.condition = "returns"  # returns embedding with classifier-free guidance.
     c.model.use_inverse_dynamics = True  # MLP (s_t, s_t+1) -> a_t.
     c.model.inv_hidden_dim = 256  # inverse-dynamics hidden width (DD: 256).
+    c.model.architecture = "unet"  # denoiser: "unet" (temporal U-Net) or "mlp" (TrajectoryMLP).
+    c.model.mlp_width = 512  # MLP denoiser: hidden width (architecture "mlp" only).
+    c.model.mlp_depth = 3  # MLP denoiser: residual blocks (architecture "mlp" only).
 
     c.data = ml_collections.ConfigDict()  # training windows (data.SequenceConfig).
     c.data.max_path_length = 1000  # D4RL locomotion episodes: 1000 steps.
@@ -51,6 +54,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.cond_dropout = 0.25  # returns-condition dropout for guidance (DD: 0.25).
     c.train.inv_loss_weight = 1.0  # inverse-dynamics loss weight.
     c.train.grad_clip_norm = 0.0  # global-norm clipping; 0 = off.
+    c.train.inv_pairs = 0  # inverse-dynamics pairs per step (0 = all B·(H−1)).
+    c.train.steps_per_call = 1  # train steps per jitted call (lax.scan).
     c.train.seed = 0  # root seed of init, batches and noise.
     c.train.log_every = 1000  # steps between progress logs (loss, steps/s, ETA).
     c.train.save_every = 20_000  # steps between checkpoints.

@@ -31,6 +31,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.condition = "goal"  # goal inpainted at the last plan position.
     c.model.use_inverse_dynamics = False  # the PD tracker executes the plan; no inverse model.
     c.model.inv_hidden_dim = 256  # inverse-dynamics width (unused here).
+    c.model.architecture = "unet"  # denoiser: "unet" (temporal U-Net) or "mlp" (TrajectoryMLP).
+    c.model.mlp_width = 512  # MLP denoiser: hidden width (architecture "mlp" only).
+    c.model.mlp_depth = 3  # MLP denoiser: residual blocks (architecture "mlp" only).
 
     c.data = ml_collections.ConfigDict()  # training windows (data.SequenceConfig).
     c.data.max_path_length = 40000  # longest episode kept (Diffuser Maze2D: 40000).
@@ -50,6 +53,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.cond_dropout = 0.25  # returns-condition dropout (unused by goal planners).
     c.train.inv_loss_weight = 1.0  # inverse-dynamics loss weight (unused here).
     c.train.grad_clip_norm = 0.0  # global-norm clipping; 0 = off.
+    c.train.inv_pairs = 0  # inverse-dynamics pairs per step (0 = all B·(H−1)).
+    c.train.steps_per_call = 1  # train steps per jitted call (lax.scan).
     c.train.seed = 0  # root seed of init, batches and noise.
     c.train.log_every = 1000  # steps between progress logs (loss, steps/s, ETA).
     c.train.save_every = 20_000  # steps between checkpoints.
@@ -64,7 +69,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.replan.scratch_interval = 0  # DD / Diffuser: scratch every k steps (0: when exhausted).
     c.replan.future_interval = 0  # DD: future-context repair every k steps (0: never).
     c.replan.distance_threshold = 0.1  # SDM: normalized state error that triggers a repair.
-    c.replan.past_context = 8  # RPDM: executed states kept fixed in a past repair.
+    c.replan.periodic_scratch = None  # scratch once H-1 steps since the last (None: rdm/rpdm).
+    c.replan.kl_context = "observed_prefix"  # KL scores: "observed_prefix" or "remaining".
+    c.replan.past_shift = False  # RPDM: False = paper (executed states fixed in place).
+    c.replan.past_context = 8  # RPDM with past_shift: executed states kept (window).
     c.replan.temperature = 0.1  # sampling noise scale (RDM release: 0.1).
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
@@ -94,7 +102,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.controller = "auto"  # planner controller ("auto": PD tracker for Maze2D).
     c.eval.calibrate = True  # set RDM/RPDM thresholds from fresh-plan KL quantiles.
     c.eval.calibration_seed = 9000  # seed of the calibration starts and plans.
-    c.eval.calibration_states = 64  # M start states (env resets) for calibration.
+    c.eval.calibration_source = "in_use"  # "fresh" plans or plans "in_use" at every age.
+    c.eval.calibration_states = 64  # M start states (env resets) for fresh calibration.
+    c.eval.calibration_episodes = 8  # open-loop episodes for in-use calibration.
     c.eval.future_quantile = 0.9  # future threshold = this quantile of fresh-plan KL.
     c.eval.scratch_quantile = 0.99  # scratch threshold = this quantile × margin.
     c.eval.scratch_margin = 1.5  # multiplier of the scratch quantile (>= 1).
@@ -104,6 +114,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.sweep.episodes_per_seed = 2  # episodes per seed and setting.
     # RDM points as (future, scratch) quantile pairs of the fresh-plan KL.
     c.sweep.rdm_quantiles = ((0.5, 0.9), (0.8, 0.95), (0.9, 0.99), (0.97, 0.999))
+    c.sweep.rdm_n_future = ()  # N_f of every RDM point (() = c.replan.n_future).
     c.sweep.rpdm_quantiles = ()  # RPDM points, as rdm_quantiles.
     c.sweep.dd_intervals = ((32, 8), (64, 16), (128, 32))  # DD (scratch, future) intervals.
     c.sweep.diffuser_intervals = (0, 32, 64)  # Diffuser scratch intervals (0 = open loop).
