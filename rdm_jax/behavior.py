@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
+from rdm_jax import integrity
+
 CURVE_FILE = "curve.json"
 POLICY_FORMAT = 1
 
@@ -134,7 +136,7 @@ def policy_apply(
 
 
 def save_policy(path: str | os.PathLike, spec: PolicySpec, params: PolicyParams, info: dict):
-    """Writes one policy file (msgpack; temp file + os.replace)."""
+    """Writes one policy file (msgpack; temp file + os.replace) and its `<path>.sha256`."""
     payload = {
         "format": POLICY_FORMAT,
         "spec": spec.to_json(),
@@ -155,6 +157,7 @@ def save_policy(path: str | os.PathLike, spec: PolicySpec, params: PolicyParams,
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+    integrity.write_file_sum(path)
 
 
 def read_policy(path: str | os.PathLike) -> PolicyFile:
@@ -162,11 +165,13 @@ def read_policy(path: str | os.PathLike) -> PolicyFile:
 
     Raises:
       FileNotFoundError: no such file.
+      integrity.ChecksumError: the file's bytes differ from its `<path>.sha256`.
       ValueError: not a policy file of this format.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"Policy file {path!r} does not exist.")
+    integrity.verify_file(path)
     with open(path, "rb") as f:
         try:
             payload = serialization.msgpack_restore(f.read())

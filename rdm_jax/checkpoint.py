@@ -7,6 +7,9 @@ Layout (`<workdir>/checkpoints/<step>/`, written by `orbax.checkpoint.Checkpoint
 * `normalizers/` — the arrays of the fitted normalizers.
 * `meta/` — JSON: format tag, package version, ModelConfig, TrainConfig, normalizer kinds
   and any extra fields (dataset name, env physics, ...).
+* `SHA256SUMS` — the SHA-256 of every file of the step (`integrity`), written after the
+  save and verified by `load_planner` / `restore_train_state` (a damaged file is refused
+  with an error naming it).
 
 A checkpoint alone is enough to rebuild the planner (`load_planner`).
 """
@@ -22,8 +25,8 @@ import orbax.checkpoint as ocp
 from flax import serialization
 
 import rdm_jax
+from rdm_jax import integrity, training
 from rdm_jax import model as model_lib
-from rdm_jax import training
 from rdm_jax.data import normalizers as norm_lib
 
 FORMAT = "rdm_jax.planner/v1"
@@ -94,7 +97,9 @@ def save_checkpoint(
             force=True,
         )
         mgr.wait_until_finished()
-    return os.path.join(root, str(step))
+    step_dir = os.path.join(root, str(step))
+    integrity.write_folder_sums(step_dir)
+    return step_dir
 
 
 def latest_step(path: str) -> int | None:
@@ -158,6 +163,7 @@ def _restore_items(root: str, step: int, names: tuple[str, ...]) -> dict[str, An
             f"Checkpoint {step_dir!r} is truncated: items {missing} are missing "
             f"(found {sorted(present)})."
         )
+    integrity.verify_folder(step_dir)  # raises ChecksumError naming a damaged file
     args = ocp.args.Composite(**{n: ocp.args.StandardRestore() for n in names})
     with _manager(root) as mgr:
         try:
@@ -282,7 +288,9 @@ def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str 
             force=True,
         )
         mgr.wait_until_finished()
-    return os.path.join(out_dir, str(loaded.meta["step"]))
+    step_dir = os.path.join(out_dir, str(loaded.meta["step"]))
+    integrity.write_folder_sums(step_dir)
+    return step_dir
 
 
 def check_workdir_config(workdir: str, model_config: model_lib.ModelConfig) -> None:

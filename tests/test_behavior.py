@@ -64,7 +64,8 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.spec == SPEC and loaded.info == {"env_steps": 7, "eval_return": 1.5}
     assert _trees_equal(loaded.params, params)
     assert os.path.getsize(path) < 10_000  # 16 x 16 MLP: ~600 floats
-    assert [p.name for p in tmp_path.iterdir()] == ["p.msgpack"]  # no temp file left
+    # No temp file left; the checksum sidecar beside the policy.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.msgpack", "p.msgpack.sha256"]
 
 
 def test_load_policy_modes(tmp_path):

@@ -1,0 +1,73 @@
+"""SHA-256 checksums of checkpoints, exports and behavior policies: a flipped byte is refused."""
+
+import glob
+import os
+import shutil
+
+import pytest
+
+from rdm_jax import behavior, integrity
+from rdm_jax import checkpoint as ckpt
+
+HERE = os.path.dirname(__file__)
+MAZE = os.path.join(HERE, "..", "rdm_jax", "checkpoints", "maze2d-umaze")
+POLICY = os.path.join(HERE, "..", "rdm_jax", "policies", "hopper", "step_0000000000.msgpack")
+
+
+def _flip_byte(path: str, offset: int = 0) -> None:
+    with open(path, "r+b") as f:
+        f.seek(offset)
+        b = f.read(1)
+        f.seek(offset)
+        f.write(bytes([b[0] ^ 0x01]))
+
+
+def _largest_file(folder: str) -> str:
+    files = [f for f in glob.glob(os.path.join(folder, "**", "*"), recursive=True)]
+    return max((f for f in files if os.path.isfile(f)), key=os.path.getsize)
+
+
+def test_shipped_artifacts_carry_checksums_that_verify():
+    for step in glob.glob(os.path.join(HERE, "..", "rdm_jax", "checkpoints", "*", "*")):
+        assert integrity.verify_folder(step), step
+    policies = glob.glob(os.path.join(HERE, "..", "rdm_jax", "policies", "*", "*.msgpack"))
+    assert len(policies) > 10
+    for p in policies:
+        assert integrity.verify_file(p), p
+
+
+def test_byte_flipped_checkpoint_is_refused_naming_the_file(tmp_path):
+    copy = str(tmp_path / "maze")
+    shutil.copytree(MAZE, copy)
+    (step,) = os.listdir(copy)
+    ckpt.load_planner(copy)  # intact: loads
+    ckpt.load_planner(copy)  # loading does not change the files it verifies
+    victim = _largest_file(os.path.join(copy, step, "params"))
+    _flip_byte(victim, os.path.getsize(victim) // 2)
+    with pytest.raises(integrity.ChecksumError, match=f"{victim} is damaged"):
+        ckpt.load_planner(copy)
+
+
+def test_export_writes_checksums_and_a_removed_file_is_refused(tmp_path):
+    out = ckpt.export_planner(MAZE, str(tmp_path / "export"))
+    assert os.path.isfile(os.path.join(out, integrity.SUMS_FILE))
+    ckpt.load_planner(str(tmp_path / "export"))
+    victim = _largest_file(os.path.join(out, "normalizers"))
+    os.remove(victim)
+    with pytest.raises(integrity.ChecksumError, match=f"{victim} is listed .* but missing"):
+        ckpt.load_planner(str(tmp_path / "export"))
+
+
+def test_byte_flipped_policy_is_refused_naming_the_file(tmp_path):
+    path = str(tmp_path / os.path.basename(POLICY))
+    shutil.copy(POLICY, path)
+    shutil.copy(POLICY + integrity.SUFFIX, path + integrity.SUFFIX)
+    spec = behavior.read_policy(path).spec
+    _flip_byte(path, os.path.getsize(path) - 5)  # inside the weights
+    with pytest.raises(integrity.ChecksumError, match=f"{path} is damaged"):
+        behavior.read_policy(path)
+    # save_policy writes the sidecar, so a re-saved policy verifies again.
+    loaded = behavior.read_policy(POLICY)
+    behavior.save_policy(path, spec, loaded.params, loaded.info)
+    assert integrity.verify_file(path)
+    assert behavior.read_policy(path).spec == spec
