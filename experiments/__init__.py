@@ -19,8 +19,8 @@ import jax
 import ml_collections
 from absl import logging
 
+from rdm_jax import calibration, evaluation, results_io, training
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, results_io, training
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import SequenceConfig
@@ -152,27 +152,47 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
     return loaded, eval_env
 
 
+CALIBRATION_SOURCES = ("fresh", "in_use")
+
+
 def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> evaluation.Calibration:
-    """RDM thresholds from `config.eval`'s calibration settings (keys disjoint from `seeds`)."""
+    """RDM thresholds from `config.eval`'s calibration settings (keys disjoint from `seeds`).
+
+    `config.eval.calibration_source` (default "fresh" where the config has none):
+    "fresh" = KL of fresh plans from `calibration_states` env resets; "in_use" = KL of the
+    plans in use at every step of `calibration_episodes` open-loop episodes in the
+    evaluation env (its ε included), in the RDM config's `kl_context`.
+    """
     e = config.eval
     evaluation.check_disjoint_seeds(seeds, e.calibration_seed)
-    start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
-    obs, goals = evaluation.calibration_starts(eval_env, start_key, e.calibration_states)
-    cal = evaluation.calibrate_thresholds(
-        loaded,
-        replan_config(config, "rdm"),
-        obs,
-        plan_key,
-        goals,
+    source = e.get("calibration_source", "fresh")
+    if source not in CALIBRATION_SOURCES:
+        raise ValueError(
+            f"config.eval.calibration_source={source!r}; expected one of {CALIBRATION_SOURCES}."
+        )
+    quantiles = dict(
         future_quantile=e.future_quantile,
         scratch_quantile=e.scratch_quantile,
         scratch_margin=e.scratch_margin,
     )
+    if source == "in_use":
+        keys, _ = evaluation.episode_keys((e.calibration_seed,), e.get("calibration_episodes", 8))
+        cal = calibration.calibrate_in_use(
+            loaded, replan_config(config, "rdm"), eval_env, keys, **quantiles
+        )
+    else:
+        start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
+        obs, goals = evaluation.calibration_starts(eval_env, start_key, e.calibration_states)
+        cal = evaluation.calibrate_thresholds(
+            loaded, replan_config(config, "rdm"), obs, plan_key, goals, **quantiles
+        )
     logging.info(
-        "Calibrated RDM thresholds from %d fresh plans (seed %d): future %.4g (q%.3g), "
-        "scratch %.4g (q%.3g × %.3g).",
+        "Calibrated RDM thresholds from %d %s KL values (seed %d, %d forwards): future %.4g "
+        "(q%.3g), scratch %.4g (q%.3g × %.3g).",
         len(cal.kl),
+        cal.source,
         e.calibration_seed,
+        cal.forwards,
         cal.future_threshold,
         e.future_quantile,
         cal.scratch_threshold,
@@ -188,8 +208,11 @@ def calibration_meta(config: ml_collections.ConfigDict, cal) -> dict[str, Any] |
         return None
     e = config.eval
     return {
+        "source": cal.source,
+        "forwards": cal.forwards,  # per-sample denoiser forwards, spent once
         "seed": e.calibration_seed,
-        "states": e.calibration_states,
+        "states": e.calibration_states if cal.source == "fresh" else None,
+        "episodes": e.get("calibration_episodes", None) if cal.source == "in_use" else None,
         "future_quantile": e.future_quantile,
         "scratch_quantile": e.scratch_quantile,
         "scratch_margin": e.scratch_margin,
@@ -197,6 +220,16 @@ def calibration_meta(config: ml_collections.ConfigDict, cal) -> dict[str, Any] |
         "scratch_threshold": cal.scratch_threshold,
         "kl": [float(v) for v in cal.kl],
     }
+
+
+def calibration_forwards(settings: dict[str, rp.ReplanConfig], cal) -> dict[str, int]:
+    """Per setting label: the calibration forwards its thresholds cost (0 if none used).
+
+    Recorded once per setting in meta.json (not per episode): a calibrated setting is
+    charged the whole calibration once, however many episodes it then runs.
+    """
+    used = cal is not None
+    return {k: cal.forwards if used and c.uses_likelihood else 0 for k, c in settings.items()}
 
 
 def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str, Any]:

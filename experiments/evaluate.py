@@ -65,6 +65,7 @@ def run_evaluation(
         controller=e.controller,
     )
     meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
+    meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
     table = results_io.format_table(rows)
     logging.info("Results written to %s", out_dir)

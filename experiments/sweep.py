@@ -4,7 +4,9 @@
       --workdir=workdir/maze2d-umaze [--name=sweep] [--overwrite]
 
 The grid is `config.sweep`: RDM / RPDM points as (future, scratch) quantile pairs of the
-fresh-plan KL (one calibration, `config.eval.calibration_*`, serves every point), DD
+calibration KL (one calibration, `config.eval.calibration_*`, serves every point; fresh
+plans or plans in use, `config.eval.calibration_source`), each RDM pair at every N_f of
+`config.sweep.rdm_n_future` (empty: `config.replan.n_future`), DD
 (scratch, future) intervals, Diffuser scratch intervals and SDM distance thresholds. Every
 point runs all seeds × episodes in batched calls; points of one method share one compiled
 runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
@@ -56,6 +58,7 @@ def run_sweep(
         dd_intervals=tuple(tuple(p) for p in s.dd_intervals),
         diffuser_intervals=tuple(s.diffuser_intervals),
         sdm_thresholds=tuple(s.sdm_thresholds),
+        rdm_n_future=tuple(s.get("rdm_n_future", ())),
     )
     logging.info(
         "Sweep of %d settings × %d seeds × %d episodes.",
@@ -77,6 +80,7 @@ def run_sweep(
     )
     meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed
+    meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
     table = results_io.format_table(rows)
     logging.info("Sweep results written to %s", out_dir)

@@ -13,6 +13,8 @@ turns the logs into one record per episode:
 | length | env steps taken (before `done`) |
 | diffusion_steps | denoiser forwards the decisions needed, per sample: plans, repairs, |
 |  | likelihood checks and both classifier-free-guidance passes counted |
+| plan_forwards | of those, plans and repairs only (what the paper counts) |
+| kl_forwards | of those, likelihood checks only (diffusion_steps = plan + kl) |
 | forwards_executed | forwards the hardware ran under the runner mode (vmap runs every branch) |
 | keeps, replans_future, replans_scratch, replans_past | decisions of each kind |
 | wall_time_s | the batched call's time / its episode count (compile time excluded) |
@@ -45,6 +47,7 @@ from rdm_jax import envs, rollout
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax.calibration import Calibration
 from rdm_jax.envs import scores
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
@@ -57,6 +60,8 @@ RECORD_FIELDS = (
     "normalized_score",
     "length",
     "diffusion_steps",
+    "plan_forwards",
+    "kl_forwards",
     "forwards_executed",
     "keeps",
     "replans_future",
@@ -71,6 +76,8 @@ SUMMARY_METRICS = (
     "normalized_score",
     "length",
     "diffusion_steps",
+    "plan_forwards",
+    "kl_forwards",
     "forwards_executed",
     "replans_future",
     "replans_scratch",
@@ -155,7 +162,10 @@ def check_disjoint_seeds(eval_seeds: Sequence[int], calibration_seed: int) -> No
 
 
 def setting_label(config: rp.ReplanConfig) -> str:
-    """A short file-safe label of a setting, e.g. 'rdm-f0.0123-s0.0456' or 'dd-s32-f8'."""
+    """A short file-safe label of a setting, e.g. 'rdm-f0.0123-s0.0456' or 'dd-s32-f8'.
+
+    Short labels can collide (3 significant digits); `setting_labels` disambiguates a list.
+    """
     m = config.method
     if config.uses_likelihood:
         return f"{m}-f{config.future_threshold:.3g}-s{config.scratch_threshold:.3g}"
@@ -164,6 +174,39 @@ def setting_label(config: rp.ReplanConfig) -> str:
     if m == "diffuser":
         return f"diffuser-s{config.scratch_interval}"
     return f"{m}-d{config.distance_threshold:.3g}"
+
+
+def setting_labels(settings: Sequence[rp.ReplanConfig]) -> list[str]:
+    """Distinct labels of settings: `setting_label`, extended where two labels collide.
+
+    Where settings share a short label, each gets `-<field>=<value>` for every field in
+    which the colliding settings differ (floats in full precision), so no two settings
+    ever share a label and none is dropped.
+
+    Raises:
+      ValueError: two settings are identical (naming their positions and label).
+    """
+    labels = [setting_label(c) for c in settings]
+    groups: dict[str, list[int]] = {}
+    for i, label in enumerate(labels):
+        groups.setdefault(label, []).append(i)
+    out = list(labels)
+    for label, idx in groups.items():
+        if len(idx) < 2:
+            continue
+        cfgs = [settings[i] for i in idx]
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                if cfgs[a] == cfgs[b]:
+                    raise ValueError(
+                        f"settings {idx[a]} and {idx[b]} are identical ({label!r}); expected "
+                        "distinct settings (e.g. two quantile pairs gave equal thresholds)."
+                    )
+        names = [f.name for f in dataclasses.fields(rp.ReplanConfig)]
+        differ = [n for n in names if len({repr(getattr(c, n)) for c in cfgs}) > 1]
+        for i, c in zip(idx, cfgs, strict=True):
+            out[i] = label + "".join(f"-{n}={getattr(c, n)!r}" for n in differ)
+    return out
 
 
 class EvalResult(NamedTuple):
@@ -253,7 +296,7 @@ def evaluate(
 
     Args:
       loaded: a checkpoint (`checkpoint.load_planner`).
-      settings: ReplanConfigs; their `setting_label`s must be distinct.
+      settings: distinct ReplanConfigs (labels from `setting_labels`).
       eval_env: from `make_eval_env`.
       seeds, episodes_per_seed: episode keys are fold_in(PRNGKey(seed), episode).
       mode: "map" (exact branch skipping) or "vmap" (lock-step; all branches execute).
@@ -268,9 +311,7 @@ def evaluate(
     Returns:
       EvalResult (records, logs and timing in the order of `settings`).
     """
-    labels = [setting_label(s) for s in settings]
-    if len(set(labels)) != len(labels):
-        raise ValueError(f"settings have duplicate labels {labels}; expected distinct settings.")
+    labels = setting_labels(settings)
     mc = loaded.config
     env = eval_env.env
     model_lib.check_env_dims(mc, env.observation_size, env.action_size)
@@ -348,6 +389,8 @@ def episode_records(
             "normalized_score": float(score[i]),
             "length": int(summary.lengths[i]),
             "diffusion_steps": int(summary.forwards_needed[i]),
+            "plan_forwards": int(summary.plan_forwards[i]),
+            "kl_forwards": int(summary.kl_forwards[i]),
             "forwards_executed": int(summary.forwards_executed[i]),
             "wall_time_s": float(wall[i]),
             "finite": bool(finite[i]),
@@ -394,19 +437,6 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-class Calibration(NamedTuple):
-    """Thresholds calibrated from fresh plans.
-
-    Attributes:
-      future_threshold, scratch_threshold: the RDM thresholds (nats per element).
-      kl: [M] L_1 of the fresh plans (the calibration sample).
-    """
-
-    future_threshold: float
-    scratch_threshold: float
-    kl: np.ndarray
-
-
 def calibration_starts(eval_env: EvalEnv, key: jax.Array, m: int):
     """M start states from env resets: (obs [M, obs_dim], goals [M, obs_dim] | None)."""
     if m < 1:
@@ -446,14 +476,18 @@ def calibrate_thresholds(
       model: networks (default `build_planner(loaded.config)`).
 
     Returns:
-      Calibration.
+      Calibration, with forwards = M × (a scratch plan + one likelihood check).
     """
-    cfg = dataclasses.replace(base, method="rdm", future_threshold=0.0, scratch_threshold=math.inf)
+    # Infinite thresholds: the second step keeps its plan (no repair is computed).
+    inf = math.inf
+    cfg = dataclasses.replace(base, method="rdm", future_threshold=inf, scratch_threshold=inf)
     model = model or model_lib.build_planner(loaded.config)
     planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
     kl = np.asarray(planner_lib.fresh_plan_kl(planner, loaded.params, obs, key, goals))
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
-    return Calibration(future, scratch, kl)
+    scratch_fw = int(planner.branch_forwards[cfg.branches.index(rp.Decision.SCRATCH)])
+    forwards = int(obs.shape[0]) * (scratch_fw + planner.kl_forwards)
+    return Calibration(future, scratch, kl, forwards, "fresh")
 
 
 def thresholds_for_quantiles(
@@ -471,6 +505,7 @@ def sweep_settings(
     dd_intervals: Sequence[tuple[int, int]] = (),
     diffuser_intervals: Sequence[int] = (),
     sdm_thresholds: Sequence[float] = (),
+    rdm_n_future: Sequence[int] = (),
 ) -> list[rp.ReplanConfig]:
     """The grid of a diffusion-budget sweep, one ReplanConfig per point.
 
@@ -481,28 +516,33 @@ def sweep_settings(
       dd_intervals: (scratch_interval, future_interval) pairs.
       diffuser_intervals: scratch intervals (0 = open loop).
       sdm_thresholds: state-distance thresholds.
+      rdm_n_future: N_f values of the RDM points (each threshold pair × each N_f; empty =
+        the base's N_f).
 
     Returns:
-      ReplanConfigs with distinct labels (duplicates, e.g. equal calibrated thresholds, are
-      dropped with a log line).
+      ReplanConfigs, all of them (`setting_labels` names them distinctly).
+
+    Raises:
+      ValueError: the grid is empty, or two points are the same setting (e.g. two quantile
+        pairs that calibrated to equal thresholds): no point is dropped silently.
     """
+    n_futures = [dict(n_future=int(n)) for n in rdm_n_future] or [{}]
     grid = [
-        *(dict(method="rdm", future_threshold=f, scratch_threshold=s) for f, s in rdm_thresholds),
+        *(
+            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf)
+            for nf in n_futures
+            for f, s in rdm_thresholds
+        ),
         *(dict(method="rpdm", future_threshold=f, scratch_threshold=s) for f, s in rpdm_thresholds),
         *(dict(method="dd", scratch_interval=s, future_interval=f) for s, f in dd_intervals),
         *(dict(method="diffuser", scratch_interval=s) for s in diffuser_intervals),
         *(dict(method="sdm", distance_threshold=d) for d in sdm_thresholds),
     ]
-    out, seen = [], set()
+    out = []
     for point in grid:
         b = base[point["method"]] if isinstance(base, Mapping) else base
-        cfg = dataclasses.replace(b, **point)
-        label = setting_label(cfg)
-        if label in seen:
-            logging.info("sweep: dropping duplicate setting %s", label)
-            continue
-        seen.add(label)
-        out.append(cfg)
+        out.append(dataclasses.replace(b, **point))
     if not out:
         raise ValueError("The sweep grid is empty; expected at least one setting.")
+    setting_labels(out)  # raises on two identical points
     return out

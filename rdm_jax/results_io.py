@@ -135,13 +135,20 @@ def _pm(mean: float, se: float, fmt: str = "{:.1f}") -> str:
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
-    """A plain-text table of `summarize` rows (mean ± SE over seeds)."""
+    """A plain-text table of `summarize` rows (mean ± SE over seeds).
+
+    "diffusion steps" counts every denoiser forward per sample (this project's budget);
+    "plan" only those of plans and repairs (the paper's count) and "KL checks" those of
+    likelihood checks (diffusion steps = plan + KL checks).
+    """
     head = (
         "setting",
         "seeds×eps",
         "norm. score",
         "return",
         "diffusion steps",
+        "plan",
+        "KL checks",
         "executed",
         "future/scratch/past",
         "s/episode",
@@ -156,6 +163,8 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
                 _pm(r["normalized_score_mean"], r["normalized_score_se"]),
                 _pm(r["return_mean"], r["return_se"]),
                 _pm(r["diffusion_steps_mean"], r["diffusion_steps_se"], "{:.0f}"),
+                f"{r['plan_forwards_mean']:.0f}",
+                f"{r['kl_forwards_mean']:.0f}",
                 f"{r['forwards_executed_mean']:.0f}",
                 replans,
                 f"{r['wall_time_s_mean']:.2f}",

@@ -67,6 +67,7 @@ def make_episode_fn(
     planner: planner_lib.PlannerFns,
     episode_length: int,
     goal_fn: Callable[[Any], jax.Array] | None = None,
+    probe: Callable[..., Any] | None = None,
 ) -> Callable[[Any, jax.Array], EpisodeLog]:
     """Returns `run(params, key) -> EpisodeLog` for one episode of `episode_length` steps.
 
@@ -76,6 +77,10 @@ def make_episode_fn(
       planner: from `planner.make_planner`.
       episode_length: T, env steps of the scan.
       goal_fn: env_state -> goal state [obs_dim] for goal-conditioned planners.
+      probe: optional `probe(params, planner_state, obs, goal) -> pytree`, evaluated before
+        each planner step (e.g. extra likelihoods for calibration studies; it does not
+        change the episode). With a probe, `run` returns `(EpisodeLog, probes)`, the
+        probes stacked to [T, ...] (zeros after the episode ended).
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1; got {episode_length}.")
@@ -88,11 +93,12 @@ def make_episode_fn(
         def live(args):
             env_state, pstate = args
             goal = goal_fn(env_state) if goal_fn is not None else None
+            probed = () if probe is None else probe(params, pstate, env_state.obs, goal)
             action, pstate, info = planner.step(params, pstate, env_state.obs, goal)
-            return env.step(env_state, action), pstate, info, action
+            return env.step(env_state, action), pstate, info, action, probed
 
         shapes = jax.eval_shape(live, (env_state, pstate))
-        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), (shapes[2], shapes[3]))
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[2:])
 
         def dead(args):
             env_state, pstate = args
@@ -101,7 +107,9 @@ def make_episode_fn(
         def body(carry, _):
             env_state, pstate, alive = carry
             obs = env_state.obs
-            new_env, new_p, info, action = jax.lax.cond(alive, live, dead, (env_state, pstate))
+            new_env, new_p, info, action, probed = jax.lax.cond(
+                alive, live, dead, (env_state, pstate)
+            )
             reward = jnp.where(alive, new_env.reward, 0.0)
             log = EpisodeLog(
                 obs=obs,
@@ -116,10 +124,11 @@ def make_episode_fn(
                 plan=info.plan,
                 plan_index=info.index,
             )
-            return (new_env, new_p, alive & (new_env.done == 0)), log
+            return (new_env, new_p, alive & (new_env.done == 0)), (log, probed)
 
-        _, log = jax.lax.scan(body, (env_state, pstate, jnp.ones((), bool)), None, episode_length)
-        return log
+        carry = (env_state, pstate, jnp.ones((), bool))
+        _, (log, probed) = jax.lax.scan(body, carry, None, episode_length)
+        return log if probe is None else (log, probed)
 
     return run
 
@@ -161,7 +170,9 @@ class EpisodeSummary(NamedTuple):
     Attributes:
       returns: sum of rewards.
       lengths: steps taken.
-      forwards_needed: denoiser forwards the decisions asked for.
+      forwards_needed: denoiser forwards the decisions asked for (plans + likelihood).
+      plan_forwards: of those, the forwards of plans and repairs (what the paper counts).
+      kl_forwards: of those, the forwards of likelihood checks.
       forwards_executed: forwards the hardware ran under the given runner mode.
       counts: [B, 4] decisions of each kind (keep, future, scratch, past).
     """
@@ -169,6 +180,8 @@ class EpisodeSummary(NamedTuple):
     returns: np.ndarray
     lengths: np.ndarray
     forwards_needed: np.ndarray
+    plan_forwards: np.ndarray
+    kl_forwards: np.ndarray
     forwards_executed: np.ndarray
     counts: np.ndarray
 
@@ -192,10 +205,17 @@ def summarize(log: EpisodeLog, planner: planner_lib.PlannerFns, mode: str) -> Ep
         raise ValueError(f"Unknown runner mode {mode!r}; expected 'map' or 'vmap'.")
     decisions = np.asarray(log.decision)
     counts = np.stack([((decisions == d) & alive).sum(axis=1) for d in range(4)], axis=1)
+    # A decision's plan forwards are fixed (`branch_forwards`); the rest are likelihood checks.
+    per_decision = np.zeros(4, np.int64)
+    for b, fw in zip(planner.replan_config.branches, planner.branch_forwards, strict=True):
+        per_decision[int(b)] = fw
+    plan = (per_decision[None, :] * counts).sum(axis=1)
     return EpisodeSummary(
         returns=np.asarray(log.reward).sum(axis=1),
         lengths=alive.sum(axis=1),
         forwards_needed=needed,
+        plan_forwards=plan,
+        kl_forwards=needed - plan,
         forwards_executed=executed,
         counts=counts,
     )

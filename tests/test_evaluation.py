@@ -86,6 +86,11 @@ def test_records_fields_and_hand_derived_diffusion_steps(result):
     # RDM following x* exactly: scratch at t=0 (N); KL checks at t=1..6 (3 forwards each);
     # the plan is exhausted at t=7 (index H-1) -> scratch, no KL (N); t=8: one KL check.
     assert {r["diffusion_steps"] for r in by["rdm-f0.05-s50"]} == {N + 6 * 3 + N + 3}
+    # The same split into plan forwards (two scratch plans) and likelihood checks (7).
+    assert {(r["plan_forwards"], r["kl_forwards"]) for r in by["rdm-f0.05-s50"]} == {(2 * N, 21)}
+    for label in ("diffuser-s0", "dd-s4-f2"):  # no likelihood: every forward is a plan's
+        assert all(r["kl_forwards"] == 0 for r in by[label])
+        assert all(r["plan_forwards"] == r["diffusion_steps"] for r in by[label])
     # Open-loop Diffuser: scratch at t=0 and when exhausted at t=7 -> 2N.
     assert {r["diffusion_steps"] for r in by["diffuser-s0"]} == {2 * N}
     # DD (scratch every 4, future every 2 steps, N_f = 3): S K F K S K F, then t=7 K, t=8 S.
@@ -235,18 +240,20 @@ def test_calibration_is_quantiles_of_fresh_plan_kl():
     assert cal.future_threshold == pytest.approx(float(np.quantile(cal.kl, 0.5)))
     want = max(2.0 * float(np.quantile(cal.kl, 0.9)), cal.future_threshold)
     assert cal.scratch_threshold == pytest.approx(want)
+    # Each start: a scratch plan (N forwards) and one likelihood check (|I| = 3), no repair.
+    assert cal.forwards == 12 * (N + 3) and cal.source == "fresh"
 
 
 def test_sweep_settings_grid():
     bases = {m: dataclasses.replace(BASE, method=m, n_future=2) for m in rp.METHODS}
     grid = evaluation.sweep_settings(
         bases,
-        rdm_thresholds=[(0.1, 0.2), (0.1, 0.2), (0.3, 0.4)],
+        rdm_thresholds=[(0.1, 0.2), (0.3, 0.4)],
         dd_intervals=[(4, 2)],
         diffuser_intervals=[0, 3],
         sdm_thresholds=[0.25],
     )
-    labels = [evaluation.setting_label(c) for c in grid]
+    labels = evaluation.setting_labels(grid)
     assert labels == [
         "rdm-f0.1-s0.2",
         "rdm-f0.3-s0.4",
@@ -258,6 +265,30 @@ def test_sweep_settings_grid():
     assert all(c.n_future == 2 for c in grid)  # the per-method base applied
     with pytest.raises(ValueError, match="grid is empty"):
         evaluation.sweep_settings(BASE)
+    # Two points that are the same setting are refused, not dropped.
+    with pytest.raises(ValueError, match="settings 0 and 1 are identical"):
+        evaluation.sweep_settings(bases, rdm_thresholds=[(0.1, 0.2), (0.1, 0.2)])
+
+
+def test_sweep_over_n_future_and_labels_never_merge_settings():
+    bases = {m: dataclasses.replace(BASE, method=m) for m in rp.METHODS}
+    # 0.12345 and 0.12349 both print as 0.123 with 3 significant digits.
+    grid = evaluation.sweep_settings(
+        bases, rdm_thresholds=[(0.12345, 0.5), (0.12349, 0.5)], rdm_n_future=[2, 3]
+    )
+    assert [(c.future_threshold, c.n_future) for c in grid] == [
+        (0.12345, 2),
+        (0.12349, 2),
+        (0.12345, 3),
+        (0.12349, 3),
+    ]
+    assert evaluation.setting_labels(grid) == [
+        "rdm-f0.123-s0.5-n_future=2-future_threshold=0.12345",
+        "rdm-f0.123-s0.5-n_future=2-future_threshold=0.12349",
+        "rdm-f0.123-s0.5-n_future=3-future_threshold=0.12345",
+        "rdm-f0.123-s0.5-n_future=3-future_threshold=0.12349",
+    ]
+    assert evaluation.setting_labels([BASE]) == ["rdm-f0.05-s50"]  # no collision: short
 
 
 def test_make_eval_env_and_bad_input():
@@ -271,7 +302,7 @@ def test_make_eval_env_and_bad_input():
         evaluation.make_eval_env("hopper", goal_conditioned=True)
     with pytest.raises(ValueError, match="also an evaluation seed"):
         evaluation.check_disjoint_seeds((1, 2, 3), 2)
-    with pytest.raises(ValueError, match="duplicate labels"):
+    with pytest.raises(ValueError, match="settings 0 and 1 are identical"):
         evaluation.evaluate(LOADED, (BASE, BASE), ENV, SEEDS, model=MODEL)
     with pytest.raises(ValueError, match="expects obs_dim=2"):
         bad = evaluation.EvalEnv(toy.PointEnv(dim=3), "point", T, None)

@@ -117,7 +117,15 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     assert "episodes 4/4 done" in ev.stderr  # progress
     meta = _json(os.path.join(results, "meta.json"))
     cal = meta["calibration"]
-    assert len(cal["kl"]) == c.eval.calibration_states
+    # In-use calibration (the maze config's): the KL of every checked step of the open-loop
+    # calibration episodes, H = 8, T = 24: 20 checks each (none at the scratch plans of
+    # t = 0, 7, 14, 21).
+    assert cal["source"] == c.eval.calibration_source == "in_use"
+    assert len(cal["kl"]) == c.eval.calibration_episodes * 20
+    # Forwards: per episode 4 scratch plans (N_s = 8) + 20 checks (|I| = 3) = 92.
+    assert cal["forwards"] == c.eval.calibration_episodes * (4 * 8 + 20 * 3)
+    charged = meta["calibration_forwards"]  # once per setting, for the calibrated ones
+    assert charged == {k: cal["forwards"] if k.startswith("rdm") else 0 for k in charged}
     rdm = next(v for k, v in meta["settings"].items() if k.startswith("rdm"))
     assert rdm["future_threshold"] == cal["future_threshold"]
     assert rdm["scratch_threshold"] == cal["scratch_threshold"]

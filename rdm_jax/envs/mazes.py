@@ -363,3 +363,25 @@ def wall_boxes(maze: MazeSpec) -> list[tuple[np.ndarray, np.ndarray]]:
         for run in sorted(current):
             active.setdefault(run, i)
     return boxes
+
+
+def wall_distance(maze: MazeSpec, xy) -> np.ndarray:
+    """Distance from points to the nearest wall surface (0 inside a wall), numpy.
+
+    The walls are `wall_boxes(maze)` (observation coordinates). A point mass of radius r
+    touches a wall where the distance is <= r (`maze2d.PARTICLE_RADIUS`).
+
+    Args:
+      xy: [..., 2] positions.
+
+    Returns:
+      [...] float64 distances.
+    """
+    xy = np.asarray(xy, np.float64)
+    if xy.shape[-1:] != (2,):
+        raise ValueError(f"xy has shape {xy.shape}; expected [..., 2] positions.")
+    best = np.full(xy.shape[:-1], np.inf)
+    for centre, half in wall_boxes(maze):
+        gap = np.maximum(np.abs(xy - centre) - half, 0.0)  # [..., 2] outside the box
+        best = np.minimum(best, np.linalg.norm(gap, axis=-1))
+    return best

@@ -1,0 +1,406 @@
+"""Likelihood calibration from plans in use, and how well the likelihood predicts failures.
+
+`evaluation.calibrate_thresholds` calibrates on fresh plans (one step old). A plan in use
+ages: tracking error piles up in its likelihood (DESIGN.md §3), so thresholds set on fresh
+plans fire on healthy old plans. Here episodes run with a given planner (any method) in the
+evaluation env (with its ε), and at every step the likelihood L_t of the plan in use is
+recorded for each likelihood context (`replan.KL_CONTEXTS`), with the plan's age. From
+these records:
+
+* `in_use_thresholds`: (future, scratch) thresholds from quantiles of the in-use KL;
+* `quantiles_by_age`: the KL quantile per plan-age bin (thresholds per age);
+* `failure_within` + `roc_auc`: how well L_t predicts a failure in the next k steps.
+
+The probe that records the KL does not change the episode: it runs before the planner's
+own step, on the same planner state, with the planner's own likelihood code
+(`PlannerCore.likelihood`) and the step's likelihood key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.stats
+
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax import rollout
+
+
+class Calibration(NamedTuple):
+    """Thresholds calibrated from a KL sample.
+
+    Attributes:
+      future_threshold, scratch_threshold: the RDM thresholds (nats per element).
+      kl: [M] the calibration sample: L_1 of fresh plans ("fresh"), or L_t of plans in use
+        at every age ("in_use", `calibration.calibrate_in_use`).
+      forwards: per-sample denoiser forwards the calibration spent (once, for every
+        setting whose thresholds come from it).
+      source: "fresh" or "in_use".
+    """
+
+    future_threshold: float
+    scratch_threshold: float
+    kl: np.ndarray
+    forwards: int = 0
+    source: str = "fresh"
+
+
+class InUseKL(NamedTuple):
+    """Per-step likelihoods of the plans in use over a batch of episodes (numpy).
+
+    Attributes:
+      contexts: the likelihood contexts, in the order of `kl`'s last axis.
+      kl: [B, T, C] L_t of each context before the step's decision; NaN where no check
+        is possible (before the first plan, on an exhausted plan) or after the episode.
+      age: [B, T] int, env steps since the plan in use was made or last updated (1 = the
+        plan of the previous step: `planner.fresh_plan_kl`'s age).
+      since_scratch: [B, T] int, env steps since the last plan from scratch.
+      log: the episodes' `rollout.EpisodeLog` [B, T, ...].
+      probe_forwards: per-sample denoiser forwards of the recorded checks (C checks per
+        checked step), on top of the episodes' own `log.forwards`.
+    """
+
+    contexts: tuple[str, ...]
+    kl: np.ndarray
+    age: np.ndarray
+    since_scratch: np.ndarray
+    log: rollout.EpisodeLog
+    probe_forwards: int
+
+    @property
+    def forwards(self) -> int:
+        """All per-sample forwards spent: the episodes' plus the probe's."""
+        return int(np.asarray(self.log.forwards).sum()) + self.probe_forwards
+
+    def context_kl(self, context: str) -> np.ndarray:
+        """[B, T] KL of one context."""
+        if context not in self.contexts:
+            raise ValueError(f"Context {context!r} was not recorded; recorded: {self.contexts}.")
+        return self.kl[..., self.contexts.index(context)]
+
+
+def make_kl_probe(
+    model: model_lib.Planner,
+    normalizers: dict[str, Any],
+    config: rp.ReplanConfig,
+    contexts: Sequence[str] = rp.KL_CONTEXTS,
+):
+    """A `rollout.make_episode_fn` probe that records L_t of each context at every step.
+
+    Args:
+      model, normalizers: as for `planner.make_planner`.
+      config: the episode planner's config (its kl_steps, guidance and condition are used).
+      contexts: likelihood contexts to record.
+
+    Returns:
+      (probe, kl_forwards): `probe(params, state, obs, goal) -> {"kl": [C], "age": [],
+      "since_scratch": []}`; kl_forwards = per-sample forwards of one check.
+    """
+    bad = [c for c in contexts if c not in rp.KL_CONTEXTS]
+    if bad or not contexts:
+        raise ValueError(f"contexts {list(contexts)}; expected a non-empty subset of KL_CONTEXTS.")
+    probes = [
+        planner_lib.make_planner(
+            model,
+            normalizers,
+            dataclasses.replace(
+                config,
+                method="rdm",
+                kl_context=c,
+                periodic_scratch=False,  # record a KL wherever the plan has a next state
+                future_threshold=math.inf,
+                scratch_threshold=math.inf,
+            ),
+        )
+        for c in contexts
+    ]
+
+    def probe(params, state: planner_lib.PlannerState, obs: jax.Array, goal):
+        bare = {k: v for k, v in params.items() if k != "knobs"}
+        kls = []
+        for p in probes:
+            ob = p.core.observe(bare, state, obs, goal)
+            kls.append(
+                jax.lax.cond(
+                    ob.check,
+                    lambda p=p, ob=ob: p.core.likelihood(bare, ob),
+                    lambda: jnp.float32(jnp.nan),
+                )
+            )
+        return {
+            "kl": jnp.stack(kls),
+            "age": state.since_replan,
+            "since_scratch": state.since_scratch,
+        }
+
+    return probe, probes[0].kl_forwards
+
+
+def record_in_use_kl(
+    model: model_lib.Planner,
+    normalizers: dict[str, Any],
+    config: rp.ReplanConfig,
+    params,
+    env,
+    episode_length: int,
+    keys: jax.Array,
+    *,
+    goal_fn=None,
+    contexts: Sequence[str] = rp.KL_CONTEXTS,
+    controller: str = "auto",
+    log_plans: bool = False,
+) -> InUseKL:
+    """Runs episodes with `config`'s planner and records the KL of its plans in use.
+
+    Episodes run one at a time (`lax.map`, only the branches taken cost); episode keys
+    are used as `rollout.make_episode_fn` uses them, so the episodes equal those of
+    `evaluation.evaluate` for the same keys and config.
+
+    Args:
+      model, normalizers: the planner's networks and normalizers (a `LoadedPlanner`'s).
+      config: how the episodes replan (any method; e.g. "diffuser" with scratch_interval 0
+        gives plans of every age 1 … H−1 untouched by the likelihood).
+      params: the checkpoint params (optionally with "knobs").
+      env, episode_length, goal_fn: as in `evaluation.EvalEnv` (wrap env for ε first).
+      keys: [B] episode keys.
+      contexts: likelihood contexts to record.
+
+    Returns:
+      InUseKL with [B, T] arrays.
+    """
+    planner = planner_lib.make_planner(
+        model, normalizers, config, controller=controller, log_plans=log_plans
+    )
+    probe, kl_fw = make_kl_probe(model, normalizers, config, contexts)
+    episode = rollout.make_episode_fn(env, planner, episode_length, goal_fn, probe=probe)
+    run = jax.jit(lambda p, k: jax.lax.map(lambda kk: episode(p, kk), k))
+    log, probed = jax.tree.map(np.asarray, run(params, keys))
+    kl = np.where(log.alive[..., None], probed["kl"], np.nan)
+    checks = int(np.isfinite(kl).sum()) if kl_fw else 0
+    return InUseKL(
+        contexts=tuple(contexts),
+        kl=kl,
+        age=probed["age"],
+        since_scratch=probed["since_scratch"],
+        log=log,
+        probe_forwards=checks * kl_fw,
+    )
+
+
+def _finite(rec: InUseKL, context: str) -> tuple[np.ndarray, np.ndarray]:
+    """(KL values, ages) of the steps where the context's KL was computed: [M], [M]."""
+    kl = rec.context_kl(context)
+    ok = np.isfinite(kl)
+    return kl[ok], rec.age[ok]
+
+
+def in_use_thresholds(
+    rec: InUseKL,
+    context: str,
+    future_quantile: float = 0.9,
+    scratch_quantile: float = 0.99,
+    scratch_margin: float = 1.0,
+) -> tuple[float, float]:
+    """(future, scratch) thresholds from quantiles of the in-use KL of one context.
+
+    As `replan.thresholds_from_kl`, on every recorded step (all plan ages pooled).
+    """
+    kl, _ = _finite(rec, context)
+    return rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
+
+
+def quantiles_by_age(
+    rec: InUseKL, context: str, quantile: float, edges: Sequence[int]
+) -> list[dict[str, float]]:
+    """The KL quantile per plan-age bin [edges[i], edges[i+1]) (per-age thresholds).
+
+    Returns:
+      one dict per bin: {"age_from", "age_to", "n", "quantile"} (quantile NaN if n = 0).
+    """
+    if not 0.0 <= quantile <= 1.0:
+        raise ValueError(f"quantile={quantile}; expected a value in [0, 1].")
+    edges = [int(e) for e in edges]
+    if len(edges) < 2 or any(b <= a for a, b in itertools.pairwise(edges)):
+        raise ValueError(f"edges {edges}; expected >= 2 strictly increasing ages.")
+    kl, age = _finite(rec, context)
+    rows = []
+    for lo, hi in itertools.pairwise(edges):
+        sel = kl[(age >= lo) & (age < hi)]
+        q = float(np.quantile(sel, quantile)) if sel.size else math.nan
+        rows.append({"age_from": lo, "age_to": hi, "n": int(sel.size), "quantile": q})
+    return rows
+
+
+def failure_within(fail: np.ndarray, alive: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Labels "a failure happens in the next k steps" and where the label is known.
+
+    label[b, t] = any(fail[b, t+1 … t+k]) over the steps the episode took. A step without
+    a failure in its window is known only if the whole window lies inside the episode
+    (an episode cut by the time limit says nothing about the steps after it).
+
+    Args:
+      fail: [B, T] bool, a failure at that step (e.g. a wall contact, a fall).
+      alive: [B, T] bool, the step was taken.
+      k: window length (>= 1).
+
+    Returns:
+      (label [B, T] bool, known [B, T] bool).
+    """
+    if k < 1:
+        raise ValueError(f"k={k}; expected a window of >= 1 steps.")
+    fail = np.asarray(fail, bool) & np.asarray(alive, bool)
+    alive = np.asarray(alive, bool)
+    b, t = fail.shape
+    label = np.zeros((b, t), bool)
+    lengths = alive.sum(axis=1)
+    for j in range(1, k + 1):
+        label[:, : t - j] |= fail[:, j:]
+    inside = np.arange(t)[None, :] + k < lengths[:, None]
+    return label, alive & (label | inside)
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve of `scores` as a predictor of `labels` (Mann–Whitney U).
+
+    AUC = P(score of a positive > score of a negative) + ½ P(equal), with average ranks
+    for ties. 0.5 = no separation, 1 = perfect. NaN if either class is empty.
+
+    Args:
+      scores: [M] finite floats; labels: [M] bool.
+    """
+    scores = np.asarray(scores, np.float64).ravel()
+    labels = np.asarray(labels, bool).ravel()
+    if scores.shape != labels.shape:
+        raise ValueError(f"scores {scores.shape} and labels {labels.shape} differ in shape.")
+    if not np.all(np.isfinite(scores)):
+        raise ValueError("scores must be finite; drop the steps without a KL first.")
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return math.nan
+    ranks = scipy.stats.rankdata(scores)  # average ranks (1-based) for ties
+    u = ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0
+    return float(u / (n_pos * n_neg))
+
+
+def calibrate_in_use(
+    loaded,
+    base: rp.ReplanConfig,
+    eval_env,
+    keys: jax.Array,
+    *,
+    episodes: rp.ReplanConfig | None = None,
+    future_quantile: float = 0.9,
+    scratch_quantile: float = 0.99,
+    scratch_margin: float = 1.0,
+    model: model_lib.Planner | None = None,
+):
+    """RDM thresholds from quantiles of the KL of plans in use (all ages pooled).
+
+    Calibration episodes run in `eval_env` (its ε included) with `episodes`' planner and
+    record L_t in `base.kl_context` at every step (`record_in_use_kl`); the thresholds are
+    quantiles of that sample (`in_use_thresholds`).
+
+    Args:
+      loaded: the checkpoint (`checkpoint.LoadedPlanner`).
+      base: the evaluated RDM/RPDM config (its kl_steps, kl_context, guidance are used).
+      eval_env: an `evaluation.EvalEnv` (env, episode_length, goal_fn).
+      keys: [B] calibration episode keys (disjoint from the evaluation's).
+      episodes: how the calibration episodes replan; default open loop (`base` as
+        "diffuser" with scratch_interval 0: plans of every age, no likelihood trigger).
+      model: networks (default `build_planner(loaded.config)`).
+
+    Returns:
+      `Calibration` with source "in_use", kl = the pooled [M] sample and
+      forwards = the episodes' forwards plus the recorded checks'.
+    """
+    model = model or model_lib.build_planner(loaded.config)
+    episodes = episodes or dataclasses.replace(base, method="diffuser", scratch_interval=0)
+    rec = record_in_use_kl(
+        model,
+        loaded.normalizers,
+        episodes,
+        loaded.params,
+        eval_env.env,
+        eval_env.episode_length,
+        keys,
+        goal_fn=eval_env.goal_fn,
+        contexts=(base.kl_context,),
+    )
+    kl, _ = _finite(rec, base.kl_context)
+    future, scratch = in_use_thresholds(
+        rec, base.kl_context, future_quantile, scratch_quantile, scratch_margin
+    )
+    return Calibration(future, scratch, kl, rec.forwards, "in_use")
+
+
+def maze_failures(
+    log: rollout.EpisodeLog,
+    maze_name: str,
+    *,
+    tracking_error: float = 0.1,
+    wall_margin: float = 0.02,
+) -> dict[str, np.ndarray]:
+    """Per-step failures of Maze2D episodes: wall contacts and large tracking errors.
+
+    A wall contact is an observed position within `PARTICLE_RADIUS + wall_margin` of a
+    wall (`mazes.wall_distance`); a tracking error is ‖s̄_t − s_t‖ > `tracking_error` in
+    normalized units (`log.distance`).
+
+    Args:
+      log: numpy EpisodeLog [B, T, ...] (observations (x, y, vx, vy)).
+      maze_name: e.g. "maze2d-umaze".
+
+    Returns:
+      {"wall": [B, T] bool, "tracking": [B, T] bool, "any": [B, T] bool}.
+    """
+    from rdm_jax.envs import maze2d, mazes  # MJX only where maze failures are asked for
+
+    xy = np.asarray(log.obs)[..., :2]
+    reach = maze2d.PARTICLE_RADIUS + wall_margin
+    wall = mazes.wall_distance(mazes.get_maze(maze_name), xy) <= reach
+    dist = np.asarray(log.distance)
+    tracking = np.where(np.isfinite(dist), dist, 0.0) > tracking_error
+    alive = np.asarray(log.alive, bool)
+    wall, tracking = wall & alive, tracking & alive
+    return {"wall": wall, "tracking": tracking, "any": wall | tracking}
+
+
+def separation(
+    rec: InUseKL, failures: dict[str, np.ndarray], ks: Sequence[int]
+) -> list[dict[str, Any]]:
+    """ROC AUC of L_t as a predictor of a failure within the next k steps.
+
+    For every failure kind, k and context: the steps with a KL and a known label
+    (`failure_within`), the positives among them and the AUC (`roc_auc`).
+
+    Returns:
+      rows {"failure", "context", "k", "n", "positives", "auc"}.
+    """
+    alive = np.asarray(rec.log.alive, bool)
+    rows = []
+    for kind, fail in failures.items():
+        for k in ks:
+            label, known = failure_within(fail, alive, int(k))
+            for c in rec.contexts:
+                kl = rec.context_kl(c)
+                use = known & np.isfinite(kl)
+                rows.append(
+                    {
+                        "failure": kind,
+                        "context": c,
+                        "k": int(k),
+                        "n": int(use.sum()),
+                        "positives": int(label[use].sum()),
+                        "auc": roc_auc(kl[use], label[use]),
+                    }
+                )
+    return rows

@@ -1,0 +1,103 @@
+"""In-use likelihood records, thresholds from them, failure labels and ROC AUC (toy env).
+
+The planner is test_planner's oracle, which knows one trajectory x* in absolute plan
+positions: a plan that follows x* from position 0 has KL 0, and the same plan shifted
+(the "remaining" context re-anchors the plan at the current state) does not.
+"""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+import test_planner as tp
+
+from rdm_jax import calibration, rollout
+from rdm_jax import replan as rp
+from rdm_jax.envs import mazes
+from rdm_jax.envs.wrappers import InterventionWrapper
+
+T = 9
+SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
+
+
+def _record(method, env, n=3, **kw):
+    cfg = tp.make(method, **kw).replan_config
+    keys = jax.random.split(jax.random.PRNGKey(2), n)
+    rec = calibration.record_in_use_kl(
+        tp.oracle_model(), tp.IDENTITY, cfg, tp.P, env, T, keys, log_plans=True
+    )
+    return rec, cfg, keys
+
+
+def test_open_loop_records_every_age_and_both_contexts():
+    # Open loop on the exact env: one scratch plan at t = 0, followed exactly, exhausted at
+    # t = H - 1 = 7, a new scratch plan there. Ages are steps since the last plan.
+    rec, _, _ = _record("diffuser", tp.POINT, n=1, scratch_interval=0)
+    np.testing.assert_array_equal(rec.age[0], [0, 1, 2, 3, 4, 5, 6, 7, 1])
+    np.testing.assert_array_equal(rec.log.decision[0, [0, 7]], rp.Decision.SCRATCH)
+    prefix, remaining = rec.context_kl("observed_prefix"), rec.context_kl("remaining")
+    checked = [1, 2, 3, 4, 5, 6, 8]  # no KL before the first plan or on an exhausted plan
+    assert np.isnan(prefix[0, [0, 7]]).all() and np.isnan(remaining[0, [0, 7]]).all()
+    assert np.all(prefix[0, checked] < 1e-6)  # x* followed exactly, in place
+    assert np.all(remaining[0, checked] > 1e-2)  # x* shifted is not x*
+    # The probe's checks: one per checked step and context, |I| forwards each.
+    assert rec.probe_forwards == 2 * len(checked) * len(tp.KL_STEPS)
+    assert rec.forwards == int(rec.log.forwards.sum()) + rec.probe_forwards
+
+
+def test_probe_records_the_planners_own_kl_and_leaves_the_episode_unchanged():
+    rec, _, keys = _record("rdm", SHIFTED)
+    planner = tp.make("rdm")
+    plain = jax.tree.map(np.asarray, rollout.make_runner(SHIFTED, planner, T)(tp.P, keys))
+    for field in ("obs", "action", "decision", "forwards", "kl"):
+        np.testing.assert_array_equal(getattr(rec.log, field), getattr(plain, field))
+    own = plain.kl  # the planner's L_t (observed_prefix): the same key, the same plan
+    ok = np.isfinite(own)
+    assert ok.sum() > 10 and len(set(plain.decision[ok].tolist())) > 1
+    np.testing.assert_allclose(rec.context_kl("observed_prefix")[ok], own[ok], rtol=1e-6)
+
+
+def test_in_use_thresholds_and_quantiles_by_age():
+    kl = np.full((1, 6, 1), np.nan)
+    kl[0, 1:, 0] = [1.0, 2.0, 3.0, 4.0, 5.0]
+    age = np.array([[0, 1, 2, 3, 1, 2]])
+    rec = calibration.InUseKL(("remaining",), kl, age, age, None, 0)
+    # Quantiles of [1, 2, 3, 4, 5] (linear): q0.5 = 3, q0.75 = 4.
+    assert calibration.in_use_thresholds(rec, "remaining", 0.5, 0.75) == (3.0, 4.0)
+    rows = calibration.quantiles_by_age(rec, "remaining", 0.5, [1, 2, 4])
+    # age 1: KL {1, 4} -> median 2.5; ages 2-3: KL {2, 3, 5} -> median 3.
+    assert [(r["n"], r["quantile"]) for r in rows] == [(2, 2.5), (3, 3.0)]
+    with pytest.raises(ValueError, match="'observed_prefix' was not recorded"):
+        rec.context_kl("observed_prefix")
+    with pytest.raises(ValueError, match="strictly increasing"):
+        calibration.quantiles_by_age(rec, "remaining", 0.5, [2, 2])
+
+
+def test_failure_within_next_k_steps():
+    fail = np.array([[0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 1, 0]], bool)
+    alive = np.array([[1, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 0]], bool)
+    label, known = calibration.failure_within(fail, alive, 2)
+    # Row 0: steps 0, 1 see the failure at 2 within 2 steps; steps 4, 5 have a window that
+    # leaves the 6-step episode. Row 1 (5 steps): steps 2, 3 see step 4; 3 and 4 are cut.
+    np.testing.assert_array_equal(label, [[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0]])
+    np.testing.assert_array_equal(known, [[1, 1, 1, 1, 0, 0], [1, 1, 1, 1, 0, 0]])
+    with pytest.raises(ValueError, match="k=0"):
+        calibration.failure_within(fail, alive, 0)
+
+
+def test_roc_auc_golden():
+    # Positives score 0.35, 0.8; negatives 0.1, 0.4: of the 4 pairs, 3 are ordered right.
+    assert calibration.roc_auc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == 0.75
+    assert calibration.roc_auc([1.0, 1.0], [1, 0]) == 0.5  # a tie counts one half
+    assert calibration.roc_auc([3.0, 2.0, 1.0], [1, 0, 0]) == 1.0
+    assert math.isnan(calibration.roc_auc([1.0, 2.0], [1, 1]))
+    with pytest.raises(ValueError, match="finite"):
+        calibration.roc_auc([np.nan, 1.0], [1, 0])
+
+
+def test_wall_distance_in_the_umaze():
+    maze = mazes.get_maze("umaze")
+    # Cell (1, 1) spans [0.3, 1.3]^2 with walls on three sides: its centre is 0.5 from them.
+    d = mazes.wall_distance(maze, [[0.8, 0.8], [0.4, 0.8], [0.0, 0.8], [0.8, 1.8]])
+    np.testing.assert_allclose(d, [0.5, 0.1, 0.0, 0.5], atol=1e-6)
