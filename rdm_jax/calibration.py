@@ -146,18 +146,15 @@ def make_kl_probe(
 
 
 def record_in_use_kl(
-    model: model_lib.Planner,
-    normalizers: dict[str, Any],
+    loaded,
     config: rp.ReplanConfig,
-    params,
-    env,
-    episode_length: int,
+    eval_env,
     keys: jax.Array,
     *,
-    goal_fn=None,
     contexts: Sequence[str] = rp.KL_CONTEXTS,
     controller: str = "auto",
     log_plans: bool = False,
+    model: model_lib.Planner | None = None,
 ) -> InUseKL:
     """Runs episodes with `config`'s planner and records the KL of its plans in use.
 
@@ -166,24 +163,27 @@ def record_in_use_kl(
     `evaluation.evaluate` for the same keys and config.
 
     Args:
-      model, normalizers: the planner's networks and normalizers (a `LoadedPlanner`'s).
+      loaded: the checkpoint (`checkpoint.LoadedPlanner`: config, params, normalizers).
       config: how the episodes replan (any method; e.g. "diffuser" with scratch_interval 0
         gives plans of every age 1 … H−1 untouched by the likelihood).
-      params: the checkpoint params (optionally with "knobs").
-      env, episode_length, goal_fn: as in `evaluation.EvalEnv` (wrap env for ε first).
+      eval_env: an `evaluation.EvalEnv` (env wrapped for ε, episode_length, goal_fn).
       keys: [B] episode keys.
       contexts: likelihood contexts to record.
+      model: networks (default `build_planner(loaded.config)`).
 
     Returns:
       InUseKL with [B, T] arrays.
     """
+    model = model or model_lib.build_planner(loaded.config)
     planner = planner_lib.make_planner(
-        model, normalizers, config, controller=controller, log_plans=log_plans
+        model, loaded.normalizers, config, controller=controller, log_plans=log_plans
     )
-    probe, kl_fw = make_kl_probe(model, normalizers, config, contexts)
-    episode = rollout.make_episode_fn(env, planner, episode_length, goal_fn, probe=probe)
+    probe, kl_fw = make_kl_probe(model, loaded.normalizers, config, contexts)
+    episode = rollout.make_episode_fn(
+        eval_env.env, planner, eval_env.episode_length, eval_env.goal_fn, probe=probe
+    )
     run = jax.jit(lambda p, k: jax.lax.map(lambda kk: episode(p, kk), k))
-    log, probed = jax.tree.map(np.asarray, run(params, keys))
+    log, probed = jax.tree.map(np.asarray, run(loaded.params, keys))
     kl = np.where(log.alive[..., None], probed["kl"], np.nan)
     checks = int(np.isfinite(kl).sum()) if kl_fw else 0
     return InUseKL(
@@ -238,6 +238,28 @@ def quantiles_by_age(
         q = float(np.quantile(sel, quantile)) if sel.size else math.nan
         rows.append({"age_from": lo, "age_to": hi, "n": int(sel.size), "quantile": q})
     return rows
+
+
+def with_age_normalized(rec: InUseKL, edges: Sequence[int]) -> InUseKL:
+    """`rec` plus, per context c, a context "c/age": L_t over the median L of its age bin.
+
+    What a healthy plan of a given age scores grows with the age (tracking error piles
+    up); dividing by the median of the plan's age bin [edges[i], edges[i+1]) asks instead
+    whether the plan scores worse than plans of its age usually do. The medians are taken
+    on `rec` itself (an in-sample diagnostic).
+    """
+    edges = [int(e) for e in edges]
+    extra = []
+    for c in rec.contexts:
+        kl = rec.context_kl(c)
+        out = np.full_like(kl, np.nan)
+        for row in quantiles_by_age(rec, c, 0.5, edges):
+            sel = (rec.age >= row["age_from"]) & (rec.age < row["age_to"]) & np.isfinite(kl)
+            if row["n"] and row["quantile"] > 0:
+                out[sel] = kl[sel] / row["quantile"]
+        extra.append(out)
+    names = rec.contexts + tuple(f"{c}/age" for c in rec.contexts)
+    return rec._replace(contexts=names, kl=np.concatenate([rec.kl, np.stack(extra, -1)], -1))
 
 
 def failure_within(fail: np.ndarray, alive: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -322,18 +344,9 @@ def calibrate_in_use(
       `Calibration` with source "in_use", kl = the pooled [M] sample and
       forwards = the episodes' forwards plus the recorded checks'.
     """
-    model = model or model_lib.build_planner(loaded.config)
     episodes = episodes or dataclasses.replace(base, method="diffuser", scratch_interval=0)
     rec = record_in_use_kl(
-        model,
-        loaded.normalizers,
-        episodes,
-        loaded.params,
-        eval_env.env,
-        eval_env.episode_length,
-        keys,
-        goal_fn=eval_env.goal_fn,
-        contexts=(base.kl_context,),
+        loaded, episodes, eval_env, keys, contexts=(base.kl_context,), model=model
     )
     kl, _ = _finite(rec, base.kl_context)
     future, scratch = in_use_thresholds(
@@ -346,32 +359,40 @@ def maze_failures(
     log: rollout.EpisodeLog,
     maze_name: str,
     *,
-    tracking_error: float = 0.1,
+    tracking_error: float | None = None,
+    tracking_quantile: float = 0.9,
     wall_margin: float = 0.02,
-) -> dict[str, np.ndarray]:
+) -> tuple[dict[str, np.ndarray], float]:
     """Per-step failures of Maze2D episodes: wall contacts and large tracking errors.
 
     A wall contact is an observed position within `PARTICLE_RADIUS + wall_margin` of a
-    wall (`mazes.wall_distance`); a tracking error is ‖s̄_t − s_t‖ > `tracking_error` in
-    normalized units (`log.distance`).
+    wall (`mazes.wall_distance`); a tracking error is ‖s̄_t − s_t‖ (normalized units,
+    `log.distance`) above `tracking_error`, or, where that is None, above the
+    `tracking_quantile` of the episodes' own distances (the PD tracker always lags its
+    plan a little: on the shipped U-Maze planner the distance is ~0.2–0.4 at most steps).
 
     Args:
       log: numpy EpisodeLog [B, T, ...] (observations (x, y, vx, vy)).
       maze_name: e.g. "maze2d-umaze".
 
     Returns:
-      {"wall": [B, T] bool, "tracking": [B, T] bool, "any": [B, T] bool}.
+      ({"wall": [B, T] bool, "tracking": [B, T] bool, "any": [B, T] bool}, the tracking
+      threshold used).
     """
     from rdm_jax.envs import maze2d, mazes  # MJX only where maze failures are asked for
 
+    alive = np.asarray(log.alive, bool)
     xy = np.asarray(log.obs)[..., :2]
     reach = maze2d.PARTICLE_RADIUS + wall_margin
-    wall = mazes.wall_distance(mazes.get_maze(maze_name), xy) <= reach
+    wall = (mazes.wall_distance(mazes.get_maze(maze_name), xy) <= reach) & alive
     dist = np.asarray(log.distance)
-    tracking = np.where(np.isfinite(dist), dist, 0.0) > tracking_error
-    alive = np.asarray(log.alive, bool)
-    wall, tracking = wall & alive, tracking & alive
-    return {"wall": wall, "tracking": tracking, "any": wall | tracking}
+    known = np.isfinite(dist) & alive
+    if tracking_error is None:
+        if not known.any():
+            raise ValueError("No finite tracking distances to take a quantile of.")
+        tracking_error = float(np.quantile(dist[known], tracking_quantile))
+    tracking = known & (np.where(known, dist, 0.0) > tracking_error)
+    return {"wall": wall, "tracking": tracking, "any": wall | tracking}, float(tracking_error)
 
 
 def separation(

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import test_planner as tp
 
-from rdm_jax import calibration, rollout
+from rdm_jax import calibration, evaluation, rollout
+from rdm_jax import checkpoint as ckpt
 from rdm_jax import replan as rp
 from rdm_jax.envs import mazes
 from rdm_jax.envs.wrappers import InterventionWrapper
@@ -21,12 +22,15 @@ T = 9
 SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
 
 
+MODEL = tp.oracle_model()
+LOADED = ckpt.LoadedPlanner(MODEL.config, tp.P, tp.IDENTITY, {"step": 0})
+
+
 def _record(method, env, n=3, **kw):
     cfg = tp.make(method, **kw).replan_config
     keys = jax.random.split(jax.random.PRNGKey(2), n)
-    rec = calibration.record_in_use_kl(
-        tp.oracle_model(), tp.IDENTITY, cfg, tp.P, env, T, keys, log_plans=True
-    )
+    eval_env = evaluation.EvalEnv(env, "point", T, None)
+    rec = calibration.record_in_use_kl(LOADED, cfg, eval_env, keys, log_plans=True, model=MODEL)
     return rec, cfg, keys
 
 
@@ -68,6 +72,10 @@ def test_in_use_thresholds_and_quantiles_by_age():
     rows = calibration.quantiles_by_age(rec, "remaining", 0.5, [1, 2, 4])
     # age 1: KL {1, 4} -> median 2.5; ages 2-3: KL {2, 3, 5} -> median 3.
     assert [(r["n"], r["quantile"]) for r in rows] == [(2, 2.5), (3, 3.0)]
+    # Divided by the median of the age bin: age 1 -> 1/2.5, 4/2.5; ages 2-3 -> 2/3, 1, 5/3.
+    norm = calibration.with_age_normalized(rec, [1, 2, 4]).context_kl("remaining/age")
+    np.testing.assert_allclose(norm[0, 1:], [0.4, 2 / 3, 1.0, 1.6, 5 / 3])
+    assert np.isnan(norm[0, 0])
     with pytest.raises(ValueError, match="'observed_prefix' was not recorded"):
         rec.context_kl("observed_prefix")
     with pytest.raises(ValueError, match="strictly increasing"):
@@ -101,3 +109,40 @@ def test_wall_distance_in_the_umaze():
     # Cell (1, 1) spans [0.3, 1.3]^2 with walls on three sides: its centre is 0.5 from them.
     d = mazes.wall_distance(maze, [[0.8, 0.8], [0.4, 0.8], [0.0, 0.8], [0.8, 1.8]])
     np.testing.assert_allclose(d, [0.5, 0.1, 0.0, 0.5], atol=1e-6)
+
+
+def test_calibrate_in_use_counts_its_forwards():
+    # One open-loop episode on the exact env (H = 8, T = 9): scratch plans at t = 0 and 7
+    # (N = 10 each), likelihood checks at t = 1..6 and 8 (|I| = 3 each): 20 + 21 forwards.
+    base = tp.make("rdm").replan_config
+    eval_env = evaluation.EvalEnv(tp.POINT, "point", T, None)
+    keys = jax.random.split(jax.random.PRNGKey(2), 1)
+    cal = calibration.calibrate_in_use(
+        LOADED, base, eval_env, keys, future_quantile=0.5, scratch_quantile=1.0, model=MODEL
+    )
+    assert cal.source == "in_use" and cal.kl.shape == (7,)
+    assert cal.forwards == 2 * tp.N + 7 * len(tp.KL_STEPS)
+    assert np.all(cal.kl < 1e-6)  # x* followed exactly: a healthy plan at every age
+    assert cal.future_threshold == pytest.approx(float(np.median(cal.kl)))
+    assert cal.scratch_threshold == pytest.approx(float(cal.kl.max()))
+
+
+def test_maze_failures_wall_contact_and_tracking_error():
+    # Step 0 at a cell centre (0.5 from the walls), step 1 at 0.1 from a wall (within the
+    # particle radius 0.1 + margin 0.02), step 2 inside a wall, step 3 not taken.
+    obs = np.array([[[0.8, 0.8, 0, 0], [0.4, 0.8, 0, 0], [0.0, 0.8, 0, 0], [0.4, 0.8, 0, 0]]])
+    dist = np.array([[np.nan, 0.1, 0.3, 0.9]])
+    alive = np.array([[True, True, True, False]])
+    zeros = np.zeros((1, 4))
+    log = rollout.EpisodeLog(
+        obs, zeros, zeros, zeros, alive, zeros, zeros, dist, zeros, zeros, zeros
+    )
+    fails, thr = calibration.maze_failures(log, "maze2d-umaze", tracking_error=0.2)
+    np.testing.assert_array_equal(fails["wall"], [[False, True, True, False]])
+    np.testing.assert_array_equal(fails["tracking"], [[False, False, True, False]])
+    np.testing.assert_array_equal(fails["any"], [[False, True, True, False]])
+    assert thr == 0.2
+    # Without an absolute threshold: the median of the taken steps' distances {0.1, 0.3}.
+    fails, thr = calibration.maze_failures(log, "maze2d-umaze", tracking_quantile=0.5)
+    assert thr == pytest.approx(0.2)
+    np.testing.assert_array_equal(fails["tracking"], [[False, False, True, False]])

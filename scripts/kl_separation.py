@@ -1,0 +1,132 @@
+"""How well does the plan likelihood predict failures? ROC AUC per likelihood context.
+
+  python scripts/kl_separation.py [--episodes=16 --episode_length=0 --ks=5,10,20]
+
+Runs episodes of the shipped Maze2D U-Maze planner (any checkpoint and config work) with
+a replanning method that does not look at the likelihood (default: open-loop Diffuser, so
+plans of every age 1 … H−1), records at every step the KL L_t of the plan in use in both
+likelihood contexts ("observed_prefix", "remaining"; `rdm_jax.calibration`), defines a
+failure at each step (maze: a wall contact or a tracking error ‖s̄_t − s_t‖ above
+--tracking_error, normalized units; locomotion: a fall, `done`) and reports, per context,
+failure kind and window k, the ROC AUC of L_t as a predictor of "a failure within the next
+k steps" — also for each context divided by the median KL of its plan-age bin
+("<context>/age", medians from the same run). Also writes the KL quantiles per plan age
+(for per-age thresholds). The defaults
+are a small, fast run (4 episodes); the full measurement is e.g. --episodes=32.
+
+Writes JSON to --out (default results/<env>/kl_separation/<name>.json).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+import experiments
+from rdm_jax import calibration, envs, evaluation, results_io
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+config_flags.DEFINE_config_file(
+    "config", os.path.join(ROOT, "experiments", "configs", "maze2d.py"), "Experiment config."
+)
+flags.DEFINE_string(
+    "checkpoint", os.path.join(ROOT, "rdm_jax", "checkpoints", "maze2d-umaze"), "Planner."
+)
+flags.DEFINE_string("method", "diffuser", "How the episodes replan (replan.METHODS).")
+flags.DEFINE_integer("scratch_interval", 0, "Scratch interval of the episodes (dd/diffuser).")
+flags.DEFINE_integer("future_interval", 0, "Future-context interval of the episodes (dd).")
+flags.DEFINE_integer("seed", 300, "Episode seed (disjoint from eval 100-104, sweep 200-204).")
+flags.DEFINE_integer("episodes", 4, "Episodes to run.")
+flags.DEFINE_integer("episode_length", 0, "T (0: the env's D4RL length).")
+flags.DEFINE_float("epsilon", -1.0, "Random-action probability (< 0: config.eval.epsilon).")
+flags.DEFINE_list("ks", ["5", "10", "20"], "Windows k: a failure within the next k steps.")
+flags.DEFINE_float(
+    "tracking_error", -1.0, "Maze: ‖s̄_t − s_t‖ (normalized) above this fails (< 0: quantile)."
+)
+flags.DEFINE_float("tracking_quantile", 0.9, "Maze: else the threshold is this quantile.")
+flags.DEFINE_float("wall_margin", 0.02, "Maze: a wall contact is within radius + margin.")
+flags.DEFINE_list("age_edges", ["1", "2", "4", "8", "16", "32", "64", "128", "256"], "Ages.")
+flags.DEFINE_string("name", "kl_separation", "Output file name (without .json).")
+flags.DEFINE_string("out", "", "Output JSON path (default results/<env>/kl_separation/).")
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+    experiments.quiet_library_logs()
+    f = flags.FLAGS
+    config = f.config
+    config.eval.episode_length = f.episode_length
+    if f.epsilon >= 0:
+        config.eval.epsilon = f.epsilon
+    loaded, eval_env = experiments.load_for_eval(config, f.checkpoint)
+    episodes = experiments.replan_config(
+        config, f.method, scratch_interval=f.scratch_interval, future_interval=f.future_interval
+    )
+    keys, _ = evaluation.episode_keys((f.seed,), f.episodes)
+    t0 = time.perf_counter()
+    rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys)
+    wall = time.perf_counter() - t0
+    name = eval_env.name
+    tracking = None
+    if envs.env_name_from_dataset(name) in envs.MAZE_ENVS:
+        failures, tracking = calibration.maze_failures(
+            rec.log,
+            name,
+            tracking_error=f.tracking_error if f.tracking_error >= 0 else None,
+            tracking_quantile=f.tracking_quantile,
+            wall_margin=f.wall_margin,
+        )
+    else:
+        failures = {"fall": rec.log.done > 0}
+    ks = [int(k) for k in f.ks]
+    edges = [int(e) for e in f.age_edges]
+    # Also each context divided by the median KL of its plan-age bin ("<context>/age").
+    table = calibration.separation(calibration.with_age_normalized(rec, edges), failures, ks)
+    by_age = {
+        c: {q: calibration.quantiles_by_age(rec, c, q, edges) for q in (0.5, 0.9, 0.99)}
+        for c in rec.contexts
+    }
+    alive = rec.log.alive
+    out = {
+        "checkpoint": os.path.abspath(f.checkpoint),
+        "env_name": name,
+        "episode_length": eval_env.episode_length,
+        "epsilon": config.eval.epsilon,
+        "seed": f.seed,
+        "episodes": f.episodes,
+        "episode_config": dataclasses.asdict(episodes),
+        "failure_definition": {
+            "wall": f"observed xy within PARTICLE_RADIUS + {f.wall_margin} of a wall",
+            "tracking": f"‖s̄_t − s_t‖ > {tracking} (normalized; quantile "
+            f"{f.tracking_quantile} of the run's distances unless --tracking_error >= 0)",
+            "fall": "env done",
+            "label": "a failure at one of steps t+1 … t+k (steps with a KL and a known label)",
+        },
+        "failure_rate": {k: float(v[alive].mean()) for k, v in failures.items()},
+        "steps": int(alive.sum()),
+        "separation": table,
+        "kl_quantiles_by_age": by_age,
+        "forwards": rec.forwards,
+        "probe_forwards": rec.probe_forwards,
+        "wall_time_s": wall,
+        "wall_time_note": "includes compilation",
+    }
+    path = f.out or os.path.join(ROOT, "results", name, "kl_separation", f"{f.name}.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    results_io.write_json(path, out)
+    logging.info("KL separation written to %s (%.1f s).", path, wall)
+    print(f"{'failure':9} {'context':20} {'k':>3} {'n':>6} {'pos':>5} {'AUC':>6}")
+    for r in table:
+        print(
+            f"{r['failure']:9} {r['context']:20} {r['k']:3d} {r['n']:6d} {r['positives']:5d} "
+            f"{r['auc']:6.3f}"
+        )
+
+
+if __name__ == "__main__":
+    app.run(main)
