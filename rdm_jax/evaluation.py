@@ -506,6 +506,7 @@ def sweep_settings(
     diffuser_intervals: Sequence[int] = (),
     sdm_thresholds: Sequence[float] = (),
     rdm_n_future: Sequence[int] = (),
+    rdm_periodic_scratch: Sequence[bool] = (),
 ) -> list[rp.ReplanConfig]:
     """The grid of a diffusion-budget sweep, one ReplanConfig per point.
 
@@ -518,6 +519,9 @@ def sweep_settings(
       sdm_thresholds: state-distance thresholds.
       rdm_n_future: N_f values of the RDM points (each threshold pair × each N_f; empty =
         the base's N_f).
+      rdm_periodic_scratch: periodic-scratch settings of the RDM points (the ablation of
+        Algorithm 1's (t+1) mod H = 0; each threshold pair × N_f × setting; empty = the
+        base's).
 
     Returns:
       ReplanConfigs, all of them (`setting_labels` names them distinctly).
@@ -527,9 +531,11 @@ def sweep_settings(
         pairs that calibrated to equal thresholds): no point is dropped silently.
     """
     n_futures = [dict(n_future=int(n)) for n in rdm_n_future] or [{}]
+    periodic = [dict(periodic_scratch=bool(p)) for p in rdm_periodic_scratch] or [{}]
     grid = [
         *(
-            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf)
+            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf, **ps)
+            for ps in periodic
             for nf in n_futures
             for f, s in rdm_thresholds
         ),

@@ -289,6 +289,15 @@ def test_sweep_over_n_future_and_labels_never_merge_settings():
         "rdm-f0.123-s0.5-n_future=3-future_threshold=0.12349",
     ]
     assert evaluation.setting_labels([BASE]) == ["rdm-f0.05-s50"]  # no collision: short
+    # The periodic-scratch ablation: one point on, one off, labelled apart.
+    grid = evaluation.sweep_settings(
+        bases, rdm_thresholds=[(0.1, 0.2)], rdm_periodic_scratch=[True, False]
+    )
+    assert [c.periodic for c in grid] == [True, False]
+    assert evaluation.setting_labels(grid) == [
+        "rdm-f0.1-s0.2-periodic_scratch=True",
+        "rdm-f0.1-s0.2-periodic_scratch=False",
+    ]
 
 
 def test_make_eval_env_and_bad_input():

@@ -119,6 +119,7 @@ def _mixing_planner(method, **kw):
         ("rdm", dict(future_threshold=0.04, scratch_threshold=0.09), rp.Decision.FUTURE),
         ("rpdm", dict(future_threshold=0.04, scratch_threshold=0.09), rp.Decision.PAST),
         ("rpdm", dict(future_threshold=0.04, scratch_threshold=0.09, past_shift=True), None),
+        ("rdm", dict(future_threshold=0.3, scratch_threshold=0.6, kl_context="remaining"), None),
     ],
 )
 def test_scheduler_matches_map_with_a_position_mixing_denoiser(method, kw, repair):
