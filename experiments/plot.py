@@ -3,6 +3,7 @@
   python -m experiments.plot --results=workdir/maze2d-umaze/eval/eval [--episode=0]
 
 Writes `<results>/plots/`: budget.png (normalized return vs diffusion steps per method),
+budget_plan.png (the same vs plan diffusion steps, likelihood checks not counted),
 kl_<setting>.png (KL along episode `--episode` with replan events) for RDM/RPDM settings, and
 maze_<setting>.png (walls, first plan, replanned plans, executed path) for Maze2D runs that
 logged plans.

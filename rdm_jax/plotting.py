@@ -132,7 +132,11 @@ def plot_budget(
         se = np.array([r.get(f"{y}_se") for r in pts], np.float64)
         se = np.where(np.isfinite(se), se, 0.0)
         ax.errorbar(xs, ys, yerr=se, marker="o", capsize=3, label=m, color=METHOD_COLORS.get(m))
-    ax.set_xlabel("diffusion steps per episode (denoiser forwards)")
+    xlabels = {
+        "diffusion_steps": "diffusion steps per episode (all denoiser forwards)",
+        "plan_forwards": "plan diffusion steps per episode (likelihood checks not counted)",
+    }
+    ax.set_xlabel(xlabels.get(x, x))
     ax.set_ylabel("normalized return" if y == "normalized_score" else y)
     ax.set_title(title or "return vs diffusion budget")
     ax.grid(alpha=0.3)
@@ -223,6 +227,8 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     """Writes every plot of an evaluate/sweep results folder into `<results_dir>/plots/`.
 
     * `budget.png` — normalized return vs diffusion steps per method (all settings);
+    * `budget_plan.png` — the same vs plan diffusion steps only (likelihood checks not
+      counted, as the paper counts), where the summary has them;
     * `kl_<setting>.png` — the KL curve of episode `episode` for settings that compute it;
     * `maze_<setting>.png` — Maze2D plans and path of `episode`, where plans were logged.
 
@@ -240,6 +246,11 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     out = os.path.join(results_dir, "plots")
     env_name = envs.env_name_from_dataset(meta["env_name"])
     paths = [plot_budget(os.path.join(out, "budget.png"), rows, title=f"{env_name}: budget")]
+    if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (results since issue 14)
+        title = f"{env_name}: budget without likelihood checks"
+        paths.append(
+            plot_budget(os.path.join(out, "budget_plan.png"), rows, x="plan_forwards", title=title)
+        )
     for label, setting in meta["settings"].items():
         log, pairs = results_io.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
         if not 0 <= episode < len(pairs):
