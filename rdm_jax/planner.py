@@ -4,9 +4,13 @@ At every env step the planner
 
 1. writes the observed state s̄_t into its plan at the current position (and measures the
    state error ‖s̄_t − s_t‖ to the planned state, normalized space);
-2. for likelihood methods, computes L_t = mean over I of the plan KL (one batched forward);
+2. for likelihood methods, computes L_t = mean over I of the KL of the plan that
+   `ReplanConfig.kl_context` names (one batched forward; skipped where a scratch plan is
+   due anyway: exhausted plan, or the horizon used up with `periodic_scratch`);
 3. decides keep / future / scratch / past (`replan.decide`) and applies it with ONE
-   `lax.switch` whose branches are the method's plan updates;
+   `lax.switch` whose branches are the method's plan updates, each `start` followed by
+   `n` × (`model_x0`, `reverse`): the same pieces (`PlannerCore`) the batched scheduler
+   runs, so the two cannot drift apart;
 4. turns the plan into an action: inverse dynamics on (s_t, s_t+1) (Decision Diffuser),
    the planned action (Diffuser), or a PD tracker of the next waypoint (Maze2D).
 

@@ -37,7 +37,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.seeds = (100, 101, 102, 103)  # four evaluation seeds.
     c.eval.episodes_per_seed = 1  # one 300-step episode per seed.
     c.eval.plan_episodes = 1  # plans of the first episode for the maze plot.
-    c.eval.calibration_states = 32  # M = 32 calibration plans.
+    c.eval.calibration_states = 32  # M = 32 calibration plans (calibration_source "fresh").
+    c.eval.calibration_episodes = 2  # in-use calibration (the maze default): 2 episodes.
 
     c.demo = ml_collections.ConfigDict()  # demo-only settings.
     c.demo.checkpoint_name = "maze2d-umaze"  # shipped checkpoint rdm_jax/checkpoints/<name>/.
