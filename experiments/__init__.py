@@ -160,8 +160,9 @@ def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> eva
 
     `config.eval.calibration_source` (default "fresh" where the config has none):
     "fresh" = KL of fresh plans from `calibration_states` env resets; "in_use" = KL of the
-    plans in use at every step of `calibration_episodes` open-loop episodes in the
-    evaluation env (its ε included), in the RDM config's `kl_context`.
+    plans in use at every step of `calibration_episodes` episodes in the evaluation env
+    (its ε included), in the RDM config's `kl_context`, that replan from scratch every
+    `calibration_interval` steps (0: open loop, so plan ages up to H − 1).
     """
     e = config.eval
     evaluation.check_disjoint_seeds(seeds, e.calibration_seed)
@@ -177,8 +178,11 @@ def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> eva
     )
     if source == "in_use":
         keys, _ = evaluation.episode_keys((e.calibration_seed,), e.get("calibration_episodes", 8))
+        base = replan_config(config, "rdm")
+        interval = int(e.get("calibration_interval", 0))
+        episodes = dataclasses.replace(base, method="diffuser", scratch_interval=interval)
         cal = calibration.calibrate_in_use(
-            loaded, replan_config(config, "rdm"), eval_env, keys, **quantiles
+            loaded, base, eval_env, keys, episodes=episodes, **quantiles
         )
     else:
         start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
@@ -213,6 +217,7 @@ def calibration_meta(config: ml_collections.ConfigDict, cal) -> dict[str, Any] |
         "seed": e.calibration_seed,
         "states": e.calibration_states if cal.source == "fresh" else None,
         "episodes": e.get("calibration_episodes", None) if cal.source == "in_use" else None,
+        "interval": e.get("calibration_interval", 0) if cal.source == "in_use" else None,
         "future_quantile": e.future_quantile,
         "scratch_quantile": e.scratch_quantile,
         "scratch_margin": e.scratch_margin,

@@ -37,6 +37,12 @@ case "${1:?usage: cpu_results.sh maze|maze14|hopper}" in
       --config.sweep.rdm_n_future="(40,80)" \
       --config.sweep.dd_intervals="((16,4),(32,8),(64,16),(128,32))" \
       --config.sweep.diffuser_intervals="(0,16,32,64)"
+    # RDM points calibrated on plans in use (episodes replanning every 16 steps) instead of
+    # fresh plans.
+    python -m experiments.sweep $cfg --name=budget_i14_inuse16 --overwrite $ctx \
+      --config.eval.calibration_source=in_use --config.eval.calibration_interval=16 \
+      --config.sweep.rdm_n_future="(40,80)" \
+      --config.sweep.dd_intervals="()" --config.sweep.diffuser_intervals="()"
     # Ablation of Algorithm 1's periodic scratch plan (RDM points only).
     python -m experiments.sweep $cfg --name=budget_i14_periodic --overwrite $ctx \
       --config.sweep.rdm_periodic_scratch="(True,False)" \

@@ -73,7 +73,12 @@ def pipeline(tmp_path_factory, dataset):
     workdir = str(tmp_path_factory.mktemp("wd"))
     cfg = [f"--config={TINY}", f"--workdir={workdir}"]
     train = run("train", *cfg, f"--config.dataset={dataset}")
-    ev = run("evaluate", *cfg, "--config.eval.episode_length=24")
+    ev = run(
+        "evaluate",
+        *cfg,
+        "--config.eval.episode_length=24",
+        "--config.eval.calibration_source=in_use",
+    )
     results = os.path.join(workdir, "eval", "eval")
     plot = run("plot", f"--results={results}")
     return workdir, results, train, ev, plot
@@ -120,7 +125,7 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     # In-use calibration (the maze config's): the KL of every checked step of the open-loop
     # calibration episodes, H = 8, T = 24: 20 checks each (none at the scratch plans of
     # t = 0, 7, 14, 21).
-    assert cal["source"] == c.eval.calibration_source == "in_use"
+    assert cal["source"] == "in_use" and cal["interval"] == c.eval.calibration_interval == 0
     assert len(cal["kl"]) == c.eval.calibration_episodes * 20
     # Forwards: per episode 4 scratch plans (N_s = 8) + 20 checks (|I| = 3) = 92.
     assert cal["forwards"] == c.eval.calibration_episodes * (4 * 8 + 20 * 3)

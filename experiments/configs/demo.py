@@ -38,7 +38,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.episodes_per_seed = 1  # one 300-step episode per seed.
     c.eval.plan_episodes = 1  # plans of the first episode for the maze plot.
     c.eval.calibration_states = 32  # M = 32 calibration plans (calibration_source "fresh").
-    c.eval.calibration_episodes = 2  # in-use calibration (the maze default): 2 episodes.
+    c.eval.calibration_episodes = 2  # episodes of an in-use calibration (if chosen).
 
     c.demo = ml_collections.ConfigDict()  # demo-only settings.
     c.demo.checkpoint_name = "maze2d-umaze"  # shipped checkpoint rdm_jax/checkpoints/<name>/.

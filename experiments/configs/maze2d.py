@@ -103,9 +103,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.controller = "auto"  # planner controller ("auto": PD tracker for Maze2D).
     c.eval.calibrate = True  # set RDM/RPDM thresholds from fresh-plan KL quantiles.
     c.eval.calibration_seed = 9000  # seed of the calibration starts and plans.
-    c.eval.calibration_source = "in_use"  # "fresh" plans or plans "in_use" at every age.
+    c.eval.calibration_source = "fresh"  # "fresh" plans or plans "in_use" at every age.
     c.eval.calibration_states = 64  # M start states (env resets) for fresh calibration.
-    c.eval.calibration_episodes = 8  # open-loop episodes for in-use calibration.
+    c.eval.calibration_episodes = 8  # episodes for in-use calibration.
+    c.eval.calibration_interval = 0  # in-use: scratch every k steps (0: open loop, ages < H).
     c.eval.future_quantile = 0.9  # future threshold = this quantile of fresh-plan KL.
     c.eval.scratch_quantile = 0.99  # scratch threshold = this quantile × margin.
     c.eval.scratch_margin = 1.5  # multiplier of the scratch quantile (>= 1).
