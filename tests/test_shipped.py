@@ -62,3 +62,36 @@ def test_shipped_policies_have_roles_and_act(env_name):
     act = behavior.load_policy(os.path.join(policy_dir, roles["expert"]))
     a = act(jnp.zeros((env.observation_size,)), jax.random.PRNGKey(0))
     assert a.shape == (env.action_size,) and np.all(np.abs(np.asarray(a)) <= 1.0)
+
+
+_LOCOMOTION = [n for n in _CHECKPOINTS if n.startswith(("hopper-", "walker2d-"))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", _LOCOMOTION)
+def test_shipped_locomotion_planner_stays_upright(name):
+    # Issue 15: a shipped locomotion planner hops / walks. On one fixed seed of the
+    # deterministic (ε = 0) MJX gym-physics env, planning from scratch every 8 steps, the
+    # body must stay healthy (no termination) for 100 steps and move forward. A planner that
+    # falls (the session-3 hopper fell within 16-216 steps) fails this.
+    from rdm_jax import evaluation
+    from rdm_jax import replan as rp
+
+    loaded = ckpt.load_planner(os.path.join(_ROOT, "checkpoints", name))
+    mc = loaded.config
+    n = mc.n_diffusion_steps
+    setting = rp.ReplanConfig(
+        method="diffuser",
+        n_scratch=n,
+        n_future=max(1, n // 5),
+        n_past=max(1, n // 5),
+        kl_steps=(max(2, n // 10),),
+        scratch_interval=8,
+    )
+    eval_env = evaluation.make_eval_env(mc.env_name, epsilon=0.0, episode_length=100)
+    result = evaluation.evaluate(loaded, [setting], eval_env, seeds=[0], episodes_per_seed=1)
+    (rec,) = result.records
+    assert rec["length"] == 100, rec  # never terminated: stayed upright for 100 steps
+    assert rec["finite"], rec
+    # Healthy reward is 1 per step; forward motion adds to it.
+    assert rec["return"] > 150.0, rec
