@@ -237,10 +237,24 @@ def calibration_forwards(settings: dict[str, rp.ReplanConfig], cal) -> dict[str,
     return {k: cal.forwards if used and c.uses_likelihood else 0 for k, c in settings.items()}
 
 
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def repo_path(path: str) -> str:
+    """`path` relative to the repository root when it lies inside it, else as given.
+
+    Results files record repository-relative paths, never one machine's absolute paths.
+    """
+    full = os.path.abspath(path)
+    if os.path.commonpath([full, REPO_ROOT]) == REPO_ROOT:
+        return os.path.relpath(full, REPO_ROOT)
+    return path
+
+
 def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str, Any]:
     """The meta.json fields shared by evaluate and sweep."""
     return {
-        "checkpoint": os.path.abspath(checkpoint),
+        "checkpoint": repo_path(checkpoint),
         "checkpoint_step": loaded.meta["step"],
         "model_config": loaded.config.to_dict(),
         "env_name": eval_env.name,

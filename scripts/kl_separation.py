@@ -93,7 +93,7 @@ def main(argv):
     }
     alive = rec.log.alive
     out = {
-        "checkpoint": os.path.abspath(f.checkpoint),
+        "checkpoint": experiments.repo_path(f.checkpoint),
         "env_name": name,
         "episode_length": eval_env.episode_length,
         "epsilon": config.eval.epsilon,
