@@ -349,9 +349,7 @@ def calibrate_in_use(
         loaded, episodes, eval_env, keys, contexts=(base.kl_context,), model=model
     )
     kl, _ = _finite(rec, base.kl_context)
-    future, scratch = in_use_thresholds(
-        rec, base.kl_context, future_quantile, scratch_quantile, scratch_margin
-    )
+    future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
     return Calibration(future, scratch, kl, rec.forwards, "in_use")
 
 

@@ -140,7 +140,7 @@ def condition_mask(config: ModelConfig) -> jax.Array:
     return mask
 
 
-def _unet(config: ModelConfig) -> networks.TemporalUnet | networks.TrajectoryMLP:
+def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.TrajectoryMLP:
     """The denoiser network of `config.architecture`."""
     if config.architecture == "mlp":
         return networks.TrajectoryMLP(
@@ -162,10 +162,10 @@ def _unet(config: ModelConfig) -> networks.TemporalUnet | networks.TrajectoryMLP
 
 def build_planner(config: ModelConfig) -> Planner:
     """Constructs the U-Net, inverse-dynamics model and schedule described by `config`."""
-    unet = _unet(config)
+    net = _denoiser(config)
     diffusion = diff.Diffusion(
         schedule=diff.cosine_schedule(config.n_diffusion_steps),
-        apply_fn=unet.apply,
+        apply_fn=net.apply,
         predict_epsilon=config.predict_epsilon,
         clip_value=1.0 if config.clip_denoised else None,
     )
@@ -178,13 +178,13 @@ def build_planner(config: ModelConfig) -> Planner:
 
 def init_params(config: ModelConfig, key: jax.Array) -> dict[str, Any]:
     """Initial parameters `{"denoiser": variables, "inverse_dynamics": variables | {}}`."""
-    unet_key, inv_key = jax.random.split(key)
-    unet = _unet(config)
+    net_key, inv_key = jax.random.split(key)
+    net = _denoiser(config)
     x = jnp.zeros((1, config.horizon, config.transition_dim), jnp.float32)
     t = jnp.zeros((1,), jnp.int32)
     cond = jnp.zeros((1, config.cond_dim), jnp.float32) if config.cond_dim else None
     mask = jnp.ones((1,), jnp.float32) if config.cond_dim else None
-    params = {"denoiser": unet.init(unet_key, x, t, cond, mask), "inverse_dynamics": {}}
+    params = {"denoiser": net.init(net_key, x, t, cond, mask), "inverse_dynamics": {}}
     if config.use_inverse_dynamics:
         inv = networks.InverseDynamics(action_dim=config.act_dim, hidden_dim=config.inv_hidden_dim)
         s = jnp.zeros((1, config.obs_dim), jnp.float32)

@@ -267,9 +267,10 @@ def run_training(
         raise ValueError(f"max_wall_s={max_wall_s!r}; expected a positive number of seconds.")
     start = int(state.step)
     k = steps_per_call
-    for name, v in (("steps to go", num_steps - start), ("log_every", log_every)) + (
-        (("save_every", save_every),) if save_every else ()
-    ):
+    must_divide = {"steps to go": num_steps - start, "log_every": log_every}
+    if save_every:
+        must_divide["save_every"] = save_every
+    for name, v in must_divide.items():
         if v % k:
             raise ValueError(
                 f"steps_per_call={k} does not divide {name}={v} (from step {start} to "
