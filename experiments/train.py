@@ -31,7 +31,7 @@ from rdm_jax import model as model_lib
 from rdm_jax.data import load_d4rl, make_sequence_dataset
 
 # TrainConfig fields that may change between a run and its resumption.
-_RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call")
+_RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call", "keep_period")
 
 
 def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:

@@ -39,9 +39,14 @@ def checkpoint_root(path: str) -> str:
     return sub if os.path.isdir(sub) else path
 
 
-def _manager(root: str, create: bool = False, max_to_keep: int | None = 3):
+def _manager(
+    root: str, create: bool = False, max_to_keep: int | None = 3, keep_period: int | None = None
+):
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=create, enable_async_checkpointing=False
+        max_to_keep=max_to_keep,
+        keep_period=keep_period or None,
+        create=create,
+        enable_async_checkpointing=False,
     )
     return ocp.CheckpointManager(os.path.abspath(root), options=options)
 
@@ -86,7 +91,8 @@ def save_checkpoint(
         "kind": "train_state",
     }
     step = int(state.step)
-    with _manager(root, create=True, max_to_keep=max_to_keep) as mgr:
+    keep = train_config.keep_period
+    with _manager(root, create=True, max_to_keep=max_to_keep, keep_period=keep) as mgr:
         mgr.save(
             step,
             args=ocp.args.Composite(

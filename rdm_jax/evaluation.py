@@ -60,6 +60,7 @@ RECORD_FIELDS = (
     "normalized_score",
     "length",
     "diffusion_steps",
+    "diffusion_steps_per_step",
     "plan_forwards",
     "kl_forwards",
     "forwards_executed",
@@ -76,6 +77,7 @@ SUMMARY_METRICS = (
     "normalized_score",
     "length",
     "diffusion_steps",
+    "diffusion_steps_per_step",
     "plan_forwards",
     "kl_forwards",
     "forwards_executed",
@@ -389,6 +391,10 @@ def episode_records(
             "normalized_score": float(score[i]),
             "length": int(summary.lengths[i]),
             "diffusion_steps": int(summary.forwards_needed[i]),
+            # Per env step lived: episodes that fall early spend less, so budgets of methods
+            # whose episodes last differently compare fairly only per step.
+            "diffusion_steps_per_step": float(summary.forwards_needed[i])
+            / max(int(summary.lengths[i]), 1),
             "plan_forwards": int(summary.plan_forwards[i]),
             "kl_forwards": int(summary.kl_forwards[i]),
             "forwards_executed": int(summary.forwards_executed[i]),

@@ -60,6 +60,7 @@ def plot_kl_curve(
     future_threshold: float | None = None,
     scratch_threshold: float | None = None,
     title: str = "",
+    markers: Sequence[tuple[float, str]] = (),
 ) -> str:
     """KL L_t along an episode with replanning events.
 
@@ -69,6 +70,7 @@ def plot_kl_curve(
       decision: [T] int `replan.Decision` per step.
       alive: [T] bool steps taken (default all).
       future_threshold, scratch_threshold: drawn as horizontal lines when given and finite.
+      markers: (step, label) pairs drawn as labelled vertical lines (e.g. an intervention).
 
     Returns:
       `path`.
@@ -94,6 +96,8 @@ def plot_kl_curve(
     ):
         if value is not None and math.isfinite(value):
             ax.axhline(value, color="k", ls=ls, lw=0.9, label=name)
+    for step, label in markers:
+        ax.axvline(step, color="tab:green", lw=1.2, alpha=0.8, label=label)
     if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
         ax.set_yscale("log")
     ax.set_xlabel("env step t")
@@ -135,6 +139,7 @@ def plot_budget(
     xlabels = {
         "diffusion_steps": "diffusion steps per episode (all denoiser forwards)",
         "plan_forwards": "plan diffusion steps per episode (likelihood checks not counted)",
+        "diffusion_steps_per_step": "diffusion steps per env step (all denoiser forwards)",
     }
     ax.set_xlabel(xlabels.get(x, x))
     ax.set_ylabel("normalized return" if y == "normalized_score" else y)
@@ -229,6 +234,8 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     * `budget.png` — normalized return vs diffusion steps per method (all settings);
     * `budget_plan.png` — the same vs plan diffusion steps only (likelihood checks not
       counted, as the paper counts), where the summary has them;
+    * `budget_per_step.png` — the same vs diffusion steps per env step lived (fair where
+      episodes end at different lengths), where the summary has them;
     * `kl_<setting>.png` — the KL curve of episode `episode` for settings that compute it;
     * `maze_<setting>.png` — Maze2D plans and path of `episode`, where plans were logged.
 
@@ -251,6 +258,10 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
         paths.append(
             plot_budget(os.path.join(out, "budget_plan.png"), rows, x="plan_forwards", title=title)
         )
+    if rows and "diffusion_steps_per_step_mean" in rows[0]:  # results since session 5
+        title = f"{env_name}: budget per env step"
+        path = os.path.join(out, "budget_per_step.png")
+        paths.append(plot_budget(path, rows, x="diffusion_steps_per_step", title=title))
     for label, setting in meta["settings"].items():
         log, pairs = results_io.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
         if not 0 <= episode < len(pairs):

@@ -45,6 +45,10 @@ class TrainConfig:
     seed: int = 0  # root seed of parameter init, batches and diffusion noise.
     log_every: int = 100  # steps between progress logs.
     save_every: int = 5000  # steps between checkpoints (and at the end).
+    # Checkpoints at multiples of this step are never deleted (orbax `keep_period`); the
+    # newest three are kept besides. 0 keeps only the newest three. Lets a run be scored
+    # along its way (a planner's closed-loop score can peak before its loss does).
+    keep_period: int = 0
     # Train steps per jitted call (a `lax.scan`; the dataset stays on device): cuts the
     # per-call overhead of small networks. Must divide num_steps, log_every and save_every.
     steps_per_call: int = 1

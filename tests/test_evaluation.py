@@ -83,6 +83,7 @@ def test_records_fields_and_hand_derived_diffusion_steps(result):
             assert decisions == r["length"] == T
             assert math.isnan(r["normalized_score"])  # the toy env has no D4RL reference
             assert r["finite"] and r["forwards_executed"] == r["diffusion_steps"]  # map mode
+            assert r["diffusion_steps_per_step"] == r["diffusion_steps"] / r["length"]
     # RDM following x* exactly: scratch at t=0 (N); KL checks at t=1..6 (3 forwards each);
     # the plan is exhausted at t=7 (index H-1) -> scratch, no KL (N); t=8: one KL check.
     assert {r["diffusion_steps"] for r in by["rdm-f0.05-s50"]} == {N + 6 * 3 + N + 3}

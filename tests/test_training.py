@@ -1,5 +1,6 @@
 """Training converges on a toy dataset; checkpoints round-trip and resume exactly."""
 
+import dataclasses
 import os
 import shutil
 
@@ -114,6 +115,20 @@ def _leaves_equal(a, b):
     assert len(la) == len(lb)
     for x, y in zip(la, lb, strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_keep_period_keeps_multiples_besides_the_newest_three(tmp_path, dataset):
+    mc = tiny_model()
+    tc = dataclasses.replace(TC_SMALL, keep_period=2)
+    step = training.make_train_step(model_lib.build_planner(mc), tc)
+
+    def save(s):
+        norms = {"observations": dataset.obs_normalizer}
+        ckpt.save_checkpoint(str(tmp_path), s, model_config=mc, train_config=tc, normalizers=norms)
+
+    training.run_training(step, _fresh(mc, tc), dataset, 9, save_every=1, save_fn=save)
+    kept = sorted(int(d) for d in os.listdir(tmp_path / ckpt.CHECKPOINT_SUBDIR) if d.isdigit())
+    assert kept == [2, 4, 6, 7, 8, 9]  # multiples of 2, and the newest three
 
 
 def test_exact_resume(tmp_path, dataset):

@@ -64,6 +64,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.seed = 0  # root seed of init, batches and noise.
     c.train.log_every = 1000  # steps between progress logs (a multiple of steps_per_call).
     c.train.save_every = 20_000  # steps between checkpoints (a multiple of steps_per_call).
+    c.train.keep_period = 0  # checkpoints at multiples of this step are kept (0: newest 3).
 
     c.replan = ml_collections.ConfigDict()  # shared by all methods (replan.ReplanConfig).
     c.replan.n_scratch = 20  # N_s = N (paper locomotion: 200 = N).

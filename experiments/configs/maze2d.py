@@ -58,6 +58,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.seed = 0  # root seed of init, batches and noise.
     c.train.log_every = 1000  # steps between progress logs (loss, steps/s, ETA).
     c.train.save_every = 20_000  # steps between checkpoints.
+    c.train.keep_period = 0  # checkpoints at multiples of this step are kept (0: newest 3).
 
     c.replan = ml_collections.ConfigDict()  # shared by all methods (replan.ReplanConfig).
     c.replan.n_scratch = 256  # N_s: steps of a plan from scratch (paper Maze2D: 256).
