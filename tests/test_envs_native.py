@@ -75,3 +75,15 @@ def test_batched_in_brax_training_wrappers_and_deterministic(hopper):
 def test_unknown_env_is_refused():
     with pytest.raises(ValueError, match="ant"):
         native.make_native_locomotion("ant")
+
+
+def test_make_selects_the_backend_and_refuses_bad_ones():
+    from rdm_jax import envs
+
+    env = envs.make("walker2d-medium-expert", backend="native", num_threads=1)
+    assert isinstance(env, native.NativeLocomotionEnv) and env.backend == "native"
+    assert not isinstance(envs.make("hopper"), native.NativeLocomotionEnv)
+    with pytest.raises(ValueError, match="backend='warp'"):
+        envs.make("hopper", backend="warp")
+    with pytest.raises(ValueError, match="maze2d-umaze"):
+        envs.make("maze2d-umaze", backend="native")

@@ -25,6 +25,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.dataset = ""  # D4RL-layout HDF5 file, e.g. hopper-medium-expert; required.
     c.env_kwargs = ml_collections.ConfigDict()  # extra envs.make arguments.
     c.env_kwargs.physics = "gym"  # "gym" (gymnasium XML, RK4) or "fast" (brax-style, Euler).
+    c.env_kwargs.backend = "mjx"  # "mjx" or "native" (MuJoCo C library; the CPU cross-check).
 
     c.model = ml_collections.ConfigDict()  # planner networks and diffusion (model.ModelConfig).
     c.model.horizon = 32  # H (paper locomotion: 64; 32 trains faster and scores higher here).

@@ -17,25 +17,39 @@ MAZE_ENVS = (
     "multi2d-large",
 )
 ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS
+BACKENDS = ("mjx", "native")  # physics engines behind `make` (native: locomotion, CPU)
 
 
-def make(name: str, **kwargs: Any):
+def make(name: str, backend: str = "mjx", **kwargs: Any):
     """Builds an environment by name.
 
     Args:
       name: one of `ENV_NAMES` ("hopper", "walker2d", "maze2d-umaze", ...). A D4RL dataset
         name such as "hopper-medium-expert" also works: the part before the first
         dataset suffix selects the env.
+      backend: "mjx" (default: MuJoCo MJX, runs on any JAX device) or, for hopper /
+        walker2d, "native" (MuJoCo's C library through a host callback; CPU only, the
+        cross-check of MJX's physics; see `envs.native`).
       **kwargs: passed to the env constructor (e.g. `physics="gym"|"fast"` for locomotion).
 
     Returns:
       A `brax.envs.base.Env` with pure `reset(rng)` / `step(state, action)`.
 
     Raises:
-      ValueError: for an unknown name; the message lists the known ones.
+      ValueError: for an unknown name (the message lists the known ones) or backend.
     """
     base = env_name_from_dataset(name)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}; expected one of {BACKENDS}.")
+    if backend == "native" and base not in LOCOMOTION_ENVS:
+        raise ValueError(
+            f"backend='native' exists for {list(LOCOMOTION_ENVS)}, not {name!r}; use 'mjx'."
+        )
     if base in LOCOMOTION_ENVS:
+        if backend == "native":
+            from rdm_jax.envs import native
+
+            return native.make_native_locomotion(base, **kwargs)
         from rdm_jax.envs import locomotion
 
         return locomotion.make_locomotion(base, **kwargs)
