@@ -137,11 +137,12 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     # plot: the PNGs exist and are non-empty.
     pngs = sorted(os.listdir(os.path.join(results, "plots")))
     rdm_label = next(k for k in meta["settings"] if k.startswith("rdm"))
-    want = ["budget.png", "budget_plan.png", f"kl_{rdm_label}.png", "maze_diffuser-s0.png"]
+    want = ["budget.png", "budget_per_step.png", "budget_plan.png", f"kl_{rdm_label}.png"]
+    want.append("maze_diffuser-s0.png")
     assert pngs == sorted([*want, f"maze_{rdm_label}.png"])
     for p in pngs:
         assert os.path.getsize(os.path.join(results, "plots", p)) > 5000
-    assert len([x for x in plot.stdout.split() if x.endswith(".png")]) == 5
+    assert len([x for x in plot.stdout.split() if x.endswith(".png")]) == 6
 
 
 def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
@@ -248,7 +249,7 @@ def test_sweep_writes_a_budget_grid(pipeline):
     assert len(_json(os.path.join(out, "episodes.json"))) == len(cfg.sweep.seeds)
     paths = plotting.plot_results(out)
     assert os.path.getsize(os.path.join(out, "plots", "budget.png")) > 5000
-    assert len(paths) == 4  # budget (all forwards, plan forwards), kl, maze
+    assert len(paths) == 5  # budget (all forwards, per step, plan forwards), kl, maze
 
 
 def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
@@ -262,7 +263,7 @@ def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
     rows, paths, _ = demo_script.run_demo(cfg, workdir)
     assert ckpt.latest_step(workdir) == cfg.train.num_steps  # it trained
     assert [r["method"] for r in rows] == list(cfg.eval.methods)
-    assert all(os.path.getsize(p) > 5000 for p in paths) and len(paths) == 4  # 2 budgets, kl, maze
+    assert all(os.path.getsize(p) > 5000 for p in paths) and len(paths) == 5  # 3 budgets, kl, maze
     assert os.path.isfile(os.path.join(workdir, "data", "maze2d-umaze-n2000-s0.hdf5"))
     # A shipped checkpoint is used as is: no data, no training; evaluation gets its path
     # (run_evaluation itself is tested above, so it is recorded here, not run again).
