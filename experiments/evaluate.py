@@ -5,7 +5,9 @@
 
 Writes `<workdir>/eval/<name>/`: episodes.{json,csv} (one row per episode), summary.{json,csv}
 (mean ± SE over seeds per method), meta.json (checkpoint, settings, calibration, timing) and
-logs/<setting>.npz (per-step logs for `experiments/plot.py`). RDM/RPDM thresholds are
+logs/<setting>.npz (per-step logs for `experiments/plot.py`) and, unless `--tensorboard=False`,
+tensorboard/ (per setting score, return, diffusion steps and replans, a KL histogram;
+`rdm_jax.summaries`). RDM/RPDM thresholds are
 calibrated first when `config.eval.calibrate` (on `calibration_seed`, which must not be an
 evaluation seed). Existing results are never replaced without `--overwrite`.
 """
@@ -19,7 +21,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 import experiments
-from rdm_jax import evaluation, results_io
+from rdm_jax import evaluation, results_io, summaries
 
 
 def run_evaluation(
@@ -28,8 +30,11 @@ def run_evaluation(
     checkpoint: str = "",
     name: str = "eval",
     overwrite: bool = False,
+    tensorboard: bool = True,
 ):
     """Calibrates (optionally), evaluates `config.eval.methods`, writes and prints results.
+
+    `tensorboard` also writes `<results>/tensorboard/` (`summaries.write_eval_summaries`).
 
     Returns:
       (EvalResult, summary rows, results folder).
@@ -67,6 +72,8 @@ def run_evaluation(
     meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
     meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    if tensorboard:
+        summaries.write_eval_summaries(out_dir, rows, result.logs)
     table = results_io.format_table(rows)
     logging.info("Results written to %s", out_dir)
     print(table, flush=True)
@@ -84,6 +91,9 @@ def define_flags(name: str = "eval", subdir: str = "eval") -> None:
     )
     flags.DEFINE_string("name", name, f"Results folder name under <workdir>/{subdir}/.")
     flags.DEFINE_bool("overwrite", False, "Replace existing results of --name.")
+    flags.DEFINE_bool(
+        "tensorboard", True, "Also write TensorBoard summaries to <results>/tensorboard/."
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -92,7 +102,7 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     experiments.quiet_library_logs()
     f = flags.FLAGS
-    run_evaluation(f.config, f.workdir, f.checkpoint, f.name, f.overwrite)
+    run_evaluation(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,9 @@ of `config.sweep.rdm_periodic_scratch` (the ablation; empty: the config's), DD
 point runs all seeds × episodes in batched calls; points of one method share one compiled
 runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
 once per point; `meta.json` timing shows compile_s = 0 for the points that reused it).
-Results go to `<workdir>/sweep/<name>/` in the format of `evaluate.py`; `plot.py` draws the
-return-vs-diffusion-steps curves.
+Results go to `<workdir>/sweep/<name>/` in the format of `evaluate.py` (with its
+tensorboard/ folder unless `--tensorboard=False`); `plot.py` draws the return-vs-diffusion-steps
+curves.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from absl import app, flags, logging
 
 import experiments
 from experiments import evaluate
-from rdm_jax import evaluation, results_io
+from rdm_jax import evaluation, results_io, summaries
 from rdm_jax import replan as rp
 
 
@@ -33,8 +34,11 @@ def run_sweep(
     checkpoint: str = "",
     name: str = "sweep",
     overwrite: bool = False,
+    tensorboard: bool = True,
 ):
     """Calibrates once, runs every grid point, writes and prints results.
+
+    `tensorboard` also writes `<results>/tensorboard/` (`summaries.write_eval_summaries`).
 
     Returns:
       (EvalResult, summary rows, results folder).
@@ -84,6 +88,8 @@ def run_sweep(
     meta["episodes_per_seed"] = s.episodes_per_seed
     meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    if tensorboard:
+        summaries.write_eval_summaries(out_dir, rows, result.logs)
     table = results_io.format_table(rows)
     logging.info("Sweep results written to %s", out_dir)
     print(table, flush=True)
@@ -95,7 +101,7 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     experiments.quiet_library_logs()
     f = flags.FLAGS
-    run_sweep(f.config, f.workdir, f.checkpoint, f.name, f.overwrite)
+    run_sweep(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,10 @@ the step). A workdir holding a checkpoint of another model, dataset, windowing o
 config is refused unless `--overwrite`, which deletes `<workdir>/checkpoints/` and starts over
 (results under `<workdir>/eval/` are left alone). Raising `--config.train.num_steps` and
 resuming continues a finished run.
+
+TensorBoard summaries (`train/loss`, its parts, `grad_norm`, `learning_rate`, `ema_decay`,
+`steps_per_s` at every log point) go to `<workdir>/tensorboard/` unless `--tensorboard=False`;
+a resumed run's file hides what an earlier one logged past the resumed step.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from ml_collections import config_flags
 
 import experiments
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import envs, training
+from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
 from rdm_jax.data import load_d4rl, make_sequence_dataset
 
@@ -59,6 +63,7 @@ def train(
     overwrite: bool = False,
     max_wall_s: float | None = None,
     init_from: str | None = None,
+    tensorboard: bool = True,
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
 
@@ -66,7 +71,8 @@ def train(
     rerunning the same command resumes exactly. `init_from` (an exported planner or a
     workdir of the same model config) warm-starts an empty workdir: params = EMA = its
     weights, the step count continues from its step, and Adam starts fresh (exports carry
-    no optimizer state), so this is a continuation, not an exact resume.
+    no optimizer state), so this is a continuation, not an exact resume. `tensorboard`
+    writes summaries to `<workdir>/tensorboard/` (`rdm_jax.summaries`).
 
     Raises:
       ValueError: no dataset configured, unknown env, or a workdir of another config.
@@ -127,17 +133,27 @@ def train(
 
     with open(os.path.join(workdir, "config.json"), "w") as f:
         f.write(config.to_json_best_effort(indent=2) + "\n")
-    state, history = training.run_training(
-        step_fn,
-        state,
-        dataset,
-        tc.num_steps,
-        log_every=tc.log_every,
-        save_every=tc.save_every,
-        save_fn=save,
-        max_wall_s=max_wall_s,
-        steps_per_call=tc.steps_per_call,
-    )
+    writer = summary_fn = None
+    if tensorboard:
+        logdir = os.path.join(workdir, summaries.TENSORBOARD_SUBDIR)
+        writer = summaries.make_writer(logdir, purge_step=int(state.step))
+        summary_fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
+    try:
+        state, history = training.run_training(
+            step_fn,
+            state,
+            dataset,
+            tc.num_steps,
+            log_every=tc.log_every,
+            save_every=tc.save_every,
+            save_fn=save,
+            max_wall_s=max_wall_s,
+            steps_per_call=tc.steps_per_call,
+            summary_fn=summary_fn,
+        )
+    finally:
+        if writer is not None:
+            writer.close()
     _append_history(os.path.join(workdir, "train_history.json"), history)
     return state
 
@@ -193,6 +209,7 @@ def define_flags() -> None:
         None,
         "Warm-start an empty workdir from this export / workdir (same model; fresh Adam).",
     )
+    flags.DEFINE_bool("tensorboard", True, "Write TensorBoard summaries to <workdir>/tensorboard/.")
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -201,7 +218,7 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     experiments.quiet_library_logs()
     f = flags.FLAGS
-    train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from)
+    train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from, f.tensorboard)
     if f.export_dir:
         path = ckpt.export_planner(f.workdir, f.export_dir, dtype=f.export_dtype)
         logging.info("Exported the planner to %s", path)

@@ -242,6 +242,7 @@ def run_training(
     save_fn: Callable[[TrainState], None] | None = None,
     max_wall_s: float | None = None,
     steps_per_call: int = 1,
+    summary_fn: Callable[[int, dict[str, float]], None] | None = None,
 ) -> tuple[TrainState, list[dict[str, float]]]:
     """Runs `train_step` until `state.step == num_steps`, logging progress through absl.
 
@@ -259,6 +260,8 @@ def run_training(
       max_wall_s: wall-clock budget in seconds (None: none), checked at log points.
       steps_per_call: steps one `train_step` call runs (`TrainConfig.steps_per_call`); it
         must divide the steps to go, `log_every` and `save_every`.
+      summary_fn: called at each log point with (step, a copy of the logged row), e.g.
+        `rdm_jax.summaries.make_train_summary_fn` (TensorBoard); None: no summaries.
 
     Returns:
       (final state, list of logged metric dicts with "step").
@@ -292,6 +295,8 @@ def run_training(
             rate = (done - start) / max(elapsed, 1e-9)
             m["steps_per_s"] = rate
             history.append(m)
+            if summary_fn is not None:
+                summary_fn(done, dict(m))
             logging.info(
                 "step %d/%d loss %.4f (diff %.4f inv %.4f) %.1f steps/s ETA %.0f s",
                 done,

@@ -25,7 +25,7 @@ from experiments import sweep as sweep_script
 from experiments import train as train_script
 from experiments.configs import tiny
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, plotting
+from rdm_jax import evaluation, plotting, results_io, summaries
 from rdm_jax import replan as rp
 from rdm_jax.data import generate, write_d4rl
 
@@ -95,7 +95,16 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     # train: checkpoints at save_every and at the end; progress lines with steps/s and ETA.
     assert ckpt.latest_step(workdir) == c.train.num_steps
     assert "steps/s ETA" in train.stderr
-    assert [h["step"] for h in _json(os.path.join(workdir, "train_history.json"))] == [20, 40, 60]
+    history = _json(os.path.join(workdir, "train_history.json"))
+    assert [h["step"] for h in history] == [20, 40, 60]
+    # TensorBoard: the logged scalars are the history's (simple_value is a float32).
+    tb = summaries.read_summaries(os.path.join(workdir, summaries.TENSORBOARD_SUBDIR)).scalars
+    assert tb["train/loss"] == {h["step"]: float(np.float32(h["loss"])) for h in history}
+    assert tb["train/loss_diffusion"] == {
+        h["step"]: float(np.float32(h["diffusion_loss"])) for h in history
+    }
+    assert "train/loss_inverse" not in tb  # the maze planner has no inverse-dynamics model
+    assert {"train/grad_norm", "train/ema_decay", "train/learning_rate"} <= set(tb)
     # evaluate: per-episode records, JSON and CSV, for methods × seeds × episodes.
     n = len(c.eval.methods) * len(c.eval.seeds) * c.eval.episodes_per_seed
     episodes = _json(os.path.join(results, "episodes.json"))
@@ -119,6 +128,15 @@ def test_train_evaluate_plot_end_to_end(pipeline):
         assert r["n_seeds"] == 2 and r["return_se"] is not None
         assert {"normalized_score_mean", "diffusion_steps_mean", "wall_time_s_mean"} <= set(r)
     assert "norm. score" in ev.stdout and "diffuser-s0" in ev.stdout  # the printed table
+    # TensorBoard: per setting the summary means at step 0; the KL histogram of RDM's log.
+    tb = summaries.read_summaries(os.path.join(results, summaries.TENSORBOARD_SUBDIR))
+    for r in summary:
+        for m in summaries.EVAL_METRICS:
+            want = float(np.float32(r[f"{m}_mean"]))
+            assert tb.scalars[f"eval/{r['setting']}/{m}"] == {0: want}
+    rdm_setting = next(r["setting"] for r in summary if r["method"] == "rdm")
+    rdm_log, _ = results_io.load_log(os.path.join(results, "logs", f"{rdm_setting}.npz"))
+    assert tb.histograms[f"eval/{rdm_setting}/kl"][0].num == summaries.finite_kl(rdm_log).size > 0
     assert "episodes 4/4 done" in ev.stderr  # progress
     meta = _json(os.path.join(results, "meta.json"))
     cal = meta["calibration"]
@@ -152,8 +170,12 @@ def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
     cfg.dataset = ckpt.read_meta(workdir)["extra"]["dataset"]
     assert int(train_script.train(cfg, workdir).step) == 60  # already done: no-op
     cfg.train.num_steps = 70
-    assert int(train_script.train(cfg, workdir).step) == 70  # resumed from 60
+    tb_dir = os.path.join(workdir, summaries.TENSORBOARD_SUBDIR)
+    tb_files = os.listdir(tb_dir)
+    # resumed from 60, without TensorBoard: no new event file
+    assert int(train_script.train(cfg, workdir, tensorboard=False).step) == 70
     assert ckpt.latest_step(workdir) == 70
+    assert os.listdir(tb_dir) == tb_files
     for key, value, msg in (
         ("model.dim", 16, "dim: saved 8 vs requested 16"),
         ("train.learning_rate", 0.5, "learning_rate: saved 0.001"),
@@ -168,6 +190,12 @@ def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
     cfg.train.num_steps = 20
     state = train_script.train(cfg, workdir, overwrite=True)  # starts over
     assert int(state.step) == 20 and ckpt.latest_step(workdir) == 20
+    # Its event file (purge step 0) hides the first run's steps 20, 40 and 60.
+    loss = summaries.read_summaries(tb_dir).scalars["train/loss"]
+    assert len(os.listdir(tb_dir)) == 2 and list(loss) == [20]
+    assert loss[20] == float(
+        np.float32(_json(os.path.join(workdir, "train_history.json"))[0]["loss"])
+    )
 
 
 def test_train_warm_starts_from_an_export(pipeline, tmp_path):
@@ -240,8 +268,9 @@ def test_sweep_writes_a_budget_grid(pipeline):
     cfg.sweep.rdm_quantiles = ((0.9, 0.99),)
     cfg.sweep.dd_intervals = ()
     cfg.sweep.log_plans = True
-    _, rows, out = sweep_script.run_sweep(cfg, workdir)
+    _, rows, out = sweep_script.run_sweep(cfg, workdir, tensorboard=False)
     assert out == os.path.join(workdir, "sweep", "sweep")
+    assert not os.path.exists(os.path.join(out, summaries.TENSORBOARD_SUBDIR))
     meta = _json(os.path.join(out, "meta.json"))
     (label,) = meta["settings"]
     assert [r["setting"] for r in rows] == [label] and label.startswith("rdm")

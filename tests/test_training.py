@@ -13,7 +13,7 @@ import toys
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
-from rdm_jax import training
+from rdm_jax import summaries, training
 from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
 
 HORIZON = 8
@@ -172,6 +172,26 @@ def test_wall_budget_stops_and_saves(dataset):
     assert [int(s.step) for s in saved] == [1]
     with pytest.raises(ValueError, match="max_wall_s=0"):
         training.run_training(step, state, dataset, 6, max_wall_s=0)
+
+
+def test_summary_fn_writes_the_logged_history_to_tensorboard(dataset, tmp_path):
+    mc = tiny_model()
+    tc = TC_SMALL
+    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    writer = summaries.make_writer(str(tmp_path))
+    fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
+    _, history = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=2, summary_fn=fn)
+    writer.close()
+    got = summaries.read_summaries(str(tmp_path)).scalars
+    assert [h["step"] for h in history] == [2, 4, 6]
+    for key, tag in summaries.TRAIN_TAGS.items():  # simple_value is a float32
+        assert got[tag] == {h["step"]: float(np.float32(h[key])) for h in history}, tag
+    assert got["train/learning_rate"] == dict.fromkeys(
+        (2, 4, 6), float(np.float32(tc.learning_rate))
+    )
+    # EMA decay of each log point's last step: step 2 ran from state.step = 1 < ema_start = 2
+    # (decay 0, the EMA copies the params), steps 4 and 6 with ema_decay = 0.5.
+    assert got["train/ema_decay"] == {2: 0.0, 4: 0.5, 6: 0.5}
 
 
 def test_same_seed_same_training(dataset):
