@@ -5,6 +5,8 @@
   The module is imported here with stdout captured, and every other captured line is
   printed again, so only those two lines disappear.
 * jax logs "Unable to initialize backend 'tpu' ..." at INFO on machines without a TPU.
+* jaxopt (imported by brax) warns "JAXopt is no longer maintained" (a DeprecationWarning
+  about a dependency's dependency, nothing a user can act on).
 
 Nothing else is filtered: real warnings and errors pass.
 """
@@ -15,6 +17,7 @@ import contextlib
 import io
 import logging
 import sys
+import warnings
 
 KNOWN_STDOUT = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
@@ -41,7 +44,10 @@ class _DropTpuProbe(logging.Filter):
 
 
 def install() -> None:
-    """Applies both filters (idempotent)."""
+    """Applies the filters (idempotent)."""
+    warnings.filterwarnings(
+        "ignore", message="JAXopt is no longer maintained", category=DeprecationWarning
+    )
     import_mjx_quietly()
     log = logging.getLogger("jax._src.xla_bridge")
     if not any(isinstance(f, _DropTpuProbe) for f in log.filters):

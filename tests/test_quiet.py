@@ -8,12 +8,12 @@ from rdm_jax import _quiet
 
 
 def test_first_lines_are_the_projects_own():
-    code = "import rdm_jax, mujoco.mjx, jax; jax.devices(); print('rdm_jax ready')"
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
-    )
+    code = "import rdm_jax, mujoco.mjx, brax.envs, jax; jax.devices(); print('rdm_jax ready')"
+    cmd = [sys.executable, "-W", "default", "-c", code]  # -W default: show DeprecationWarnings
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.splitlines()[0] == "rdm_jax ready"
     assert "Failed to import" not in out.stdout + out.stderr
+    assert "JAXopt is no longer maintained" not in out.stderr
 
 
 def test_only_the_tpu_probe_is_dropped():
