@@ -17,6 +17,7 @@ import time
 
 from absl import app, flags, logging
 
+from rdm_jax import progress as progress_lib
 from rdm_jax.data import cache, card, generate
 
 _DATASET = flags.DEFINE_enum(
@@ -61,10 +62,12 @@ def _options() -> dict:
 def main(argv):
     del argv  # Unused.
     start = time.perf_counter()
+    bar: list[progress_lib.Progress] = []
 
     def progress(done: int, total: int) -> None:
-        rate = done / max(time.perf_counter() - start, 1e-9)
-        logging.info("%s: %d / %d steps (%.0f steps/s)", _DATASET.value, done, total, rate)
+        if not bar:
+            bar.append(progress_lib.Progress(_DATASET.value, total, "steps", t0=start))
+        bar[0].update(done)
 
     result = cache.get_or_create(
         _DATASET.value,
@@ -77,6 +80,8 @@ def main(argv):
         progress=progress,
         **_options(),
     )
+    if bar:
+        bar[0].close()
     verb = "Generated" if result.created else "Reused"
     logging.info("%s %s in %.1f s", verb, result.path, time.perf_counter() - start)
     print(card.format_card(card.dataset_card(result.data, _DATASET.value)))

@@ -40,12 +40,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from absl import logging
 
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, rollout
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
+from rdm_jax import progress as progress_lib
 from rdm_jax import replan as rp
 from rdm_jax.calibration import Calibration
 from rdm_jax.envs import scores
@@ -247,7 +247,8 @@ def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, pr
 
     Args:
       compiled: the runner compiled for [batch] keys.
-      progress: (label, done [episodes done, total], compile_s) for the progress log.
+      progress: (label, bar, compile_s) for the progress line; `bar` is a
+        `progress.Progress` over all settings' episodes.
 
     Returns:
       (numpy EpisodeLog [n, ...] whose plans are kept for the first `keep_plans` episodes
@@ -260,15 +261,9 @@ def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, pr
         wall[start : start + batch] = (time.perf_counter() - t0) / batch
         log = jax.tree.map(np.asarray, log)
         parts.append(log._replace(plan=log.plan[: max(0, keep_plans - start)]))
-        label, done, compile_s = progress
-        done[0] += min(batch, n - start)
-        logging.info(
-            "%s: episodes %d/%d done (%.1f s run, %.1f s compile)",
-            label,
-            done[0],
-            done[1],
-            wall.sum(),
-            compile_s,
+        label, bar, compile_s = progress
+        bar.advance(
+            min(batch, n - start), f"[{label}: {wall.sum():.1f} s run, {compile_s:.1f} s compile]"
         )
     log = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *parts)
     return log, wall[:n]
@@ -326,7 +321,7 @@ def evaluate(
     last_use = {cfg.structure(): i for i, cfg in enumerate(settings)}
     built = {}  # structure -> (planner, compiled runner), dropped after its last setting
     records, logs, timing = [], {}, {}
-    done = [0, n * len(settings)]
+    bar = progress_lib.Progress("evaluate", n * len(settings), "episodes")
     for i, (label, cfg) in enumerate(zip(labels, settings, strict=True)):
         structure = cfg.structure()
         params = {**loaded.params, "knobs": cfg.knobs()}
@@ -342,7 +337,7 @@ def evaluate(
             built[structure] = (planner, runner.lower(params, padded[:batch]).compile())
             compile_s = time.perf_counter() - t0
         planner, compiled = built[structure]
-        progress = (label, done, compile_s)
+        progress = (label, bar, compile_s)
         log, wall = _run_batched(compiled, params, padded, n, batch, keep, progress)
         if last_use[structure] == i:
             del built[structure]
@@ -351,6 +346,7 @@ def evaluate(
         logs[label] = log
         timing[label] = {"compile_s": compile_s, "run_s": float(wall.sum()), "episodes": n}
         records += episode_records(log, planner, mode, eval_env.name, label, pairs, wall)
+    bar.close()
     return EvalResult(records, logs, dict(zip(labels, settings, strict=True)), timing, pairs)
 
 

@@ -22,6 +22,7 @@ from flax import struct
 
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
+from rdm_jax import progress as progress_lib
 from rdm_jax.data import sequence
 
 
@@ -285,6 +286,7 @@ def run_training(
             )
     history: list[dict[str, float]] = []
     t0 = time.perf_counter()
+    bar = progress_lib.Progress("train", num_steps, "steps", start=start, t0=t0)
     for s in range(start, num_steps, k):
         state, metrics = train_step(state, dataset)
         done = s + k
@@ -297,21 +299,17 @@ def run_training(
             history.append(m)
             if summary_fn is not None:
                 summary_fn(done, dict(m))
-            logging.info(
-                "step %d/%d loss %.4f (diff %.4f inv %.4f) %.1f steps/s ETA %.0f s",
+            bar.update(
                 done,
-                num_steps,
-                m["loss"],
-                m["diffusion_loss"],
-                m["inv_loss"],
-                rate,
-                (num_steps - done) / max(rate, 1e-9),
+                f"loss {m['loss']:.4f} (diff {m['diffusion_loss']:.4f} inv {m['inv_loss']:.4f})",
             )
             if max_wall_s is not None and elapsed >= max_wall_s and done != num_steps:
+                bar.close()
                 logging.info("Wall budget %.0f s reached at step %d; stopping.", max_wall_s, done)
                 break
         if save_fn is not None and save_every and done % save_every == 0 and done != num_steps:
             save_fn(state)
+    bar.close()
     if save_fn is not None and int(state.step) > start:
         save_fn(state)
     return state, history

@@ -94,7 +94,7 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     c = tiny.get_config()
     # train: checkpoints at save_every and at the end; progress lines with steps/s and ETA.
     assert ckpt.latest_step(workdir) == c.train.num_steps
-    assert "steps/s ETA" in train.stderr
+    assert "steps/s, ETA" in train.stderr
     history = _json(os.path.join(workdir, "train_history.json"))
     assert [h["step"] for h in history] == [20, 40, 60]
     # TensorBoard: the logged scalars are the history's (simple_value is a float32).
@@ -137,7 +137,7 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     rdm_setting = next(r["setting"] for r in summary if r["method"] == "rdm")
     rdm_log, _ = results_io.load_log(os.path.join(results, "logs", f"{rdm_setting}.npz"))
     assert tb.histograms[f"eval/{rdm_setting}/kl"][0].num == summaries.finite_kl(rdm_log).size > 0
-    assert "episodes 4/4 done" in ev.stderr  # progress
+    assert "evaluate: 4/4 episodes" in ev.stderr  # progress
     meta = _json(os.path.join(results, "meta.json"))
     cal = meta["calibration"]
     # In-use calibration (the maze config's): the KL of every checked step of the open-loop
