@@ -42,6 +42,8 @@ frac=$(python -c "print(round(0.8 / $#, 2))")
 for ds in "$@"; do
   case "$ds" in
     maze2d-umaze) cfg=(--config=experiments/configs/maze2d.py --config.env_name="$ds") ;;
+    maze2d-large) cfg=(--config=experiments/configs/maze2d.py --config.env_name="$ds"
+      --config.model.horizon=384) ;;
     maze2d-*) cfg=(--config=experiments/configs/maze2d.py --config.env_name="$ds"
       --config.model.horizon=256) ;;
     *) cfg=(--config=experiments/configs/locomotion.py --config.env_name="${ds%%-*}") ;;
