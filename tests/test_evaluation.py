@@ -365,6 +365,32 @@ def test_plots_write_pngs(result, tmp_path):
         plotting.plot_maze_plans(str(tmp_path / "x.png"), "tiny", log.obs[0], plans, steps, steps)
 
 
+def test_maze_episode_frames_draw_the_episode_step_by_step():
+    t_len, h = 7, 4
+    executed = np.stack([np.linspace(1.0, 3.0, t_len), np.ones(t_len)], axis=1)  # [T, 2]
+    plans = executed[:, None, :] + np.linspace(0.0, 0.6, h)[None, :, None] * [0.0, 1.0]
+    decisions = np.array([2, 0, 0, 1, 0, 2, 0])  # scratch, keep, keep, future, keep, scratch
+    frames = plotting.maze_episode_frames(
+        "umaze", executed, plans, decisions, np.array([3.0, 1.0]), every=3, size_px=96
+    )
+    assert frames.shape == (3, 96, 96, 3) and frames.dtype == np.uint8  # steps 0, 3, 6
+    assert all(not np.array_equal(frames[i], frames[i + 1]) for i in range(2))
+    every_step = plotting.maze_episode_frames("umaze", executed, plans, decisions, size_px=64)
+    assert every_step.shape == (t_len, 64, 64, 3)
+    # The last step is always drawn: T = 7, every = 4 -> steps 0, 4, 6.
+    assert len(plotting.maze_episode_frames("umaze", executed, plans, decisions, every=4)) == 3
+    with pytest.raises(ValueError, match=r"plans_xy \(6, 4, 2\).*\[T, H, 2\]"):
+        plotting.maze_episode_frames("umaze", executed, plans[1:], decisions)
+    with pytest.raises(ValueError, match=r"executed_xy \(7, 3\)"):
+        plotting.maze_episode_frames("umaze", np.zeros((t_len, 3)), plans, decisions)
+    with pytest.raises(ValueError, match=r"decisions \(6,\)"):
+        plotting.maze_episode_frames("umaze", executed, plans, decisions[1:])
+    with pytest.raises(ValueError, match=r"goal_xy \(3,\)"):
+        plotting.maze_episode_frames("umaze", executed, plans, decisions, np.zeros(3))
+    with pytest.raises(ValueError, match="every=0"):
+        plotting.maze_episode_frames("umaze", executed, plans, decisions, every=0)
+
+
 def test_json_writer_rejects_nothing_and_cleans_nan(tmp_path):
     path = str(tmp_path / "x.json")
     results_io.write_json(path, {"a": float("nan"), "b": [np.float32(1.5), float("inf")]})
