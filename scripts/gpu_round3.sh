@@ -3,7 +3,8 @@
 # committed policies, the GPU runs the planner benchmarks; then the planners train side by
 # side and come back as float16 exports (tarred), with logs and benchmark JSON.
 #   source scripts/gpu_setup.sh && bash scripts/gpu_round3.sh "$OUT" hopper-medium-expert ...
-# Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget),
+# Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget;
+# BENCH_PIECES=profile runs benchmarks/profile_closed_loop.py instead of the harness),
 # DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
 # warm-start from), BENCH_PIECES / BENCH_CONFIGS (harness pieces and configs), TRAIN_ARGS (extra
 # experiments.train flags for every planner, e.g. --config.train.batch_size=256).
@@ -28,11 +29,18 @@ for ds in "$@"; do
 done
 
 (
-  # The harness (benchmarks/harness.py) on the GPU; BENCH_PIECES picks its pieces.
-  timeout "$BENCH_S" python benchmarks/harness.py --out="$W/bench/gpu" \
-    --pieces="${BENCH_PIECES:-planner,closed_loop}" --repeats=3 \
-    --configs="${BENCH_CONFIGS:-rdm_locomotion,dd_hopper,diffuser_hopper}" \
-    --timeout_s="$((BENCH_S - 10))"
+  if [ "${BENCH_PIECES:-}" = profile ]; then
+    # The closed-loop profile (benchmarks/profile_closed_loop.py) of the shipped hopper.
+    timeout "$BENCH_S" python benchmarks/profile_closed_loop.py --episodes=5 \
+      --thresholds="${PROFILE_THRESHOLDS:-0.07102,0.1643}" \
+      --json="$W/bench/profile_gpu.json"
+  else
+    # The harness (benchmarks/harness.py) on the GPU; BENCH_PIECES picks its pieces.
+    timeout "$BENCH_S" python benchmarks/harness.py --out="$W/bench/gpu" \
+      --pieces="${BENCH_PIECES:-planner,closed_loop}" --repeats=3 \
+      --configs="${BENCH_CONFIGS:-rdm_locomotion,dd_hopper,diffuser_hopper}" \
+      --timeout_s="$((BENCH_S - 10))"
+  fi
 ) >"$W/logs/bench.log" 2>&1
 echo "benchmarks done at $(($(date +%s) - T0)) s"
 wait # datasets
