@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Maze2D Medium / Large (issue 17): budget sweep on the tuning seeds, then the table on the
+# evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
+#   bash scripts/maze_tables.sh sweep medium   # tuning seeds 200-204 x 1
+#   DD=64,16 DIFFUSER=64 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES
+# DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
+set -eu
+STAGE=${1:?usage: maze_tables.sh sweep|table medium|large}
+MAZE=${2:?}
+case "$MAZE" in
+  medium) H=256 ;;
+  large) H=384 ;;
+  *) echo "unknown maze $MAZE; expected medium or large" >&2; exit 2 ;;
+esac
+q=$((H / 4)); e=$((H / 16)); h2=$((H / 2)); e2=$((H / 8))
+cfg=(--config=experiments/configs/maze2d.py --config.env_name="maze2d-$MAZE"
+  --checkpoint="rdm_jax/checkpoints/maze2d-$MAZE" --workdir="results/maze2d-$MAZE" --overwrite)
+if [ "$STAGE" = sweep ]; then
+  python -m experiments.sweep "${cfg[@]}" --name=budget --config.sweep.episodes_per_seed=1 \
+    --config.sweep.rdm_quantiles="((0.5,0.9),(0.9,0.99))" \
+    --config.sweep.dd_intervals="(($q,$e),($h2,$e2))" \
+    --config.sweep.diffuser_intervals="(0,$q)"
+else
+  dd=${DD:-$q,$e}
+  python -m experiments.evaluate "${cfg[@]}" --name=table \
+    --config.eval.methods="('rdm','dd','diffuser','rpdm')" \
+    --config.methods.dd.scratch_interval="${dd%,*}" --config.methods.dd.future_interval="${dd#*,}" \
+    --config.eval.episodes_per_seed="${EPISODES:-2}"
+fi
