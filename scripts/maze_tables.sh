@@ -2,7 +2,8 @@
 # Maze2D Medium / Large (issue 17): budget sweep on the tuning seeds, then the table on the
 # evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
 #   bash scripts/maze_tables.sh sweep medium   # tuning seeds 200-204 x 1
-#   DD=64,16 DIFFUSER=64 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES
+#   DD=64,16 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES (default 2)
+# METHODS overrides the table's methods; RPDM ("rpdm") did not finish 10 Medium episodes in 20 min.
 # DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
 set -eu
 STAGE=${1:?usage: maze_tables.sh sweep|table medium|large}
@@ -23,7 +24,7 @@ if [ "$STAGE" = sweep ]; then
 else
   dd=${DD:-$q,$e}
   python -m experiments.evaluate "${cfg[@]}" --name=table \
-    --config.eval.methods="('rdm','dd','diffuser','rpdm')" \
+    --config.eval.methods="${METHODS:-('rdm','dd','diffuser')}" \
     --config.methods.dd.scratch_interval="${dd%,*}" --config.methods.dd.future_interval="${dd#*,}" \
     --config.eval.episodes_per_seed="${EPISODES:-2}"
 fi
