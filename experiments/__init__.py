@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import logging as py_logging
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -249,6 +250,19 @@ def repo_path(path: str) -> str:
     if os.path.commonpath([full, REPO_ROOT]) == REPO_ROOT:
         return os.path.relpath(full, REPO_ROOT)
     return path
+
+
+def repo_argv(argv: Sequence[str]) -> list[str]:
+    """A command line with the paths inside the repository made repository-relative."""
+    out = []
+    for arg in argv:
+        key, eq, value = arg.partition("=")
+        if eq and os.path.isabs(value):
+            arg = f"{key}={repo_path(value)}"
+        elif os.path.isabs(arg):
+            arg = repo_path(arg)
+        out.append(arg)
+    return out
 
 
 def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str, Any]:

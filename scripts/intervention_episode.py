@@ -306,19 +306,6 @@ def calibrated(config, loaded, eval_env, method: str, seed: int):
     return setting, rdm, cal
 
 
-def repo_argv(argv: Sequence[str]) -> list[str]:
-    """argv with paths inside the repository made repository-relative."""
-    out = []
-    for arg in argv:
-        key, eq, value = arg.partition("=")
-        if eq and os.path.isabs(value):
-            arg = f"{key}={experiments.repo_path(value)}"
-        elif os.path.isabs(arg):
-            arg = experiments.repo_path(arg)
-        out.append(arg)
-    return out
-
-
 def _payload_text(payload: Sequence[float]) -> str:
     nonzero = [(i, p) for i, p in enumerate(payload) if p != 0.0]
     if len(nonzero) == 1:
@@ -436,7 +423,7 @@ def run_intervention(
             "checkpoint": experiments.repo_path(opts.checkpoint),
             "out": experiments.repo_path(out),
         },
-        "argv": repo_argv(argv),
+        "argv": experiments.repo_argv(argv),
         "files": {
             k: experiments.repo_path(p) for k, p in paths.items() if opts.video or k in FILES[:2]
         },

@@ -86,19 +86,6 @@ class GifOptions:
             raise ValueError(f"out={self.out!r}; expected a .gif path.")
 
 
-def repo_argv(argv: Sequence[str]) -> list[str]:
-    """argv with paths inside the repository made repository-relative."""
-    out = []
-    for arg in argv:
-        key, eq, value = arg.partition("=")
-        if eq and os.path.isabs(value):
-            arg = f"{key}={experiments.repo_path(value)}"
-        elif os.path.isabs(arg):
-            arg = experiments.repo_path(arg)
-        out.append(arg)
-    return out
-
-
 def goal_of(env_name: str, condition: str, plans_xy: np.ndarray) -> np.ndarray | None:
     """The goal to star: maze2d's fixed 'G' cell, else a goal planner's inpainted last state."""
     maze = mazes.get_maze(env_name)
@@ -225,7 +212,7 @@ def run_episode_gif(
             "checkpoint": experiments.repo_path(opts.checkpoint),
             "out": experiments.repo_path(opts.out),
         },
-        "argv": repo_argv(argv),
+        "argv": experiments.repo_argv(argv),
         "files": {
             "episode.gif": experiments.repo_path(opts.out),
             "episode.json": experiments.repo_path(out_json),
