@@ -1,4 +1,4 @@
-"""Environments: MJX Hopper / Walker2d and the Maze2D family behind brax's `Env` API.
+"""Environments: MJX Hopper / Walker2d, Maze2D and manipulation behind brax's `Env` API.
 
 `make(name, **kwargs)` is the one entry point; it returns a `brax.envs.base.Env`.
 """
@@ -16,7 +16,8 @@ MAZE_ENVS = (
     "multi2d-medium",
     "multi2d-large",
 )
-ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS
+MANIPULATION_ENVS = ("open-box", "close-box", "close-fridge")
+ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS + MANIPULATION_ENVS
 BACKENDS = ("mjx", "native")  # physics engines behind `make` (native: locomotion, CPU)
 
 
@@ -24,7 +25,7 @@ def make(name: str, backend: str = "mjx", **kwargs: Any):
     """Builds an environment by name.
 
     Args:
-      name: one of `ENV_NAMES` ("hopper", "walker2d", "maze2d-umaze", ...). A D4RL dataset
+      name: one of `ENV_NAMES` ("hopper", "walker2d", "open-box", ...). A dataset
         name such as "hopper-medium-expert" also works: the part before the first
         dataset suffix selects the env.
       backend: "mjx" (default: MuJoCo MJX, runs on any JAX device) or, for hopper /
@@ -57,6 +58,10 @@ def make(name: str, backend: str = "mjx", **kwargs: Any):
         from rdm_jax.envs import maze2d
 
         return maze2d.make_maze(base, **kwargs)
+    if base in MANIPULATION_ENVS:
+        from rdm_jax.envs import manipulation
+
+        return manipulation.make_manipulation(base, **kwargs)
     raise ValueError(f"Unknown environment {name!r}; expected one of {list(ENV_NAMES)}.")
 
 
