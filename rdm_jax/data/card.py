@@ -71,6 +71,8 @@ def dataset_card(data: TransitionData, env_name: str) -> dict:
     env = env_name_from_dataset(env_name)
     if env.startswith(("maze2d-", "multi2d-")):
         normalized, note = None, _MAZE_NOTE
+    elif env not in scores_lib.REF_SCORES:
+        normalized, note = None, f"No D4RL reference scores for {env!r}; not computed."
     else:
         normalized = _summary(scores_lib.normalized_score(env_name, returns))
         note = "Normalized score of each episode's undiscounted return (D4RL references)."

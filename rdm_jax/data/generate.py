@@ -1,8 +1,9 @@
-"""Offline dataset generation: the one entry point over Maze2D and locomotion generators.
+"""Offline dataset generation: the one entry point over Maze2D, locomotion and manipulation.
 
 `generate_dataset(name, ...)` dispatches on the D4RL-style name ("maze2d-umaze",
-"hopper-medium-expert", ...) to `maze_data.generate_maze_dataset` or
-`locomotion_data.generate_locomotion_dataset`. `code_version()` is the provenance every
+"hopper-medium-expert", "open-box-demos", ...) to `maze_data.generate_maze_dataset`,
+`locomotion_data.generate_locomotion_dataset` or
+`manipulation_data.generate_manipulation_dataset`. `code_version()` is the provenance every
 generated file stores in its `metadata` group. The generator modules are imported lazily
 (they import this module for `code_version`).
 """
@@ -22,7 +23,8 @@ ProgressFn = Callable[[int, int], None]  # progress(steps done, total steps)
 LOCOMOTION_KINDS = ("medium", "medium-replay", "expert", "medium-expert")
 LOCOMOTION_DATASETS = tuple(f"{e}-{k}" for e in ("hopper", "walker2d") for k in LOCOMOTION_KINDS)
 _MAZE_DATASETS = ("maze2d-umaze", "maze2d-medium", "maze2d-large")
-DATASET_NAMES = _MAZE_DATASETS + LOCOMOTION_DATASETS
+_MANIPULATION_DATASETS = ("open-box-demos", "close-box-demos", "close-fridge-demos")
+DATASET_NAMES = _MAZE_DATASETS + LOCOMOTION_DATASETS + _MANIPULATION_DATASETS
 # D4RL's sizes: maze2d 1M / 2M / 4M; locomotion v2 medium and expert 1M each,
 # medium-expert their concatenation, medium-replay hopper 402k / walker2d 302k.
 DEFAULT_STEPS = {
@@ -34,6 +36,8 @@ DEFAULT_STEPS = {
     **{f"{e}-medium-expert": 2_000_000 for e in ("hopper", "walker2d")},
     "hopper-medium-replay": 402_000,
     "walker2d-medium-replay": 302_000,
+    # Scripted manipulation demonstrations: 300 episodes of 200 steps.
+    **{name: 60_000 for name in _MANIPULATION_DATASETS},
 }
 
 
@@ -80,6 +84,10 @@ def _module(name: str):
         from rdm_jax.data import maze_data
 
         return maze_data
+    if name in _MANIPULATION_DATASETS:
+        from rdm_jax.data import manipulation_data
+
+        return manipulation_data
     from rdm_jax.data import locomotion_data
 
     return locomotion_data
@@ -91,7 +99,8 @@ def generator_version(name: str) -> int:
 
 
 def default_physics(name: str) -> str:
-    """The physics/backend used when none is given: "mjx" for Maze2D, "native" for locomotion."""
+    """The physics/backend used when none is given: "mjx" for Maze2D and manipulation,
+    "native" for locomotion."""
     return _module(name).DEFAULT_PHYSICS
 
 
@@ -119,10 +128,11 @@ def generate_dataset(
       num_steps: transitions (default `DEFAULT_STEPS[name]`).
       seed: root seed.
       physics: maze: "mjx" | "native" (the backend; default "mjx"); locomotion: "native"
-        (the only one; native MuJoCo with the gym XML options).
+        (the only one; native MuJoCo with the gym XML options); manipulation: "mjx".
       progress: progress(steps done, total), called between chunks.
       **options: generator-specific keyword arguments (maze: action_noise, chunk_size,
-        max_segment_steps; locomotion: policy_dir, num_envs, ...).
+        max_segment_steps; locomotion: policy_dir, num_envs; manipulation: action_noise,
+        waypoint_noise, chunk_size).
 
     Returns:
       A `TransitionData` whose metadata records env, physics, policy, seed, steps, versions.
