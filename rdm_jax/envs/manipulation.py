@@ -6,10 +6,14 @@ edge of a box, with a horizontal bar handle 6 cm in front of the lid; `fridge.xm
 (close-fridge) has a door hinged along z at the front left edge of a cabinet, with a
 vertical bar handle 6 cm in front of the door. The gripper (`gripper.xml`) is a free
 floating body on three world-axis slide joints plus two finger slides (opening along y),
-all position-actuated. Only the two finger capsules collide, and only with the handle and
-the lid / door panel: at most a handful of contacts. No gravity (the hinged part stays
-where it is left, slowed by hinge damping), Euler with 10 ms steps, `FRAME_SKIP` = 4
-physics steps per env step (40 ms), 6 solver iterations.
+all position-actuated. The finger and palm capsules cross the bar at right angles
+(vertical fingers for the lid's horizontal bar; fingers pointing along +x, a fork, for the
+fridge's vertical bar), so the squeeze never pushes the bar out. Only they collide: fingers
+with the handle and the lid / door panel, the palm with the handle (five contact pairs,
+all capsule-capsule or capsule-box). No gravity (the hinged part stays where it is left,
+slowed by hinge damping), Euler with 10 ms steps, `FRAME_SKIP` = 4 physics steps per env
+step (40 ms), Newton with 6 solver iterations, contact solimp 0.95-0.99 (stiffer than
+MuJoCo's default; with the default, MJX let the squeezed handle creep out of the grasp).
 
 qpos / qvel: [hinge angle, gripper x, y, z, left finger, right finger] (nq = nv = 6). The
 hinge angle is 0 when closed and grows as the object opens; joint range [0, 2] rad.
