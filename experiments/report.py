@@ -21,7 +21,7 @@ from typing import Any
 
 from absl import app, flags, logging
 
-from rdm_jax import results_io
+from rdm_jax import integrity, results_io
 
 
 def _num(x: Any, fmt: str) -> str:
@@ -192,8 +192,8 @@ def build_report(results_dir: str, plots: bool = True) -> tuple[str, str]:
 
     md_path = os.path.join(results_dir, "report.md")
     html_path = os.path.join(results_dir, "report.html")
-    results_io._atomic_write(md_path, md_text)
-    results_io._atomic_write(html_path, html_text)
+    integrity.write_atomic(md_path, md_text)
+    integrity.write_atomic(html_path, html_text)
     return md_path, html_path
 
 

@@ -24,7 +24,6 @@ brax's tanh-Normal: deterministic = tanh(mean), stochastic = tanh(mean + std ε)
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import json
@@ -136,7 +135,7 @@ def policy_apply(
 
 
 def save_policy(path: str | os.PathLike, spec: PolicySpec, params: PolicyParams, info: dict):
-    """Writes one policy file (msgpack; temp file + os.replace) and its `<path>.sha256`."""
+    """Writes one policy file (msgpack, atomically) and its `<path>.sha256`."""
     payload = {
         "format": POLICY_FORMAT,
         "spec": spec.to_json(),
@@ -148,15 +147,7 @@ def save_policy(path: str | os.PathLike, spec: PolicySpec, params: PolicyParams,
         "policy": jax.tree.map(lambda x: np.asarray(x, np.float32), params.policy),
     }
     path = os.fspath(path)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            f.write(serialization.msgpack_serialize(payload))
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
+    integrity.write_atomic(path, serialization.msgpack_serialize(payload))
     integrity.write_file_sum(path)
 
 
@@ -328,10 +319,7 @@ def read_curve(policy_dir: str | os.PathLike) -> dict:
 
 def _write_curve(out_dir: str, curve: dict) -> None:
     path = os.path.join(out_dir, CURVE_FILE)
-    with open(path + ".tmp", "w") as f:
-        json.dump(curve, f, indent=1, sort_keys=True)
-        f.write("\n")
-    os.replace(path + ".tmp", path)
+    integrity.write_atomic(path, json.dumps(curve, indent=1, sort_keys=True) + "\n")
 
 
 def train_ppo(

@@ -236,12 +236,6 @@ def _score(env_name: str, returns: np.ndarray) -> np.ndarray:
         return np.full(np.shape(returns), np.nan)
 
 
-def _pad_keys(keys: jax.Array, batch: int) -> jax.Array:
-    """Keys [n] padded with repeats of the first to a multiple of `batch`: [ceil(n/b)·b]."""
-    pad = (-keys.shape[0]) % batch
-    return jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
-
-
 def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, progress):
     """Runs padded `keys` [m] in calls of `batch` episodes; the first `n` are real.
 
@@ -315,7 +309,7 @@ def evaluate(
     keys, pairs = episode_keys(seeds, episodes_per_seed)
     n = len(pairs)
     batch = batch_size if 0 < batch_size < n else n
-    padded = _pad_keys(keys, batch)
+    padded = rollout.pad_keys(keys, batch)
     model = model or model_lib.build_planner(mc)
     keep = plan_episodes if log_plans else 0
     last_use = {cfg.structure(): i for i, cfg in enumerate(settings)}

@@ -1,4 +1,4 @@
-"""SHA-256 checksums of saved artifacts, written at save and verified at load.
+"""Safe files: SHA-256 checksums written at save and verified at load, and atomic writes.
 
 A checkpoint whose parameter file had bytes flipped on disk used to load without complaint
 and plan garbage. Every artifact now carries checksums in the `sha256sum` text format
@@ -11,12 +11,18 @@ and plan garbage. Every artifact now carries checksums in the `sha256sum` text f
 Loading verifies them and raises `ChecksumError` (a ValueError) naming the file whose
 bytes changed. An artifact saved before checksums existed (no sums file) loads with a
 warning.
+
+Every file the project writes goes through `atomic_path` / `write_atomic`: it is built
+under a temporary name beside its target and moved onto it with `os.replace`, so a killed
+run leaves either the old file or the new one, never half of one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+from collections.abc import Iterator
 
 from absl import logging
 
@@ -26,6 +32,60 @@ SUFFIX = ".sha256"
 
 class ChecksumError(ValueError):
     """A saved file's bytes do not match the SHA-256 recorded when it was written."""
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:  # Some filesystems cannot fsync a directory; the data is still there.
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, fsync: bool = False) -> Iterator[str]:
+    """Yields a temporary path beside `path`; on success moves it onto `path` atomically.
+
+    Usage: `with atomic_path(p) as tmp: write(tmp)`. The temporary file is
+    `.<name>.tmp-<pid>` in `path`'s folder; it is removed if the block raises (also on
+    KeyboardInterrupt), and an existing file at `path` stays intact until the replace.
+
+    Args:
+      path: the final file path.
+      fsync: flush the file and its folder to disk before / after the replace (datasets).
+
+    Raises:
+      FileNotFoundError: `path`'s folder does not exist.
+    """
+    path = os.path.abspath(os.fspath(path))
+    directory, name = os.path.split(path)
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"Cannot write {path!r}: directory {directory!r} does not exist.")
+    tmp = os.path.join(directory, f".{name}.tmp-{os.getpid()}")
+    try:
+        yield tmp
+        if fsync:
+            _fsync(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+        raise
+    if fsync:
+        _fsync(directory)
+
+
+def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
+    """Writes `data` (text, or bytes) to `path` atomically (`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        if isinstance(data, bytes):
+            with open(tmp, "wb") as f:
+                f.write(data)
+        else:
+            with open(tmp, "w", newline="") as f:
+                f.write(data)
 
 
 def sha256_file(path: str) -> str:
@@ -75,10 +135,7 @@ def write_folder_sums(folder: str) -> str:
     """Writes `<folder>/SHA256SUMS` for every file below `folder`; returns its path."""
     lines = [f"{sha256_file(os.path.join(folder, rel))}  {rel}\n" for rel in _files_below(folder)]
     path = os.path.join(folder, SUMS_FILE)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.writelines(lines)
-    os.replace(tmp, path)
+    write_atomic(path, "".join(lines))
     return path
 
 
@@ -106,10 +163,7 @@ def verify_folder(folder: str) -> bool:
 def write_file_sum(path: str) -> str:
     """Writes `<path>.sha256` for one file; returns its path."""
     out = path + SUFFIX
-    tmp = f"{out}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(f"{sha256_file(path)}  {os.path.basename(path)}\n")
-    os.replace(tmp, out)
+    write_atomic(out, f"{sha256_file(path)}  {os.path.basename(path)}\n")
     return out
 
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rdm_jax import evaluation, rollout
+from rdm_jax import evaluation, integrity, rollout
 
 
 def _clean(x: Any) -> Any:
@@ -42,16 +42,9 @@ def _clean(x: Any) -> Any:
     return x
 
 
-def _atomic_write(path: str, text: str) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def write_json(path: str, obj: Any) -> None:
     """Writes `obj` as indented JSON (NaN → null), atomically."""
-    _atomic_write(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
+    integrity.write_atomic(path, json.dumps(_clean(obj), indent=2, allow_nan=False) + "\n")
 
 
 def write_csv(path: str, rows: Sequence[dict[str, Any]], fields: Sequence[str]) -> None:
@@ -60,7 +53,7 @@ def write_csv(path: str, rows: Sequence[dict[str, Any]], fields: Sequence[str]) 
     writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic_write(path, buf.getvalue())
+    integrity.write_atomic(path, buf.getvalue())
 
 
 RESULT_FILES = ("episodes.json", "episodes.csv", "summary.json", "summary.csv", "meta.json")

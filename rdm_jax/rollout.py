@@ -56,6 +56,30 @@ class EpisodeLog(NamedTuple):
     plan_index: jax.Array
 
 
+def step_log(obs, action, reward, done, alive, info: planner_lib.StepInfo) -> EpisodeLog:
+    """One step's `EpisodeLog` entry (no [T] axis) from the env step and the planner's info.
+
+    Args:
+      obs: [obs_dim] observation before acting; action: [act_dim] executed action;
+      reward: [] reward; done: [] env done flag after the step; alive: [] bool, the step
+      was taken; info: the planner step's `StepInfo` (decision, kl, distance, forwards,
+      plan, index).
+    """
+    return EpisodeLog(
+        obs=obs,
+        action=action,
+        reward=reward,
+        done=done,
+        alive=alive,
+        decision=info.decision,
+        kl=info.kl,
+        distance=info.distance,
+        forwards=info.forwards,
+        plan=info.plan,
+        plan_index=info.index,
+    )
+
+
 def maze_goal(env_state) -> jax.Array:
     """Goal state for a Maze2D planner: (goal_x, goal_y, 0, 0) from `state.info["goal"]`."""
     g = env_state.info["goal"]
@@ -111,19 +135,7 @@ def make_episode_fn(
                 alive, live, dead, (env_state, pstate)
             )
             reward = jnp.where(alive, new_env.reward, 0.0)
-            log = EpisodeLog(
-                obs=obs,
-                action=action,
-                reward=reward,
-                done=new_env.done,
-                alive=alive,
-                decision=info.decision,
-                kl=info.kl,
-                distance=info.distance,
-                forwards=info.forwards,
-                plan=info.plan,
-                plan_index=info.index,
-            )
+            log = step_log(obs, action, reward, new_env.done, alive, info)
             return (new_env, new_p, alive & (new_env.done == 0)), (log, probed)
 
         carry = (env_state, pstate, jnp.ones((), bool))
@@ -219,3 +231,14 @@ def summarize(log: EpisodeLog, planner: planner_lib.PlannerFns, mode: str) -> Ep
         forwards_executed=executed,
         counts=counts,
     )
+
+
+def pad_keys(keys: jax.Array, multiple: int) -> jax.Array:
+    """Pads keys [B, ...] to [ceil(B / multiple) · multiple, ...] with copies of the last key."""
+    b = keys.shape[0]
+    if b < 1:
+        raise ValueError(f"keys has {b} episodes; expected at least one.")
+    extra = -b % multiple
+    if not extra:
+        return keys
+    return jnp.concatenate([keys, jnp.repeat(keys[-1:], extra, axis=0)], axis=0)

@@ -202,18 +202,8 @@ def make_scheduler(
     def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
         """Observes after an acted step and sets up the next work; returns (Slot, log entry)."""
         t = slot.pstate.t
-        entry = rollout.EpisodeLog(
-            obs=slot.ob.obs,
-            action=action,
-            reward=env_state.reward,
-            done=env_state.done,
-            alive=jnp.ones((), bool),
-            decision=info.decision,
-            kl=info.kl,
-            distance=info.distance,
-            forwards=info.forwards,
-            plan=info.plan,
-            plan_index=info.index,
+        entry = rollout.step_log(
+            slot.ob.obs, action, env_state.reward, env_state.done, jnp.ones((), bool), info
         )
         alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
         ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))

@@ -60,7 +60,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import optax
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
@@ -143,17 +142,6 @@ def make_sharded_train_step(
     return jax.jit(train_step, in_shardings=(rep, rep), out_shardings=(rep, rep), donate_argnums=0)
 
 
-def pad_keys(keys: jax.Array, multiple: int) -> jax.Array:
-    """Pads keys [B, ...] to [ceil(B / multiple) · multiple, ...] with copies of the last key."""
-    b = keys.shape[0]
-    if b < 1:
-        raise ValueError(f"keys has {b} episodes; expected at least one.")
-    extra = -b % multiple
-    if not extra:
-        return keys
-    return jnp.concatenate([keys, jnp.repeat(keys[-1:], extra, axis=0)], axis=0)
-
-
 def make_sharded_runner(
     episode_fn: Callable[[Any, jax.Array], rollout.EpisodeLog], mesh: Mesh, mode: str = "map"
 ) -> Callable[[Any, jax.Array], rollout.EpisodeLog]:
@@ -162,7 +150,7 @@ def make_sharded_runner(
     Compiled once per padded batch size. Each device runs `rollout.RUNNERS[mode]` over its
     contiguous block of keys; the result is in the order of `keys` and equals
     `rollout.RUNNERS[mode](episode_fn, params, keys)` on one device. B not divisible by
-    the device count is padded (`pad_keys`) and the padding's episodes are dropped.
+    the device count is padded (`rollout.pad_keys`) and the padding's episodes are dropped.
 
     Args:
       episode_fn: `run(params, key) -> EpisodeLog` from `rollout.make_episode_fn`.
@@ -195,7 +183,7 @@ def make_sharded_runner(
 
     def runner(params, keys: jax.Array) -> rollout.EpisodeLog:
         b = keys.shape[0]
-        out = jitted(params, pad_keys(keys, n))
+        out = jitted(params, rollout.pad_keys(keys, n))
         if out.obs.shape[0] == b:
             return out
         return jax.tree.map(lambda x: x[:b], out)

@@ -71,3 +71,31 @@ def test_byte_flipped_policy_is_refused_naming_the_file(tmp_path):
     behavior.save_policy(path, spec, loaded.params, loaded.info)
     assert integrity.verify_file(path)
     assert behavior.read_policy(path).spec == spec
+
+
+def test_write_atomic_text_and_bytes_replace_the_file(tmp_path):
+    path = tmp_path / "a.txt"
+    integrity.write_atomic(path, "one\n")
+    integrity.write_atomic(path, "two\r\n")  # newline="": written as given
+    assert path.read_bytes() == b"two\r\n"
+    integrity.write_atomic(path, b"\x00\x01")
+    assert path.read_bytes() == b"\x00\x01"
+    assert os.listdir(tmp_path) == ["a.txt"]  # no temporary file left behind
+
+
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_atomic_path_failure_keeps_the_old_file_and_no_temp(tmp_path, exc):
+    path = tmp_path / "a.txt"
+    integrity.write_atomic(path, "old")
+    with pytest.raises(exc, match="crash"), integrity.atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write("half")
+        raise exc("crash")
+    assert path.read_text() == "old"
+    assert os.listdir(tmp_path) == ["a.txt"]
+
+
+def test_atomic_path_names_a_missing_directory(tmp_path):
+    missing = tmp_path / "no"
+    with pytest.raises(FileNotFoundError, match=f"directory '{missing}' does not exist"):
+        integrity.write_atomic(missing / "a.txt", "x")

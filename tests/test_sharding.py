@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdm_jax import sharding
+from rdm_jax import rollout, sharding
 
 N_DEVICES = 4
 TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -287,10 +287,10 @@ def test_make_mesh_single_device_and_errors():
 
 def test_pad_keys():
     keys = jax.random.split(jax.random.PRNGKey(0), 6)
-    padded = sharding.pad_keys(keys, 4)
+    padded = rollout.pad_keys(keys, 4)
     assert padded.shape == (8, *keys.shape[1:])
     np.testing.assert_array_equal(padded[:6], keys)
     np.testing.assert_array_equal(padded[6:], jnp.stack([keys[-1], keys[-1]]))
-    assert sharding.pad_keys(keys, 3) is keys
+    assert rollout.pad_keys(keys, 3) is keys
     with pytest.raises(ValueError, match="at least one"):
-        sharding.pad_keys(keys[:0], 4)
+        rollout.pad_keys(keys[:0], 4)

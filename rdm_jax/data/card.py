@@ -13,12 +13,12 @@ leaves `normalized_score` as None with a note.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 
 import numpy as np
 
+from rdm_jax import integrity
 from rdm_jax.data.d4rl import TransitionData, episode_bounds
 from rdm_jax.envs import env_name_from_dataset
 from rdm_jax.envs import scores as scores_lib
@@ -130,16 +130,7 @@ def card_path(dataset_path: str | os.PathLike) -> str:
 
 
 def write_card(dataset_path: str | os.PathLike, card: dict) -> str:
-    """Writes `card` as JSON beside `dataset_path` (temp file + os.replace). -> its path."""
+    """Writes `card` as JSON beside `dataset_path` (atomically). -> its path."""
     path = card_path(dataset_path)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "w") as f:
-            json.dump(card, f, indent=1, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
+    integrity.write_atomic(path, json.dumps(card, indent=1, sort_keys=True) + "\n")
     return path

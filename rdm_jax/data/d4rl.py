@@ -15,7 +15,6 @@ leaves a loadable partial file at the final path.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import os
@@ -23,6 +22,8 @@ import re
 
 import h5py
 import numpy as np
+
+from rdm_jax import integrity
 
 _LOG = logging.getLogger(__name__)
 
@@ -230,16 +231,6 @@ def _write_array(f: h5py.File, key: str, x: np.ndarray) -> None:
     f.create_dataset(key, data=x)
 
 
-def _fsync_path(path: str) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    except OSError:  # Some filesystems cannot fsync a directory; the data is still there.
-        pass
-    finally:
-        os.close(fd)
-
-
 def write_d4rl(path: str | os.PathLike, data: TransitionData) -> None:
     """Writes `data` to `path` in the D4RL layout, atomically.
 
@@ -250,11 +241,6 @@ def write_d4rl(path: str | os.PathLike, data: TransitionData) -> None:
     Raises:
       FileNotFoundError: the target directory does not exist.
     """
-    path = os.path.abspath(os.fspath(path))
-    directory, name = os.path.split(path)
-    if not os.path.isdir(directory):
-        raise FileNotFoundError(f"write_d4rl: directory {directory!r} does not exist.")
-    tmp = os.path.join(directory, f".{name}.tmp-{os.getpid()}")
     arrays = {
         "observations": data.observations,
         "actions": data.actions,
@@ -265,23 +251,15 @@ def write_d4rl(path: str | os.PathLike, data: TransitionData) -> None:
     if data.next_observations is not None:
         arrays["next_observations"] = data.next_observations
     arrays.update({f"infos/{k}": v for k, v in data.infos.items()})
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs[FORMAT_ATTR] = FORMAT_VERSION
-            for key, x in arrays.items():
-                _write_array(f, key, x)
-            meta = f.create_group("metadata")
-            for key, value in data.metadata.items():
-                meta.attrs[key] = value
-            f.flush()
-            f.attrs[COMPLETE_ATTR] = 1
-        _fsync_path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
-    _fsync_path(directory)
+    with integrity.atomic_path(path, fsync=True) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs[FORMAT_ATTR] = FORMAT_VERSION
+        for key, x in arrays.items():
+            _write_array(f, key, x)
+        meta = f.create_group("metadata")
+        for key, value in data.metadata.items():
+            meta.attrs[key] = value
+        f.flush()
+        f.attrs[COMPLETE_ATTR] = 1
 
 
 # ---------------------------------------------------------------- reading
