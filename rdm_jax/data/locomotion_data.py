@@ -37,7 +37,7 @@ import numpy as np
 
 from rdm_jax import behavior
 from rdm_jax.data.d4rl import TransitionData
-from rdm_jax.data.generate import LOCOMOTION_KINDS, ProgressFn, code_version
+from rdm_jax.data.names import LOCOMOTION_KINDS, ProgressFn, code_version
 from rdm_jax.envs import locomotion
 
 GENERATOR_VERSION = 1

@@ -45,7 +45,7 @@ import numpy as np
 from brax.envs.base import State
 
 from rdm_jax.data.d4rl import TransitionData
-from rdm_jax.data.generate import DEFAULT_STEPS, ProgressFn, code_version
+from rdm_jax.data.names import DEFAULT_STEPS, ProgressFn, code_version
 from rdm_jax.envs import maze2d, mazes
 
 _LOG = logging.getLogger(__name__)
