@@ -3,11 +3,14 @@
 # evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
 #   bash scripts/maze_tables.sh sweep medium   # tuning seeds 200-204 x 1
 #   DD=64,16 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES (default 2)
+#   DD=64,16 bash scripts/maze_tables.sh multi medium   # the same table on Multi2D (goal
+#                                                       # resampled per episode, same planner)
 # METHODS overrides the table's methods; RPDM ("rpdm") did not finish 10 Medium episodes in 20 min.
 # DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
 set -eu
-STAGE=${1:?usage: maze_tables.sh sweep|table medium|large}
+STAGE=${1:?usage: maze_tables.sh sweep|table|multi medium|large}
 MAZE=${2:?}
+shift 2 # the rest passes through to experiments.evaluate / sweep
 case "$MAZE" in
   medium) H=256 ;;
   large) H=384 ;;
@@ -15,16 +18,21 @@ case "$MAZE" in
 esac
 q=$((H / 4)); e=$((H / 16)); h2=$((H / 2)); e2=$((H / 8))
 cfg=(--config=experiments/configs/maze2d.py --config.env_name="maze2d-$MAZE"
-  --checkpoint="rdm_jax/checkpoints/maze2d-$MAZE" --workdir="results/maze2d-$MAZE" --overwrite)
+  --checkpoint="rdm_jax/checkpoints/maze2d-$MAZE" --overwrite)
+if [ "$STAGE" = multi ]; then
+  cfg+=(--workdir="results/multi2d-$MAZE" --config.eval.env_name="multi2d-$MAZE")
+else
+  cfg+=(--workdir="results/maze2d-$MAZE")
+fi
 if [ "$STAGE" = sweep ]; then
   python -m experiments.sweep "${cfg[@]}" --name=budget --config.sweep.episodes_per_seed=1 \
     --config.sweep.rdm_quantiles="((0.5,0.9),(0.9,0.99))" \
     --config.sweep.dd_intervals="(($q,$e),($h2,$e2))" \
-    --config.sweep.diffuser_intervals="(0,$q)"
+    --config.sweep.diffuser_intervals="(0,$q)" "$@"
 else
   dd=${DD:-$q,$e}
   python -m experiments.evaluate "${cfg[@]}" --name=table \
     --config.eval.methods="${METHODS:-('rdm','dd','diffuser')}" \
     --config.methods.dd.scratch_interval="${dd%,*}" --config.methods.dd.future_interval="${dd#*,}" \
-    --config.eval.episodes_per_seed="${EPISODES:-2}"
+    --config.eval.episodes_per_seed="${EPISODES:-2}" "$@"
 fi

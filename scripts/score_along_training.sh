@@ -3,7 +3,8 @@
 # step (float32) to OUT/export/<step>, then evaluates it deterministically (ε = 0, MJX gym
 # physics) with a plan from scratch every 8 steps on SEEDS × 1 episode, results in
 # OUT/<step>/eval/along/. Steps already scored are skipped, so it can be rerun as training
-# goes on. `--train.keep_period` makes a run keep the checkpoints this needs.
+# goes on. `--train.keep_period` makes a run keep the checkpoints this needs. WORKDIR may also
+# be a folder of exports named by step (<step>/, as scripts/gpu_locomotion.sh returns them).
 #   bash scripts/score_along_training.sh WORKDIR OUT ENV [SEEDS] [flags...]
 set -eu
 WD=${1:?usage: score_along_training.sh WORKDIR OUT ENV [SEEDS] [flags...]}
@@ -11,11 +12,17 @@ OUT=${2:?}
 ENV=${3:?}
 SEEDS=${4:-(300,301,302)}
 shift 4 || shift $#
-for STEP in $(ls "$WD/checkpoints" | grep -E '^[0-9]+$' | sort -n); do
+CK=$WD/checkpoints
+[ -d "$CK" ] || CK=$WD # a folder of exports
+for STEP in $(ls "$CK" | grep -E '^[0-9]+$' | sort -n); do
   [ -f "$OUT/$STEP/eval/along/summary.json" ] && continue
-  python -c "from rdm_jax import checkpoint as c; c.export_planner('$WD', '$OUT/export/$STEP', step=$STEP)"
+  EXPORT=$WD/$STEP
+  if [ "$CK" != "$WD" ]; then
+    EXPORT=$OUT/export/$STEP
+    python -c "from rdm_jax import checkpoint as c; c.export_planner('$WD', '$EXPORT', step=$STEP)"
+  fi
   python -m experiments.evaluate --config=experiments/configs/locomotion.py \
-    --config.env_name="$ENV" --checkpoint="$OUT/export/$STEP" --workdir="$OUT/$STEP" \
+    --config.env_name="$ENV" --checkpoint="$EXPORT" --workdir="$OUT/$STEP" \
     --name=along --overwrite --config.eval.methods="('diffuser',)" \
     --config.methods.diffuser.scratch_interval=8 --config.eval.epsilon=0 \
     --config.eval.calibrate=False --config.eval.seeds="$SEEDS" \
