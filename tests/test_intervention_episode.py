@@ -53,6 +53,7 @@ def run(tmp_path_factory):
     return out, result, log
 
 
+@pytest.mark.requires_gl  # the run writes episode.gif
 def test_files_and_recorded_push(run):
     out, result, _ = run
     with open(os.path.join(out, "episode.json")) as f:
@@ -89,6 +90,7 @@ def test_files_and_recorded_push(run):
     assert 0 < os.path.getsize(os.path.join(out, "episode.gif")) < 2_000_000
 
 
+@pytest.mark.requires_gl
 def test_state_jumps_by_the_payload_at_the_push_step(run):
     _, _, log = run
     # Replay the episode's actions without the push in native MuJoCo (same model and

@@ -26,6 +26,7 @@ def env_and_states():
     return env, states, reset_to
 
 
+@pytest.mark.requires_gl
 def test_render_frames_shape_and_content(env_and_states):
     env, states, reset_to = env_and_states
     frames = render.render_frames(env, states, width=160, height=120)
@@ -44,6 +45,7 @@ def test_render_frames_shape_and_content(env_and_states):
     np.testing.assert_array_equal(render.render_frames(env, state, 160, 120)[0], frames[0])
 
 
+@pytest.mark.requires_gl
 def test_write_gif(env_and_states, tmp_path):
     env, states, _ = env_and_states
     frames = render.render_frames(env, states, width=64, height=48)
@@ -93,3 +95,16 @@ def test_renderer_is_closed_on_error(env_and_states, monkeypatch):
     with pytest.raises(RuntimeError, match="boom"):
         render.render_frames(env, states)
     assert closed == [True]
+
+
+def test_missing_osmesa_is_a_visible_skip(monkeypatch):
+    import conftest
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(conftest.ctypes.util, "find_library", lambda name: None)
+    assert "apt-get install libosmesa6" in conftest._offscreen_gl_missing()
+    monkeypatch.setattr(conftest.ctypes.util, "find_library", lambda name: "libOSMesa.so.8")
+    assert conftest._offscreen_gl_missing() is None
+    monkeypatch.setenv("MUJOCO_GL", "egl")  # another backend: not ours to judge
+    monkeypatch.setattr(conftest.ctypes.util, "find_library", lambda name: None)
+    assert conftest._offscreen_gl_missing() is None
