@@ -9,6 +9,8 @@ import pytest
 
 from rdm_jax import replan
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

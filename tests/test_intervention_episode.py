@@ -19,6 +19,8 @@ from experiments.configs import locomotion as locomotion_config
 from rdm_jax import envs
 from rdm_jax.envs import locomotion
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
 _SPEC = importlib.util.spec_from_file_location(
     "intervention_episode", os.path.join(_ROOT, "scripts", "intervention_episode.py")

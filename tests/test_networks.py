@@ -9,6 +9,8 @@ import pytest
 from rdm_jax import networks
 from rdm_jax.networks import InverseDynamics, TemporalUnet, param_count
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 TOL = dict(rtol=1e-5, atol=1e-5)
 
 

@@ -22,6 +22,8 @@ from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 H, DIM, N = 8, 2, 10
 X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
 KL_STEPS = (2, 4, 6)

@@ -3,6 +3,10 @@
 import os
 import re
 
+import pytest
+
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

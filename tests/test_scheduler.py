@@ -14,6 +14,8 @@ from rdm_jax import rollout, scheduler
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 T = 9
 N_EPISODES = 5
 SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))

@@ -19,6 +19,8 @@ import pytest
 
 from rdm_jax import rollout, sharding
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 N_DEVICES = 4
 TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
 TRAIN_STEPS = 3

@@ -13,6 +13,8 @@ from rdm_jax import checkpoint as ckpt
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 _ROOT = os.path.dirname(rdm_jax.__file__)
 _CHECKPOINTS = sorted(os.listdir(os.path.join(_ROOT, "checkpoints")))
 _POLICY_ENVS = sorted(

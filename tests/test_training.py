@@ -16,6 +16,8 @@ from rdm_jax import model as model_lib
 from rdm_jax import summaries, training
 from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
 
+pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
+
 HORIZON = 8
 # One small train config shared by the resume/seed/checkpoint tests, so they share one
 # compiled train step (through the persistent compilation cache).
