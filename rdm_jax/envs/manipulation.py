@@ -151,7 +151,7 @@ def make_params(name: str) -> tuple[TaskParams, mujoco.MjModel]:
 
     The hinge and handle geometry are read off the model (object body frame = world
     orientation), so the XML is the one source of those numbers. The two scenes have the
-    same structure and names; with `maze2d._shareable` blanking the remaining static
+    same structure and names; with `maze2d.shareable_model` blanking the remaining static
     differences, all tasks share one compile of `task_step`.
     """
     mj_model = load_mj_model(name)
@@ -164,7 +164,7 @@ def make_params(name: str) -> tuple[TaskParams, mujoco.MjModel]:
     handle_offset = body.pos + mj_model.geom("handle").pos - hinge_pos
     lo, hi = spec.angle_range
     params = TaskParams(
-        sys=maze2d._shareable(mjx.put_model(mj_model, impl="jax")),
+        sys=maze2d.shareable_model(mjx.put_model(mj_model, impl="jax")),
         hinge_pos=jnp.asarray(hinge_pos, jnp.float32),
         hinge_axis=jnp.asarray(hinge.axis / np.linalg.norm(hinge.axis), jnp.float32),
         handle_offset=jnp.asarray(handle_offset, jnp.float32),

@@ -121,8 +121,10 @@ def _mjcf(maze: mazes.MazeSpec, goal_radius: float) -> str:
 """
 
 
-def _shareable(sys: mjx.Model) -> mjx.Model:
-    """Blanks the static fields that differ between layouts but do not matter here.
+def shareable_model(sys: mjx.Model) -> mjx.Model:
+    """`sys` with the static fields blanked that differ between models of one structure.
+
+    Shared by the Maze2D layouts and the manipulation scenes, so each family compiles once.
 
     `signature` (a hash of the model, used only to match an mjSpec) and the JAX backend's
     `geom_rbound_hfield` (bounding radii, used only for height fields; we have none) are
@@ -189,7 +191,7 @@ def make_params(
         raise ValueError(f"Maze {maze.name!r} has {len(cells)} open cells; at most {N_OPEN_MAX}.")
     padded = np.concatenate([cells, np.repeat(cells[:1], N_OPEN_MAX - len(cells), 0)])
     params = MazeParams(
-        sys=_shareable(mjx.put_model(mj_model, impl="jax")),
+        sys=shareable_model(mjx.put_model(mj_model, impl="jax")),
         open_cells=jnp.asarray(padded, jnp.int32),
         n_open=jnp.asarray(len(cells), jnp.int32),
         fixed_goal_cell=jnp.asarray(maze.goal_cell or (0, 0), jnp.int32),
