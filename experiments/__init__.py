@@ -136,6 +136,7 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
     eval_env = evaluation.make_eval_env(
         env_name,
         epsilon=config.eval.epsilon,
+        disturbance=config.eval.get("disturbance", "none"),
         episode_length=config.eval.episode_length or None,
         goal_conditioned=mc.condition == "goal",
         **_dict(config.get("env_kwargs", {})),
@@ -274,6 +275,7 @@ def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str
         "env_name": eval_env.name,
         "episode_length": eval_env.episode_length,
         "epsilon": config.eval.epsilon,
+        "disturbance": config.eval.get("disturbance", "none"),
         "seeds": list(seeds),
         "episodes_per_seed": config.eval.episodes_per_seed,
         "mode": config.eval.mode,

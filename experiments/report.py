@@ -39,7 +39,9 @@ def _pm(row: dict[str, Any], key: str, fmt: str = "{:.1f}") -> str:
 def table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """(header, cells) of the summary table; per-env-step steps only where the rows have them."""
     per_step = any("diffusion_steps_per_step_mean" in r for r in rows)
-    head = ["setting", "method", "seeds×eps", "norm. score", "return", "length"]
+    tasks = any(_num(r.get("success_mean"), "{}") != "n/a" for r in rows)  # manipulation
+    head = ["setting", "method", "seeds×eps"] + (["success", "success (any step)"] if tasks else [])
+    head += ["norm. score", "return", "length"]
     head += ["diffusion steps / episode"] + (["diffusion steps / env step"] if per_step else [])
     head += ["plan / KL forwards", "future/scratch/past replans", "s/episode"]
     cells = []
@@ -50,6 +52,7 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
             str(r["setting"]),
             str(r.get("method", "")),
             f"{n_seeds}×{eps}",
+            *([_pm(r, "success", "{:.2f}"), _pm(r, "success_ever", "{:.2f}")] if tasks else []),
             _pm(r, "normalized_score"),
             _pm(r, "return"),
             _pm(r, "length"),

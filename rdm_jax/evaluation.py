@@ -10,6 +10,7 @@ turns the logs into one record per episode:
 | --- | --- |
 | setting, method, seed, episode | what ran; episode key = fold_in(PRNGKey(seed), episode) |
 | return, normalized_score | sum of rewards; D4RL score (`scores.normalized_score`, NaN if none) |
+| success, success_ever | manipulation: past the goal at the last / any logged step (else NaN) |
 | length | env steps taken (before `done`) |
 | diffusion_steps | denoiser forwards the decisions needed, per sample: plans, repairs, |
 |  | likelihood checks and both classifier-free-guidance passes counted |
@@ -58,6 +59,8 @@ RECORD_FIELDS = (
     "episode",
     "return",
     "normalized_score",
+    "success",
+    "success_ever",
     "length",
     "diffusion_steps",
     "diffusion_steps_per_step",
@@ -75,6 +78,8 @@ RECORD_FIELDS = (
 SUMMARY_METRICS = (
     "return",
     "normalized_score",
+    "success",
+    "success_ever",
     "length",
     "diffusion_steps",
     "diffusion_steps_per_step",
@@ -111,6 +116,7 @@ def make_eval_env(
     epsilon: float = 0.0,
     episode_length: int | None = None,
     goal_conditioned: bool = False,
+    disturbance: str = "none",
     **env_kwargs: Any,
 ) -> EvalEnv:
     """Builds env `name` for evaluation.
@@ -120,12 +126,23 @@ def make_eval_env(
       epsilon: probability of a uniform random action per step (paper locomotion: 0.03).
       episode_length: T (default: the env's D4RL length, Maze2D 300/600/800, else 1000).
       goal_conditioned: pass the maze goal (`rollout.maze_goal`) to the planner.
+      disturbance: manipulation only: one of `manipulation.DISTURBANCES` ("none", "grasp",
+        "nudge", "both"; `manipulation.DisturbanceWrapper`).
       **env_kwargs: forwarded to `envs.make` (e.g. physics="gym" for locomotion). NaN checks of
         actions are off unless `check_finite_actions=True` is passed; records flag non-finite
         episodes instead.
     """
     env_kwargs.setdefault("check_finite_actions", False)
     env = envs.make(name, **env_kwargs)
+    if disturbance != "none":
+        if envs.env_name_from_dataset(name) not in envs.MANIPULATION_ENVS:
+            raise ValueError(
+                f"disturbance={disturbance!r} exists for {list(envs.MANIPULATION_ENVS)}, not "
+                f"{name!r}; expected 'none' (locomotion uses epsilon, mazes interventions)."
+            )
+        from rdm_jax.envs import manipulation
+
+        env = manipulation.DisturbanceWrapper(env, disturbance)
     length = episode_length or getattr(env, "episode_length", None) or 1000
     if int(length) < 1:
         raise ValueError(f"episode_length must be >= 1; got {episode_length}.")
@@ -234,6 +251,17 @@ def _score(env_name: str, returns: np.ndarray) -> np.ndarray:
         return np.asarray(scores.normalized_score(env_name, returns), np.float64)
     except ValueError:  # No D4RL reference (e.g. a toy env).
         return np.full(np.shape(returns), np.nan)
+
+
+def _success(env_name: str, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(final [B], ever [B]) task success from logged obs [B, T, obs_dim]; NaN if no task."""
+    name = envs.env_name_from_dataset(env_name)
+    if name not in envs.MANIPULATION_ENVS:
+        nan = np.full(obs.shape[0], np.nan)
+        return nan, nan
+    from rdm_jax.envs import manipulation
+
+    return manipulation.success_from_obs(name, obs)
 
 
 def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, progress):
@@ -369,6 +397,7 @@ def episode_records(
     summary = rollout.summarize(log, planner, mode)
     b = len(pairs)
     score = _score(env_name, summary.returns)
+    success, success_ever = _success(env_name, log.obs)
     finite = np.isfinite(log.obs).all(axis=(1, 2)) & np.isfinite(log.reward).all(axis=1)
     records = []
     for i in range(b):
@@ -379,6 +408,8 @@ def episode_records(
             "episode": int(pairs[i, 1]),
             "return": float(summary.returns[i]),
             "normalized_score": float(score[i]),
+            "success": float(success[i]),
+            "success_ever": float(success_ever[i]),
             "length": int(summary.lengths[i]),
             "diffusion_steps": int(summary.forwards_needed[i]),
             # Per env step lived: episodes that fall early spend less, so budgets of methods

@@ -144,7 +144,7 @@ def plot_budget(
         "diffusion_steps_per_step": "diffusion steps per env step (all denoiser forwards)",
     }
     ax.set_xlabel(xlabels.get(x, x))
-    ax.set_ylabel("normalized return" if y == "normalized_score" else y)
+    ax.set_ylabel({"normalized_score": "normalized return", "success": "success rate"}.get(y, y))
     ax.set_title(title or "return vs diffusion budget")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -375,7 +375,8 @@ def replanned(decision: np.ndarray, alive: np.ndarray | None = None) -> np.ndarr
 def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     """Writes every plot of an evaluate/sweep results folder into `<results_dir>/plots/`.
 
-    * `budget.png` — normalized return vs diffusion steps per method (all settings);
+    * `budget.png` — normalized return (manipulation: success rate) vs diffusion steps per
+      method (all settings);
     * `budget_plan.png` — the same vs plan diffusion steps only (likelihood checks not
       counted, as the paper counts), where the summary has them;
     * `budget_per_step.png` — the same vs diffusion steps per env step lived (fair where
@@ -396,16 +397,17 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     meta, rows = res["meta"], res["summary"]
     out = os.path.join(results_dir, "plots")
     env_name = envs.env_name_from_dataset(meta["env_name"])
-    paths = [plot_budget(os.path.join(out, "budget.png"), rows, title=f"{env_name}: budget")]
+    y = "success" if env_name in envs.MANIPULATION_ENVS else "normalized_score"
+    budget = os.path.join(out, "budget.png")
+    paths = [plot_budget(budget, rows, y=y, title=f"{env_name}: budget")]
     if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (results since issue 14)
         title = f"{env_name}: budget without likelihood checks"
-        paths.append(
-            plot_budget(os.path.join(out, "budget_plan.png"), rows, x="plan_forwards", title=title)
-        )
+        path = os.path.join(out, "budget_plan.png")
+        paths.append(plot_budget(path, rows, x="plan_forwards", y=y, title=title))
     if rows and "diffusion_steps_per_step_mean" in rows[0]:  # results since session 5
         title = f"{env_name}: budget per env step"
         path = os.path.join(out, "budget_per_step.png")
-        paths.append(plot_budget(path, rows, x="diffusion_steps_per_step", title=title))
+        paths.append(plot_budget(path, rows, x="diffusion_steps_per_step", y=y, title=title))
     for label, setting in meta["settings"].items():
         log, pairs = results_io.load_log(os.path.join(results_dir, "logs", f"{label}.npz"))
         if not 0 <= episode < len(pairs):

@@ -130,14 +130,16 @@ def _pm(mean: float, se: float, fmt: str = "{:.1f}") -> str:
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """A plain-text table of `summarize` rows (mean ± SE over seeds).
 
-    "diffusion steps" counts every denoiser forward per sample (this project's budget);
-    "plan" only those of plans and repairs (the paper's count) and "KL checks" those of
-    likelihood checks (diffusion steps = plan + KL checks).
+    Manipulation rows (finite `success_mean`) show the success rate instead of the
+    normalized score. "diffusion steps" counts every denoiser forward per sample (this
+    project's budget); "plan" only those of plans and repairs (the paper's count) and "KL
+    checks" those of likelihood checks (diffusion steps = plan + KL checks).
     """
+    tasks = any(math.isfinite(r.get("success_mean") or math.nan) for r in rows)
     head = (
         "setting",
         "seeds×eps",
-        "norm. score",
+        "success" if tasks else "norm. score",
         "return",
         "diffusion steps",
         "plan",
@@ -153,7 +155,9 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
             (
                 r["setting"],
                 f"{r['n_seeds']}×{r['n_episodes'] // max(r['n_seeds'], 1)}",
-                _pm(r["normalized_score_mean"], r["normalized_score_se"]),
+                _pm(r["success_mean"], r["success_se"], "{:.2f}")
+                if tasks
+                else _pm(r["normalized_score_mean"], r["normalized_score_se"]),
                 _pm(r["return_mean"], r["return_se"]),
                 _pm(r["diffusion_steps_mean"], r["diffusion_steps_se"], "{:.0f}"),
                 f"{r['plan_forwards_mean']:.0f}",

@@ -4,10 +4,13 @@
 # locomotion.py) train on the GPU in a background process session that outlives the first
 # call; the second call, made at once (the machine stays warm ~30 s), waits for them and
 # returns float16 exports of up to four kept steps per planner (two tars per dataset).
+# Manipulation demos (DATASET = <task>-demos) are not generated there: copy them and their
+# cards into .gpudata/ (ignored; name it in carry) and they train with configs/manipulation.py.
 #   source scripts/gpu_setup.sh && bash scripts/gpu_locomotion.sh start "$OUT" DATASET...
 #   source scripts/gpu_setup.sh && bash scripts/gpu_locomotion.sh finish "$OUT" DATASET...
 # Env: TRAIN_END (s after `start` when training stops; default 1100), CALL_S (how long each
-# call waits; default 570), DATA_STEPS (dataset size for a smoke test; default D4RL's).
+# call waits; default 570), DATA_STEPS (dataset size for a smoke test; default D4RL's),
+# TRAIN_FLAGS (extra train.py flags, e.g. --config.train.num_steps=60000).
 set -u
 PHASE=${1:?usage: gpu_locomotion.sh start|finish OUT_DIR DATASET...}
 OUT_DIR=${2:?}
@@ -18,15 +21,20 @@ T_CALL=$(date +%s)
 mkdir -p "$W/logs" "$W/data" "$W/export"
 export PYTHONUNBUFFERED=1
 
-one_dataset() { # generate, train until TRAIN_END, export up to 4 kept steps
-  local ds=$1 env=${1%%-*}
-  JAX_PLATFORMS=cpu python experiments/make_dataset.py --dataset="$ds" --num_envs=64 \
-    ${DATA_STEPS:+--num_steps=$DATA_STEPS} --out="$W/data/$ds.hdf5" \
-    >"$W/logs/data_$ds.log" 2>&1 || return 1
+one_dataset() { # generate (or copy), train until TRAIN_END, export up to 4 kept steps
+  local ds=$1 env=${1%%-*} config=experiments/configs/locomotion.py
+  case "$ds" in *-demos) env=${ds%-demos} config=experiments/configs/manipulation.py ;; esac
+  if [ -f ".gpudata/$ds.hdf5" ]; then # carried from the CPU (manipulation demos)
+    cp ".gpudata/$ds.hdf5" ".gpudata/$ds.hdf5.card.json" "$W/data/" || return 1
+  else
+    JAX_PLATFORMS=cpu python experiments/make_dataset.py --dataset="$ds" --num_envs=64 \
+      ${DATA_STEPS:+--num_steps=$DATA_STEPS} --out="$W/data/$ds.hdf5" \
+      >"$W/logs/data_$ds.log" 2>&1 || return 1
+  fi
   local left=$(($(cat "$W/t0") + TRAIN_END - $(date +%s)))
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.25 python -m experiments.train \
-    --config=experiments/configs/locomotion.py --config.env_name="$env" \
-    --config.dataset="$W/data/$ds.hdf5" --workdir="$W/wd/$ds" \
+    --config="$config" --config.env_name="$env" \
+    --config.dataset="$W/data/$ds.hdf5" --workdir="$W/wd/$ds" ${TRAIN_FLAGS:-} \
     --config.train.keep_period=20000 --max_wall_s="$left" >"$W/logs/train_$ds.log" 2>&1
   local steps
   steps=$(ls "$W/wd/$ds/checkpoints" | grep -E '^[0-9]+$' | sort -n | python -c "

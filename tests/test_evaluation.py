@@ -110,12 +110,7 @@ def test_same_seeds_same_records_and_vmap_matches_map(result):
         LOADED, SETTINGS[:1], ENV, SEEDS, 2, model=MODEL, mode="vmap", batch_size=3
     )
     strip = lambda recs: [
-        {
-            k: v
-            for k, v in r.items()
-            if k not in ("wall_time_s", "forwards_executed", "normalized_score")
-        }
-        for r in recs
+        {k: v for k, v in r.items() if k != "forwards_executed"} for r in _comparable(recs)
     ]
     n = len(again.records)
     assert strip(again.records) == strip(result.records[:n])
@@ -133,8 +128,8 @@ def test_plans_are_logged_in_observation_space(result):
 
 
 def _comparable(records):
-    """Records without wall_time_s and normalized_score (NaN on the toy env; NaN != NaN)."""
-    drop = ("wall_time_s", "normalized_score")
+    """Records without wall_time_s, normalized_score and success (NaN on the toy env)."""
+    drop = ("wall_time_s", "normalized_score", "success", "success_ever")
     return [{k: v for k, v in r.items() if k not in drop} for r in records]
 
 

@@ -104,6 +104,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.episodes_per_seed = 2  # episodes per seed; keys fold_in(PRNGKey(seed), episode).
     c.eval.episode_length = 0  # T; 0 = 1000 (D4RL).
     c.eval.epsilon = 0.03  # random-action probability (paper's stochastic setting).
+    c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
     c.eval.mode = "map"  # "map": only taken branches run; "vmap": lock-step.
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
     c.eval.log_plans = False  # plans of 1000-step episodes are large; off by default.

@@ -372,3 +372,126 @@ def make_manipulation(
             f"{name}: unknown keyword arguments {sorted(kwargs)}; expected check_finite_actions."
         )
     return ManipulationEnv(name, check_finite_actions)
+
+
+# Disturbances (issue 18): the paper's RLBench runs nudge the object and perturb the grasp.
+GRASP_STEP = 40  # env step at which the grasp is pulled away (mid drive in the demos).
+GRASP_PULL = 0.05  # m the grip point is moved back toward its start; the fingers open.
+NUDGE_STEP = 100  # env step at which the hinge is nudged back (after a demo has finished).
+NUDGE_ANGLE = 0.3  # rad the hinge is turned against the task's direction.
+DISTURBANCES = ("none", "grasp", "nudge", "both")  # values of `make_disturbed(kind=...)`
+
+
+def disturb(params: TaskParams, data: mjx.Data, grasp: jax.Array, nudge: jax.Array) -> mjx.Data:
+    """Applies the grasp pull (where `grasp`) and the hinge nudge (where `nudge`). Pure.
+
+    Grasp pull: the grip point moves `GRASP_PULL` toward `gripper_start` (up / back from a
+    held handle; at most onto the start), the fingers open fully, gripper velocities are
+    zeroed. Nudge: the hinge angle moves `NUDGE_ANGLE` against `direction` (clipped to the
+    joint range [0, 2]) and its velocity is zeroed. Actuator targets need no change: every
+    step sets them anew from the state.
+
+    Args:
+      grasp, nudge: [] bool.
+
+    Returns:
+      The changed data (derived fields are not recomputed; the observation reads qpos/qvel).
+    """
+    qpos, qvel = data.qpos, data.qvel
+    away = params.gripper_start - qpos[GRIPPER]
+    dist = jnp.linalg.norm(away)
+    step = away * jnp.minimum(GRASP_PULL, dist) / jnp.maximum(dist, 1e-6)  # never past start
+    pulled = qpos.at[GRIPPER].add(step).at[FINGERS].set(MAX_FINGER)
+    qpos = jnp.where(grasp, pulled, qpos)
+    qvel = jnp.where(grasp, qvel.at[GRIPPER].set(0.0), qvel)
+    angle = jnp.clip(qpos[HINGE] - params.direction * NUDGE_ANGLE, 0.0, 2.0)
+    qpos = jnp.where(nudge, qpos.at[HINGE].set(angle), qpos)
+    qvel = jnp.where(nudge, qvel.at[HINGE].set(0.0), qvel)
+    return data.replace(qpos=qpos, qvel=qvel)
+
+
+class DisturbanceWrapper(Env):
+    """A `ManipulationEnv` whose grasp is pulled away and / or hinge nudged mid-episode.
+
+    `kind` (one of `DISTURBANCES`): "grasp" fires at env step `GRASP_STEP`, "nudge" at
+    `NUDGE_STEP`, "both" both. A disturbance fires inside that `step` call after the physics,
+    so the observation it returns is the disturbed state; reward and metrics are those of
+    the undisturbed physics step (the next step's reward counts the nudge's lost progress).
+    state.info: "disturb_t" int32 [] (env steps since reset), "disturbed" float32 [] (1.0
+    in a step that fired).
+    """
+
+    def __init__(self, env: ManipulationEnv, kind: str = "both"):
+        if kind not in DISTURBANCES:
+            raise ValueError(f"disturbance kind={kind!r}; expected one of {DISTURBANCES}.")
+        if not isinstance(env, ManipulationEnv):
+            raise ValueError(
+                f"DisturbanceWrapper wraps a ManipulationEnv directly; got {type(env).__name__}."
+            )
+        self.env = env
+        self.kind = kind
+        self.episode_length = env.episode_length
+
+    def __getattr__(self, name: str):
+        if name == "env":  # not yet set (e.g. during unpickling)
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def observation_size(self) -> int:
+        return self.env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    @property
+    def backend(self) -> str:
+        return self.env.backend
+
+    def reset(self, rng: jax.Array) -> State:
+        """The inner reset with the disturbance clock at 0."""
+        state = self.env.reset(rng)
+        info = {
+            **state.info,
+            "disturb_t": jnp.zeros((), jnp.int32),
+            "disturbed": jnp.zeros((), jnp.float32),
+        }
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """The inner step, then this step's disturbance (if any). Shapes as `ManipulationEnv`."""
+        t = state.info["disturb_t"] + 1
+        state = self.env.step(state, action)
+        grasp = (t == GRASP_STEP) & (self.kind in ("grasp", "both"))
+        nudge = (t == NUDGE_STEP) & (self.kind in ("nudge", "both"))
+        params = self.env.params
+        data = disturb(params, state.pipeline_state, grasp, nudge)
+        info = {**state.info, "disturb_t": t, "disturbed": (grasp | nudge).astype(jnp.float32)}
+        return state.replace(
+            pipeline_state=data,
+            obs=task_observation(params, data),
+            metrics={**state.metrics, **task_metrics(params, data)},
+            info=info,
+        )
+
+
+def success_from_obs(name: str, obs) -> np.ndarray:
+    """Success of task `name` read off logged observations.
+
+    Args:
+      name: one of `TASK_NAMES`.
+      obs: [..., T, OBS_SIZE] observations (the hinge angle is channel 7).
+
+    Returns:
+      (final [...], ever [...]) float64 arrays: 1.0 where the last observation / any
+      observation is past the goal (`TaskSpec.goal` in `TaskSpec.direction`), else 0.0.
+    """
+    if name not in SPECS:
+        raise ValueError(f"Unknown manipulation env {name!r}; expected one of {list(SPECS)}.")
+    obs = np.asarray(obs)
+    if obs.ndim < 2 or obs.shape[-1] != OBS_SIZE:
+        raise ValueError(f"obs has shape {obs.shape}; expected [..., T, {OBS_SIZE}].")
+    spec = SPECS[name]
+    past = spec.direction * (obs[..., 7] - spec.goal) >= 0.0
+    return past[..., -1].astype(np.float64), past.any(axis=-1).astype(np.float64)

@@ -1,0 +1,115 @@
+"""Manipulation disturbances (grasp pull, hinge nudge), success from logs, eval wiring."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from rdm_jax import envs, evaluation, results_io
+from rdm_jax.envs import manipulation as m
+
+
+@pytest.fixture(scope="module")
+def box():
+    return m.make_manipulation("close-box", check_finite_actions=False)
+
+
+def _data(env, angle, gripper):
+    qpos = m.initial_qpos(env.params, jnp.asarray(angle), jnp.asarray(gripper, jnp.float32))
+    qvel = jnp.arange(1.0, 7.0, dtype=jnp.float32)
+    return mjx.make_data(env.sys).replace(qpos=qpos.at[m.FINGERS].set(0.01), qvel=qvel)
+
+
+def test_grasp_pull_moves_the_gripper_toward_its_start_and_opens(box):
+    start = np.asarray(box.spec.gripper_start)
+    grip = start + np.array([0.0, 0.06, -0.08])  # 10 cm from the start
+    data = _data(box, 0.7, grip)
+    out = m.disturb(box.params, data, jnp.asarray(True), jnp.asarray(False))
+    moved = np.asarray(out.qpos[m.GRIPPER]) - grip
+    np.testing.assert_allclose(np.linalg.norm(moved), m.GRASP_PULL, rtol=1e-5)
+    np.testing.assert_allclose(moved / m.GRASP_PULL, [0.0, -0.6, 0.8], atol=1e-5)
+    np.testing.assert_allclose(out.qpos[m.FINGERS], [m.MAX_FINGER] * 2)
+    np.testing.assert_allclose(out.qvel[m.GRIPPER], 0.0)
+    assert float(out.qpos[m.HINGE]) == pytest.approx(0.7)  # the hinge is not touched
+    assert float(out.qvel[m.HINGE]) == 1.0
+    # Near the start, the pull stops on it (never past it).
+    near = m.disturb(box.params, _data(box, 0.7, start + 0.01), jnp.asarray(True), False)
+    np.testing.assert_allclose(near.qpos[m.GRIPPER], start, atol=1e-6)
+
+
+def test_nudge_turns_the_hinge_against_the_task_and_clips(box):
+    out = m.disturb(box.params, _data(box, 0.1, [0, 0, 0.3]), jnp.asarray(False), True)
+    assert float(out.qpos[m.HINGE]) == pytest.approx(0.1 + m.NUDGE_ANGLE)  # close-box: reopens
+    assert float(out.qvel[m.HINGE]) == 0.0
+    opener = m.make_manipulation("open-box")
+    low = m.disturb(opener.params, _data(opener, 0.1, [0, 0, 0.3]), False, jnp.asarray(True))
+    assert float(low.qpos[m.HINGE]) == 0.0  # open-box: 0.1 - 0.3 clipped at the range
+    same = m.disturb(box.params, _data(box, 0.4, [0, 0, 0.3]), False, False)
+    np.testing.assert_array_equal(same.qpos, _data(box, 0.4, [0, 0, 0.3]).qpos)
+
+
+@pytest.mark.slow
+def test_wrapper_fires_at_its_steps_and_is_deterministic(box, monkeypatch):
+    monkeypatch.setattr(m, "GRASP_STEP", 2)
+    monkeypatch.setattr(m, "NUDGE_STEP", 3)
+    wrapped = m.DisturbanceWrapper(box, "both")
+    action = jnp.asarray([0.3, -0.2, -0.5, 1.0])
+
+    def run(env, key):
+        state, out = env.reset(key), []
+        for _ in range(3):
+            state = env.step(state, action)
+            out.append((state.obs, state.info.get("disturbed", jnp.zeros(()))))
+        return out
+
+    key = jax.random.PRNGKey(3)
+    plain, dist = run(box, key), run(wrapped, key)
+    np.testing.assert_array_equal(plain[0][0], dist[0][0])  # step 1: nothing fired
+    assert [float(d) for _, d in dist] == [0.0, 1.0, 1.0]
+    assert not np.allclose(plain[1][0], dist[1][0])  # step 2: the grasp pull
+    assert float(dist[1][0][3]) == pytest.approx(2 * m.MAX_FINGER, abs=1e-6)  # fingers open
+    assert float(dist[2][0][7]) > float(plain[2][0][7])  # step 3: the lid nudged open
+    again = run(wrapped, key)
+    for (a, _), (b, _) in zip(dist, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_wrapper_and_eval_env_reject_bad_input(box):
+    with pytest.raises(ValueError, match="disturbance kind='shake'"):
+        m.DisturbanceWrapper(box, "shake")
+    with pytest.raises(ValueError, match="wraps a ManipulationEnv"):
+        m.DisturbanceWrapper(envs.make("maze2d-umaze"), "both")
+    with pytest.raises(ValueError, match="disturbance='nudge' exists for"):
+        evaluation.make_eval_env("maze2d-umaze", disturbance="nudge")
+    ev = evaluation.make_eval_env("close-box-demos", disturbance="grasp")
+    assert isinstance(ev.env, m.DisturbanceWrapper) and ev.env.kind == "grasp"
+    assert ev.episode_length == m.EPISODE_LENGTH and ev.env.observation_size == m.OBS_SIZE
+
+
+def test_success_from_obs_reads_the_hinge_angle():
+    obs = np.zeros((3, 4, m.OBS_SIZE))
+    obs[0, :, 7] = [1.3, 1.0, 0.5, 0.1]  # close-box: reaches 0.15 at the end
+    obs[1, :, 7] = [1.3, 0.1, 0.5, 0.6]  # passes, then reopened
+    obs[2, :, 7] = [1.3, 1.2, 1.1, 0.16]  # never
+    final, ever = m.success_from_obs("close-box", obs)
+    np.testing.assert_array_equal(final, [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(ever, [1.0, 1.0, 0.0])
+    final, _ = m.success_from_obs("open-box", obs)  # open-box: θ >= 1.3
+    np.testing.assert_array_equal(final, [0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"expected \[..., T, 12\]"):
+        m.success_from_obs("close-box", obs[..., :5])
+    with pytest.raises(ValueError, match="Unknown manipulation env 'hopper'"):
+        m.success_from_obs("hopper", obs)
+
+
+def test_table_shows_success_for_tasks_and_scores_otherwise():
+    row = {}
+    base = {"setting": "dd", "method": "dd", "n_seeds": 2, "n_episodes": 4}
+    for name in evaluation.SUMMARY_METRICS:
+        row[f"{name}_mean"], row[f"{name}_se"] = 10.0, 1.0
+    task = {**base, **row, "success_mean": 0.75, "success_se": 0.05}
+    table = results_io.format_table([task])
+    assert "success" in table.splitlines()[0] and "0.75 ± 0.05" in table
+    loco = {**base, **row, "success_mean": float("nan"), "success_se": float("nan")}
+    assert "norm. score" in results_io.format_table([loco]).splitlines()[0]
