@@ -36,7 +36,15 @@ _CACHE_DIR = flags.DEFINE_string("cache_dir", None, "Cache root (default $RDM_JA
 _OUT = flags.DEFINE_string("out", None, "Explicit output .hdf5 path instead of the cache.")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Regenerate even if a valid file exists.")
 _ACTION_NOISE = flags.DEFINE_float(
-    "action_noise", None, "Maze2D: σ of the Gaussian action noise (default 0.5, D4RL's)."
+    "action_noise",
+    None,
+    "Maze2D / manipulation: σ of the Gaussian action noise (defaults: Maze2D 0.5, D4RL's; "
+    "manipulation 0.3).",
+)
+_WAYPOINT_NOISE = flags.DEFINE_float(
+    "waypoint_noise",
+    None,
+    "Manipulation: σ (m) of the per-episode grasp-point offset, per axis (default 0.008).",
 )
 _POLICY_DIR = flags.DEFINE_string(
     "policy_dir", None, "Locomotion: directory of behavior policies (default rdm_jax/policies)."
@@ -52,6 +60,8 @@ def _options() -> dict:
     options = {}
     if _ACTION_NOISE.value is not None:
         options["action_noise"] = _ACTION_NOISE.value
+    if _WAYPOINT_NOISE.value is not None:
+        options["waypoint_noise"] = _WAYPOINT_NOISE.value
     if _POLICY_DIR.value is not None:
         options["policy_dir"] = _POLICY_DIR.value
     if _NUM_ENVS.value is not None:

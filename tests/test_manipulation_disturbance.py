@@ -1,5 +1,7 @@
 """Manipulation disturbances (grasp pull, hinge nudge), success from logs, eval wiring."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +75,8 @@ def test_wrapper_fires_at_its_steps_and_is_deterministic(box, monkeypatch):
     again = run(wrapped, key)
     for (a, _), (b, _) in zip(dist, again, strict=True):
         np.testing.assert_array_equal(a, b)
+    other = run(wrapped, jax.random.PRNGKey(4))  # another start: other states, same clock
+    assert not np.allclose(other[0][0], dist[0][0]) and [float(d) for _, d in other][1] == 1.0
 
 
 def test_wrapper_and_eval_env_reject_bad_input(box):
@@ -113,3 +117,65 @@ def test_table_shows_success_for_tasks_and_scores_otherwise():
     assert "success" in table.splitlines()[0] and "0.75 ± 0.05" in table
     loco = {**base, **row, "success_mean": float("nan"), "success_se": float("nan")}
     assert "norm. score" in results_io.format_table([loco]).splitlines()[0]
+
+
+def test_qpos_from_obs_inverts_the_observation(box):
+    qpos = np.asarray([0.7, 0.01, -0.12, 0.25, 0.02, 0.02], np.float32)
+    state = box.reset_to(qpos)
+    np.testing.assert_allclose(m.qpos_from_obs(state.obs), qpos, atol=1e-6)
+    with pytest.raises(ValueError, match=r"expected \[..., 12\]"):
+        m.qpos_from_obs(np.zeros(5))
+
+
+def _fake_results(tmp_path, disturbance="both", t=6):
+    """A results folder of one logged close-box episode (the lid closing linearly)."""
+    import json
+
+    from rdm_jax import rollout
+
+    obs = np.zeros((1, t, m.OBS_SIZE), np.float32)
+    obs[0, :, 0:3] = [0.0, -0.2, 0.3]
+    obs[0, :, 3] = 0.07
+    obs[0, :, 7] = np.linspace(1.2, 0.1, t)
+    zeros = np.zeros((1, t), np.float32)
+    log = rollout.EpisodeLog(
+        obs=obs,
+        action=np.zeros((1, t, m.ACTION_SIZE), np.float32),
+        reward=zeros,
+        done=zeros,
+        alive=np.ones((1, t), bool),
+        decision=np.zeros((1, t), np.int32),
+        kl=np.linspace(0.01, 0.02, t)[None].astype(np.float32),
+        distance=zeros,
+        forwards=zeros,
+        plan=np.zeros((1, t, 0, 0), np.float32),
+        plan_index=np.zeros((1, t), np.int32),
+    )
+    res = tmp_path / "res"
+    (res / "logs").mkdir(parents=True)
+    results_io.save_log(str(res / "logs" / "rdm-x.npz"), log, np.array([[100, 0]]))
+    meta = {"env_name": "close-box", "disturbance": disturbance, "settings": {"rdm-x": {}}}
+    for name, value in (("meta", meta), ("summary", []), ("episodes", [])):
+        (res / f"{name}.json").write_text(json.dumps(value))
+    return res
+
+
+@pytest.mark.requires_gl
+def test_episode_video_renders_every_logged_step(tmp_path):
+    import imageio.v3 as iio
+
+    from experiments import video
+
+    res = _fake_results(tmp_path)
+    gif, kl = video.write_episode_media(str(res), "rdm-x", 0, str(tmp_path / "ep.gif"))
+    frames = iio.imread(gif, index=None)
+    assert frames.shape[1:] == (240, 320, 3) and 1 < frames.shape[0] <= 6
+    assert not np.array_equal(frames[0], frames[-1])  # the lid moved
+    assert os.path.getsize(kl) > 0
+    assert video.disturbance_markers("both") == [
+        (m.GRASP_STEP, "grasp pulled"),
+        (m.NUDGE_STEP, "hinge nudged"),
+    ]
+    assert video.disturbance_markers("none") == []
+    with pytest.raises(ValueError, match="episode=3 is outside the 1 logged"):
+        video.write_episode_media(str(res), "rdm-x", 3)

@@ -476,6 +476,19 @@ class DisturbanceWrapper(Env):
         )
 
 
+def qpos_from_obs(obs) -> np.ndarray:
+    """Reconstructs qpos [..., 6] from observations [..., OBS_SIZE] (for rendering logs).
+
+    The hinge angle, grip point and opening are observed; the opening is split evenly
+    between the two fingers (the actuators command them symmetrically).
+    """
+    obs = np.asarray(obs, np.float64)
+    if obs.shape[-1] != OBS_SIZE:
+        raise ValueError(f"obs has shape {obs.shape}; expected [..., {OBS_SIZE}].")
+    half = obs[..., 3:4] / 2.0
+    return np.concatenate([obs[..., 7:8], obs[..., 0:3], half, half], axis=-1)
+
+
 def success_from_obs(name: str, obs) -> np.ndarray:
     """Success of task `name` read off logged observations.
 
