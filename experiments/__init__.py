@@ -24,6 +24,7 @@ from rdm_jax import calibration, evaluation, results_io, training
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
 from rdm_jax.data import SequenceConfig
 
 EVAL_SUBDIR = "eval"
@@ -157,7 +158,9 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
 CALIBRATION_SOURCES = ("fresh", "in_use")
 
 
-def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> evaluation.Calibration:
+def calibrate(
+    config: ml_collections.ConfigDict, loaded, eval_env, seeds
+) -> calibration.Calibration:
     """RDM thresholds from `config.eval`'s calibration settings (keys disjoint from `seeds`).
 
     `config.eval.calibration_source` (default "fresh" where the config has none):
@@ -167,7 +170,7 @@ def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> eva
     `calibration_interval` steps (0: open loop, so plan ages up to H − 1).
     """
     e = config.eval
-    evaluation.check_disjoint_seeds(seeds, e.calibration_seed)
+    settings_lib.check_disjoint_seeds(seeds, e.calibration_seed)
     source = e.get("calibration_source", "fresh")
     if source not in CALIBRATION_SOURCES:
         raise ValueError(
@@ -188,8 +191,8 @@ def calibrate(config: ml_collections.ConfigDict, loaded, eval_env, seeds) -> eva
         )
     else:
         start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
-        obs, goals = evaluation.calibration_starts(eval_env, start_key, e.calibration_states)
-        cal = evaluation.calibrate_thresholds(
+        obs, goals = calibration.calibration_starts(eval_env, start_key, e.calibration_states)
+        cal = calibration.calibrate_thresholds(
             loaded, replan_config(config, "rdm"), obs, plan_key, goals, **quantiles
         )
     logging.info(

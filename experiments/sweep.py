@@ -26,6 +26,7 @@ import experiments
 from experiments import evaluate
 from rdm_jax import evaluation, results_io, summaries
 from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
 
 
 def run_sweep(
@@ -54,9 +55,9 @@ def run_sweep(
     rdm, rpdm = (), ()
     if s.rdm_quantiles or s.rpdm_quantiles:
         cal = experiments.calibrate(config, loaded, eval_env, seeds)
-        rdm = evaluation.thresholds_for_quantiles(cal.kl, s.rdm_quantiles, e.scratch_margin)
-        rpdm = evaluation.thresholds_for_quantiles(cal.kl, s.rpdm_quantiles, e.scratch_margin)
-    settings = evaluation.sweep_settings(
+        rdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rdm_quantiles, e.scratch_margin)
+        rpdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rpdm_quantiles, e.scratch_margin)
+    settings = settings_lib.sweep_settings(
         bases,
         rdm_thresholds=rdm,
         rpdm_thresholds=rpdm,

@@ -1,6 +1,7 @@
-"""Likelihood calibration from plans in use, and how well the likelihood predicts failures.
+"""Likelihood calibration (fresh plans, plans in use) and how well the KL predicts failures.
 
-`evaluation.calibrate_thresholds` calibrates on fresh plans (one step old). A plan in use
+`calibrate_thresholds` calibrates on fresh plans (one step old) from `calibration_starts`
+(env resets). A plan in use
 ages: tracking error piles up in its likelihood (DESIGN.md §3), so thresholds set on fresh
 plans fire on healthy old plans. Here episodes run with a given planner (any method) in the
 evaluation env (with its ε), and at every step the likelihood L_t of the plan in use is
@@ -29,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
+from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
@@ -423,3 +425,62 @@ def separation(
                     }
                 )
     return rows
+
+
+def calibration_starts(eval_env: Any, key: jax.Array, m: int):
+    """M start states from env resets: (obs [M, obs_dim], goals [M, obs_dim] | None).
+
+    Args:
+      eval_env: an `evaluation.EvalEnv` (its env's reset and goal_fn are used).
+      key: PRNG key of the M resets.
+      m: M >= 1.
+    """
+    if m < 1:
+        raise ValueError(f"calibration needs >= 1 start state; got m={m}.")
+    states = jax.jit(jax.vmap(eval_env.env.reset))(jax.random.split(key, m))
+    goals = None if eval_env.goal_fn is None else jax.vmap(eval_env.goal_fn)(states)
+    return states.obs, goals
+
+
+def calibrate_thresholds(
+    loaded: ckpt.LoadedPlanner,
+    base: rp.ReplanConfig,
+    obs: jax.Array,
+    key: jax.Array,
+    goals: jax.Array | None = None,
+    *,
+    future_quantile: float = 0.9,
+    scratch_quantile: float = 0.99,
+    scratch_margin: float = 1.0,
+    model: model_lib.Planner | None = None,
+) -> Calibration:
+    """RDM thresholds from quantiles of the KL of fresh, exactly executed plans.
+
+    From each of the M start states, plan from scratch, step once observing exactly the
+    planned next state, and record the KL L_1 the planner computes (`planner.fresh_plan_kl`).
+    Such plans went as planned, so thresholds above most of their KLs fire only when the
+    execution leaves what the model finds likely: future = q(future_quantile), scratch =
+    scratch_margin × q(scratch_quantile) (`replan.thresholds_from_kl`).
+
+    Args:
+      loaded: the checkpoint.
+      base: a ReplanConfig whose kl_steps, temperature, guidance and n_scratch are used
+        (the method is set to "rdm"; its thresholds are ignored).
+      obs: [M, obs_dim] start states (env resets, `calibration_starts`, or dataset states).
+      key: PRNG key of the fresh plans (use keys disjoint from the evaluation seeds).
+      goals: [M, obs_dim] goals for goal-conditioned planners.
+      model: networks (default `build_planner(loaded.config)`).
+
+    Returns:
+      Calibration, with forwards = M × (a scratch plan + one likelihood check).
+    """
+    # Infinite thresholds: the second step keeps its plan (no repair is computed).
+    inf = math.inf
+    cfg = dataclasses.replace(base, method="rdm", future_threshold=inf, scratch_threshold=inf)
+    model = model or model_lib.build_planner(loaded.config)
+    planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
+    kl = np.asarray(planner_lib.fresh_plan_kl(planner, loaded.params, obs, key, goals))
+    future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
+    scratch_fw = int(planner.branch_forwards[cfg.branches.index(rp.Decision.SCRATCH)])
+    forwards = int(obs.shape[0]) * (scratch_fw + planner.kl_forwards)
+    return Calibration(future, scratch, kl, forwards, "fresh")

@@ -3,7 +3,7 @@
 * `plot_kl_curve`: the plan likelihood L_t along one episode, the RDM thresholds, and the
   replanning events (future / scratch / past) marked where they happened.
 * `plot_budget`: normalized return vs total diffusion steps per episode, one line per method
-  (mean ± SE over seeds; from `evaluation.summarize` rows).
+  (mean ± SE over seeds; from `records.summarize` rows).
 * `plot_maze_plans`: a Maze2D layout (walls from `rdm_jax.envs.mazes`) with the first plan,
   the replanned plans and the executed path.
 * `maze_episode_frames`: RGB frames (for a GIF, `envs.render.write_video`) of one Maze2D
@@ -121,7 +121,7 @@ def plot_budget(
 
     Args:
       path: output PNG.
-      rows: `evaluation.summarize` rows (need method, `{x}_mean`, `{y}_mean`, `{y}_se`).
+      rows: `records.summarize` rows (need method, `{x}_mean`, `{y}_mean`, `{y}_se`).
       x, y: the metrics to plot.
 
     Returns:

@@ -4,8 +4,8 @@ A results folder (`write_results`) holds
 
 | file | content |
 | --- | --- |
-| episodes.json, episodes.csv | one record per episode (`evaluation.RECORD_FIELDS`) |
-| summary.json, summary.csv | per setting, mean ± SE over seeds (`evaluation.summarize`) |
+| episodes.json, episodes.csv | one record per episode (`records.RECORD_FIELDS`) |
+| summary.json, summary.csv | per setting, mean ± SE over seeds (`records.summarize`) |
 | meta.json | the caller's meta (checkpoint, env, calibration, ...), settings and timing |
 | logs/<setting>.npz | the per-step `rollout.EpisodeLog` [B, T, ...] and its (seed, episode) pairs |
 
@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from rdm_jax import evaluation, integrity, rollout
+from rdm_jax import records as records_lib
 
 
 def _clean(x: Any) -> Any:
@@ -76,9 +77,9 @@ def write_results(
             "or choose another --name."
         )
     os.makedirs(os.path.join(out_dir, "logs"), exist_ok=True)
-    rows = evaluation.summarize(result.records)
+    rows = records_lib.summarize(result.records)
     write_json(os.path.join(out_dir, "episodes.json"), result.records)
-    write_csv(os.path.join(out_dir, "episodes.csv"), result.records, evaluation.RECORD_FIELDS)
+    write_csv(os.path.join(out_dir, "episodes.csv"), result.records, records_lib.RECORD_FIELDS)
     write_json(os.path.join(out_dir, "summary.json"), rows)
     write_csv(os.path.join(out_dir, "summary.csv"), rows, list(rows[0]) if rows else [])
     meta = {

@@ -36,7 +36,7 @@ TRAIN_TAGS = {
     "grad_norm": "train/grad_norm",
     "steps_per_s": "train/steps_per_s",
 }
-# Summary-row means (`evaluation.summarize`) written per setting as eval/<setting>/<metric>.
+# Summary-row means (`records.summarize`) written per setting as eval/<setting>/<metric>.
 EVAL_METRICS = (
     "normalized_score",
     "return",
@@ -123,7 +123,7 @@ def write_eval_summaries(
     Args:
       results_dir: the results folder (`results_io.write_results`); its tensorboard/ event
         files belong to its results, so they are replaced as `--overwrite` replaces those.
-      rows: summary rows of `evaluation.summarize`.
+      rows: summary rows of `records.summarize`.
       logs: setting label -> numpy EpisodeLog [S*E, T, ...] (`EvalResult.logs`).
 
     Returns:

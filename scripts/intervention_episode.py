@@ -54,7 +54,9 @@ from rdm_jax import calibration, envs, evaluation, plotting, results_io, rollout
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
+from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
 from rdm_jax.envs import locomotion, render
 from rdm_jax.envs.wrappers import Intervention, InterventionWrapper
 
@@ -294,7 +296,7 @@ def calibrated(config, loaded, eval_env, method: str, seed: int):
     setting = experiments.replan_config(config, method)
     rdm = experiments.replan_config(config, "rdm")
     if not config.eval.calibrate:
-        evaluation.check_disjoint_seeds((seed,), config.eval.calibration_seed)
+        settings_lib.check_disjoint_seeds((seed,), config.eval.calibration_seed)
         return setting, rdm, None
     cal = experiments.calibrate(config, loaded, eval_env, (seed,))
     thresholds = dict(
@@ -363,8 +365,8 @@ def run_intervention(
     clock.append(("episode", time.perf_counter()))  # compile + run, probe included
     planner = planner_lib.make_planner(model, loaded.normalizers, setting)
     wall = np.array([clock[-1][1] - clock[-2][1]])
-    label = evaluation.setting_label(setting)
-    record = evaluation.episode_records(rec.log, planner, "map", env_name, label, pairs, wall)[0]
+    label = settings_lib.setting_label(setting)
+    record = records_lib.episode_records(rec.log, planner, "map", env_name, label, pairs, wall)[0]
     log = rollout.EpisodeLog(*(np.asarray(v)[0] for v in rec.log))  # one episode, [T, ...]
     kl_probe = rec.kl[0, :, 0]  # [T]
     push = push_record(log, opts.push_step, payload, loaded.config.obs_dim)

@@ -40,6 +40,7 @@ from ml_collections import config_flags
 import experiments
 from rdm_jax import envs, evaluation, plotting, results_io
 from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
 from rdm_jax.envs import mazes, render
 
 DEFAULT_CONFIG = os.path.join(experiments.REPO_ROOT, "experiments", "configs", "maze2d.py")
@@ -130,7 +131,7 @@ def run_episode_gif(
             setting, future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
         )
     else:
-        evaluation.check_disjoint_seeds((opts.seed,), e.calibration_seed)
+        settings_lib.check_disjoint_seeds((opts.seed,), e.calibration_seed)
     clock.append(("calibration", time.perf_counter()))
     result = evaluation.evaluate(
         loaded,

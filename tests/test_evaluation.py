@@ -19,10 +19,12 @@ import pytest
 # The oracle planner of test_planner.py (x*, identity normalizers, the same replan settings).
 from test_planner import DIM, IDENTITY, KL_STEPS, X_STAR, H, N, oracle_model
 
+from rdm_jax import calibration, evaluation, plotting, results_io, rollout
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, plotting, results_io, rollout
 from rdm_jax import planner as planner_lib
+from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
@@ -72,7 +74,7 @@ def test_episode_keys_are_fold_in_of_seed_and_episode():
 
 def test_records_fields_and_hand_derived_diffusion_steps(result):
     assert len(result.records) == len(SETTINGS) * len(SEEDS) * 2
-    assert all(tuple(r) == evaluation.RECORD_FIELDS for r in result.records)
+    assert all(tuple(r) == records_lib.RECORD_FIELDS for r in result.records)
     by = {label: [r for r in result.records if r["setting"] == label] for label in result.logs}
     assert list(by) == ["rdm-f0.05-s50", "dd-s4-f2", "diffuser-s0"]
     for label, recs in by.items():
@@ -164,7 +166,7 @@ def test_settings_differing_only_in_knobs_compile_once(result, monkeypatch):
 
 
 def _rec(setting, seed, value):
-    base = dict.fromkeys(evaluation.SUMMARY_METRICS, 0.0)
+    base = dict.fromkeys(records_lib.SUMMARY_METRICS, 0.0)
     return {
         **base,
         "setting": setting,
@@ -180,7 +182,7 @@ def test_summary_is_mean_and_standard_error_over_seeds():
     # mean is 3 and the sample std sqrt(((1-3)² + (2-3)² + (6-3)²) / 2) = sqrt(7); SE = sqrt(7/3).
     recs = [_rec("a", s, v) for s, vs in ((0, (1, 1)), (1, (1, 3)), (2, (6, 6))) for v in vs]
     recs += [_rec("b", 0, 5.0)]
-    rows = evaluation.summarize(recs)
+    rows = records_lib.summarize(recs)
     assert [r["setting"] for r in rows] == ["a", "b"]
     assert rows[0]["n_seeds"] == 3 and rows[0]["n_episodes"] == 6
     assert rows[0]["return_mean"] == pytest.approx(3.0)
@@ -196,7 +198,7 @@ def test_write_results_round_trip_and_refuse_overwrite(result, tmp_path):
     for f in results_io.RESULT_FILES:
         assert os.path.getsize(os.path.join(out, f)) > 0
     with open(os.path.join(out, "episodes.csv")) as f:
-        assert f.readline().strip().split(",") == list(evaluation.RECORD_FIELDS)
+        assert f.readline().strip().split(",") == list(records_lib.RECORD_FIELDS)
     loaded = results_io.load_results(out)
     assert len(loaded["episodes"]) == len(result.records)
     assert loaded["episodes"][0]["normalized_score"] is None  # NaN is written as null
@@ -218,7 +220,7 @@ def test_calibration_is_quantiles_of_fresh_plan_kl():
     starts = jnp.stack([jnp.linspace(-0.1, 0.1, 12), jnp.linspace(0.05, -0.05, 12)], axis=1)
     key = jax.random.PRNGKey(5)
     dd = dataclasses.replace(BASE, method="dd")  # any method: calibration plans with RDM
-    cal = evaluation.calibrate_thresholds(
+    cal = calibration.calibrate_thresholds(
         LOADED,
         dd,
         starts,
@@ -242,14 +244,14 @@ def test_calibration_is_quantiles_of_fresh_plan_kl():
 
 def test_sweep_settings_grid():
     bases = {m: dataclasses.replace(BASE, method=m, n_future=2) for m in rp.METHODS}
-    grid = evaluation.sweep_settings(
+    grid = settings_lib.sweep_settings(
         bases,
         rdm_thresholds=[(0.1, 0.2), (0.3, 0.4)],
         dd_intervals=[(4, 2)],
         diffuser_intervals=[0, 3],
         sdm_thresholds=[0.25],
     )
-    labels = evaluation.setting_labels(grid)
+    labels = settings_lib.setting_labels(grid)
     assert labels == [
         "rdm-f0.1-s0.2",
         "rdm-f0.3-s0.4",
@@ -260,16 +262,16 @@ def test_sweep_settings_grid():
     ]
     assert all(c.n_future == 2 for c in grid)  # the per-method base applied
     with pytest.raises(ValueError, match="grid is empty"):
-        evaluation.sweep_settings(BASE)
+        settings_lib.sweep_settings(BASE)
     # Two points that are the same setting are refused, not dropped.
     with pytest.raises(ValueError, match="settings 0 and 1 are identical"):
-        evaluation.sweep_settings(bases, rdm_thresholds=[(0.1, 0.2), (0.1, 0.2)])
+        settings_lib.sweep_settings(bases, rdm_thresholds=[(0.1, 0.2), (0.1, 0.2)])
 
 
 def test_sweep_over_n_future_and_labels_never_merge_settings():
     bases = {m: dataclasses.replace(BASE, method=m) for m in rp.METHODS}
     # 0.12345 and 0.12349 both print as 0.123 with 3 significant digits.
-    grid = evaluation.sweep_settings(
+    grid = settings_lib.sweep_settings(
         bases, rdm_thresholds=[(0.12345, 0.5), (0.12349, 0.5)], rdm_n_future=[2, 3]
     )
     assert [(c.future_threshold, c.n_future) for c in grid] == [
@@ -278,19 +280,19 @@ def test_sweep_over_n_future_and_labels_never_merge_settings():
         (0.12345, 3),
         (0.12349, 3),
     ]
-    assert evaluation.setting_labels(grid) == [
+    assert settings_lib.setting_labels(grid) == [
         "rdm-f0.123-s0.5-n_future=2-future_threshold=0.12345",
         "rdm-f0.123-s0.5-n_future=2-future_threshold=0.12349",
         "rdm-f0.123-s0.5-n_future=3-future_threshold=0.12345",
         "rdm-f0.123-s0.5-n_future=3-future_threshold=0.12349",
     ]
-    assert evaluation.setting_labels([BASE]) == ["rdm-f0.05-s50"]  # no collision: short
+    assert settings_lib.setting_labels([BASE]) == ["rdm-f0.05-s50"]  # no collision: short
     # The periodic-scratch ablation: one point on, one off, labelled apart.
-    grid = evaluation.sweep_settings(
+    grid = settings_lib.sweep_settings(
         bases, rdm_thresholds=[(0.1, 0.2)], rdm_periodic_scratch=[True, False]
     )
     assert [c.periodic for c in grid] == [True, False]
-    assert evaluation.setting_labels(grid) == [
+    assert settings_lib.setting_labels(grid) == [
         "rdm-f0.1-s0.2-periodic_scratch=True",
         "rdm-f0.1-s0.2-periodic_scratch=False",
     ]
@@ -306,7 +308,7 @@ def test_make_eval_env_and_bad_input():
     with pytest.raises(ValueError, match="goal-conditioned planner needs a maze env"):
         evaluation.make_eval_env("hopper", goal_conditioned=True)
     with pytest.raises(ValueError, match="also an evaluation seed"):
-        evaluation.check_disjoint_seeds((1, 2, 3), 2)
+        settings_lib.check_disjoint_seeds((1, 2, 3), 2)
     with pytest.raises(ValueError, match="settings 0 and 1 are identical"):
         evaluation.evaluate(LOADED, (BASE, BASE), ENV, SEEDS, model=MODEL)
     with pytest.raises(ValueError, match="expects obs_dim=2"):
@@ -332,7 +334,7 @@ def test_plots_write_pngs(result, tmp_path):
             scratch_threshold=50.0,
         )
     )
-    rows = evaluation.summarize(result.records)
+    rows = records_lib.summarize(result.records)
     _png_ok(plotting.plot_budget(str(tmp_path / "b.png"), rows, x="diffusion_steps", y="return"))
     steps = plotting.replanned(log.decision[0], log.alive[0])
     np.testing.assert_array_equal(steps, [0, H - 1])  # first plan and the exhausted replan

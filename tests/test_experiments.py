@@ -25,7 +25,8 @@ from experiments import sweep as sweep_script
 from experiments import train as train_script
 from experiments.configs import tiny
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, plotting, results_io, summaries
+from rdm_jax import plotting, results_io, summaries
+from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import generate, write_d4rl
 
@@ -108,10 +109,10 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     # evaluate: per-episode records, JSON and CSV, for methods × seeds × episodes.
     n = len(c.eval.methods) * len(c.eval.seeds) * c.eval.episodes_per_seed
     episodes = _json(os.path.join(results, "episodes.json"))
-    assert len(episodes) == n and all(tuple(r) == evaluation.RECORD_FIELDS for r in episodes)
+    assert len(episodes) == n and all(tuple(r) == records_lib.RECORD_FIELDS for r in episodes)
     with open(os.path.join(results, "episodes.csv")) as f:
         lines = f.read().splitlines()
-    assert lines[0].split(",") == list(evaluation.RECORD_FIELDS) and len(lines) == n + 1
+    assert lines[0].split(",") == list(records_lib.RECORD_FIELDS) and len(lines) == n + 1
     assert {r["method"] for r in episodes} == set(c.eval.methods)
     assert {r["seed"] for r in episodes} == set(c.eval.seeds)
     for r in episodes:

@@ -9,6 +9,7 @@ import pytest
 from mujoco import mjx
 
 from rdm_jax import envs, evaluation, results_io
+from rdm_jax import records as records_lib
 from rdm_jax.envs import manipulation as m
 
 
@@ -110,7 +111,7 @@ def test_success_from_obs_reads_the_hinge_angle():
 def test_table_shows_success_for_tasks_and_scores_otherwise():
     row = {}
     base = {"setting": "dd", "method": "dd", "n_seeds": 2, "n_episodes": 4}
-    for name in evaluation.SUMMARY_METRICS:
+    for name in records_lib.SUMMARY_METRICS:
         row[f"{name}_mean"], row[f"{name}_se"] = 10.0, 1.0
     task = {**base, **row, "success_mean": 0.75, "success_se": 0.05}
     table = results_io.format_table([task])
