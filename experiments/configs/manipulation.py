@@ -1,6 +1,6 @@
 """Manipulation (open-box, close-box, close-fridge): a state planner with inverse dynamics.
 
-Derived from `locomotion.py` (every inherited field is documented there); this file sets
+Derived from `locomotion.py` (every field is documented in `base.py`); this file sets
 what differs. The replanning budget is the paper's RLBench setting (its release: N_s = 400,
 N_f = 100, I = {10, 20, 30}), so the model has N = 400 diffusion steps. The denoiser is the
 CPU recipe's residual MLP over the flattened plan (issue 15), horizon 64 (a demo drives the

@@ -1,0 +1,124 @@
+"""The fields every experiment config has, each documented once; the domains override values.
+
+`maze2d.py`, `locomotion.py` and `manipulation.py` start from `get_config()` here and set
+what their domain changes (the paper's values are noted beside each override). The values
+here are Diffuser's defaults where a domain-neutral one exists; `env_name` and `dataset`
+must be set.
+"""
+
+import ml_collections
+
+
+def get_config() -> ml_collections.ConfigDict:
+    """Every field of an experiment config, with Diffuser's defaults."""
+    c = ml_collections.ConfigDict()
+    c.env_name = ""  # env the planner is trained for (rdm_jax.envs.ENV_NAMES); set per domain.
+    c.dataset = ""  # D4RL-layout HDF5 file (experiments/make_dataset.py writes one); required.
+    c.env_kwargs = ml_collections.ConfigDict()  # extra envs.make arguments (per env).
+
+    c.model = ml_collections.ConfigDict()  # planner networks and diffusion (model.ModelConfig).
+    c.model.horizon = 64  # H (paper: 64 locomotion, 128 U-Maze, 256 Medium / Large).
+    c.model.n_diffusion_steps = 256  # N (paper: 256 Maze2D, 200 locomotion).
+    c.model.predict_epsilon = False  # Diffuser Maze2D predicts τ⁰ (False), DD predicts ε.
+    c.model.clip_denoised = True  # clip predicted τ⁰ to [-1, 1] in normalized space.
+    c.model.include_actions = False  # True: plan (action, state) pairs, as Diffuser does.
+    c.model.dim = 32  # U-Net base channels (Diffuser: 32).
+    c.model.dim_mults = (1, 4, 8)  # U-Net channel multipliers (Diffuser Maze2D: (1, 4, 8)).
+    c.model.condition = "none"  # "none" | "returns" (guidance) | "goal" (inpainted last state).
+    c.model.use_inverse_dynamics = True  # MLP (s_t, s_t+1) -> a_t executes a state plan.
+    c.model.inv_hidden_dim = 256  # inverse-dynamics hidden width (DD: 256).
+    c.model.architecture = "unet"  # denoiser: "unet" (temporal U-Net) or "mlp" (TrajectoryMLP).
+    c.model.mlp_width = 512  # MLP denoiser: hidden width (architecture "mlp" only).
+    c.model.mlp_depth = 3  # MLP denoiser: residual blocks (architecture "mlp" only).
+
+    c.data = ml_collections.ConfigDict()  # training windows (data.SequenceConfig).
+    c.data.max_path_length = 1000  # longest episode kept (D4RL locomotion: 1000).
+    c.data.use_padding = True  # windows may run into edge padding after an episode.
+    c.data.discount = 0.99  # returns-to-go discount (returns planners).
+    c.data.returns_scale = 1.0  # returns-to-go divisor (returns planners).
+    c.data.termination_penalty = 0.0  # reward added at true terminations.
+    c.data.normalizer = "limits"  # "limits" (Diffuser: data range to [-1, 1]) | "gaussian" | "cdf".
+
+    c.train = ml_collections.ConfigDict()  # optimization (training.TrainConfig).
+    c.train.learning_rate = 2e-4  # Adam step size (paper: 2e-4).
+    c.train.batch_size = 64  # windows per step (paper: 64).
+    c.train.num_steps = 500_000  # total steps (a long GPU run; Diffuser trains 2M).
+    c.train.ema_decay = 0.995  # EMA decay (Diffuser: 0.995).
+    c.train.ema_start = 1000  # steps before the EMA starts tracking.
+    c.train.action_weight = 1.0  # loss weight of a_0 (only with include_actions).
+    c.train.cond_dropout = 0.25  # returns-condition dropout for guidance (DD: 0.25).
+    c.train.inv_loss_weight = 1.0  # inverse-dynamics loss weight.
+    c.train.grad_clip_norm = 0.0  # global-norm clipping; 0 = off.
+    c.train.inv_pairs = 0  # inverse-dynamics pairs per step (0 = all B·(H−1)).
+    c.train.steps_per_call = 1  # train steps per jitted call (lax.scan).
+    c.train.seed = 0  # root seed of init, batches and noise.
+    c.train.log_every = 1000  # steps between progress logs (loss, steps/s, ETA).
+    c.train.save_every = 20_000  # steps between checkpoints.
+    c.train.keep_period = 0  # checkpoints at multiples of this step are kept (0: newest 3).
+
+    c.replan = ml_collections.ConfigDict()  # shared by all methods (replan.ReplanConfig).
+    c.replan.n_scratch = 256  # N_s: steps of a plan from scratch (= N).
+    c.replan.n_future = 80  # N_f: steps of a future-context repair (paper Maze2D: 80).
+    c.replan.n_past = 80  # N_p: steps of a past-context repair (RPDM).
+    c.replan.kl_steps = (5, 10, 15)  # I: steps of the likelihood check (paper).
+    c.replan.future_threshold = 0.5  # RDM future threshold (nats); replaced by calibration.
+    c.replan.scratch_threshold = 0.7  # RDM scratch threshold (nats); replaced by calibration.
+    c.replan.scratch_interval = 0  # DD / Diffuser: scratch every k steps (0: when exhausted).
+    c.replan.future_interval = 0  # DD: future-context repair every k steps (0: never).
+    c.replan.distance_threshold = 0.1  # SDM: normalized state error that triggers a repair.
+    # Scratch once H-1 steps since the last scratch plan (None: on for rdm/rpdm only).
+    c.replan.periodic_scratch = ml_collections.config_dict.placeholder(bool)
+    c.replan.kl_context = "observed_prefix"  # KL scores: "observed_prefix" or "remaining".
+    c.replan.past_shift = False  # RPDM: False = paper (executed states fixed in place).
+    c.replan.past_context = 8  # RPDM with past_shift: executed states kept (window).
+    c.replan.temperature = 0.1  # sampling noise scale (RDM release: 0.1).
+    c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
+    c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
+    c.replan.target_return = 0.9  # returns condition (returns planners only).
+
+    c.methods = ml_collections.ConfigDict()  # per-method overrides of c.replan.
+    c.methods.rdm = ml_collections.ConfigDict()  # RDM: calibrated thresholds, no overrides.
+    c.methods.dd = ml_collections.ConfigDict()  # DD: fixed-interval replanning.
+    c.methods.dd.scratch_interval = 64  # DD: plan from scratch every k steps (H / 2).
+    c.methods.dd.future_interval = 16  # DD: future-context repair every k steps.
+    c.methods.diffuser = ml_collections.ConfigDict()  # Diffuser: replanning from scratch only.
+    c.methods.diffuser.scratch_interval = 0  # Diffuser: open loop (replan when exhausted).
+    c.methods.sdm = ml_collections.ConfigDict()  # SDM: c.replan.distance_threshold.
+    c.methods.rpdm = ml_collections.ConfigDict()  # RPDM: calibrated thresholds.
+
+    c.eval = ml_collections.ConfigDict()  # evaluation (evaluate.py) and calibration.
+    c.eval.env_name = ""  # env to evaluate on ("" = the checkpoint's env).
+    c.eval.methods = ("rdm", "dd", "diffuser")  # methods to compare.
+    c.eval.seeds = (100, 101, 102, 103, 104)  # evaluation seeds (disjoint from calibration).
+    c.eval.episodes_per_seed = 4  # episodes per seed; keys fold_in(PRNGKey(seed), episode).
+    c.eval.episode_length = 0  # T; 0 = the env's length (Maze2D 300/600/800, else 1000).
+    c.eval.epsilon = 0.0  # random-action probability (paper locomotion: 0.03).
+    c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
+    c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; or "vmap".
+    c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
+    c.eval.log_plans = False  # keep plans of the first plan_episodes episodes (memory).
+    c.eval.plan_episodes = 2  # episodes whose plans are kept.
+    c.eval.controller = "auto"  # "auto": PD tracker for Maze2D, else inverse dynamics.
+    c.eval.calibrate = True  # set RDM/RPDM thresholds from fresh-plan KL quantiles.
+    c.eval.calibration_seed = 9000  # seed of the calibration starts and plans.
+    c.eval.calibration_source = "fresh"  # "fresh" plans or plans "in_use" at every age.
+    c.eval.calibration_states = 64  # M start states (env resets) for fresh calibration.
+    c.eval.calibration_episodes = 8  # episodes for in-use calibration.
+    c.eval.calibration_interval = 0  # in-use: scratch every k steps (0: open loop, ages < H).
+    c.eval.future_quantile = 0.9  # future threshold = this quantile of fresh-plan KL.
+    c.eval.scratch_quantile = 0.99  # scratch threshold = this quantile × margin.
+    c.eval.scratch_margin = 1.5  # multiplier of the scratch quantile (>= 1).
+
+    c.sweep = ml_collections.ConfigDict()  # return-vs-diffusion-budget grid (sweep.py).
+    c.sweep.seeds = (200, 201, 202, 203, 204)  # tuning seeds, disjoint from c.eval.seeds.
+    c.sweep.episodes_per_seed = 2  # episodes per seed and setting.
+    # RDM points as (future, scratch) quantile pairs of the fresh-plan KL.
+    c.sweep.rdm_quantiles = ((0.5, 0.9), (0.8, 0.95), (0.9, 0.99), (0.97, 0.999))
+    c.sweep.rdm_n_future = ()  # N_f of every RDM point (() = c.replan.n_future).
+    c.sweep.rdm_periodic_scratch = ()  # periodic scratch of every RDM point (ablation).
+    c.sweep.rpdm_quantiles = ()  # RPDM points, as rdm_quantiles.
+    c.sweep.dd_intervals = ((32, 8), (64, 16), (128, 32))  # DD (scratch, future) intervals.
+    c.sweep.diffuser_intervals = (0, 32, 64)  # Diffuser scratch intervals (0 = open loop).
+    c.sweep.sdm_thresholds = ()  # SDM distance thresholds.
+    c.sweep.log_plans = False  # plans are not kept in sweeps (memory).
+    return c
