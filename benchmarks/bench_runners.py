@@ -29,7 +29,7 @@ from absl import app, flags
 from brax.envs.base import Wrapper
 from planner_configs import device_info
 
-import experiments
+from experiments import from_config
 from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
@@ -92,7 +92,7 @@ def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[floa
     )
     model = model_lib.build_planner(mc)
     cfg = locomotion.get_config()
-    base = experiments.replan_config(cfg, "rdm")
+    base = from_config.replan_config(cfg, "rdm")
     return _calibrated(env, model, loaded.normalizers, loaded.params, base, quantiles)
 
 
@@ -180,7 +180,7 @@ def _device_peak_mb() -> float | None:
 
 def main(argv):
     del argv  # Unused.
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     q = tuple(float(x) for x in _QUANTILES.value)
     if _CHECKPOINT.value:
         built = build_trained(_CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q)

@@ -34,8 +34,8 @@ import numpy as np
 from absl import app, flags
 from planner_configs import device_info
 
-import experiments
 import rdm_jax  # noqa: F401  (quiet start before mujoco.mjx is imported)
+from experiments import from_config
 from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import evaluation, rollout
@@ -103,15 +103,15 @@ def main(argv):
     config.eval.scratch_margin = 1.0
     if _PHYSICS.value:
         config.env_kwargs.physics = _PHYSICS.value
-    _, eval_env = experiments.load_for_eval(config, _CHECKPOINT.value)
+    _, eval_env = from_config.load_for_eval(config, _CHECKPOINT.value)
     env = eval_env.env
     model = model_lib.build_planner(mc)
-    cfg = experiments.replan_config(config, _METHOD.value)
+    cfg = from_config.replan_config(config, _METHOD.value)
     thresholds = None
     if cfg.uses_likelihood and _THRESHOLDS.value:
         thresholds = [float(v) for v in _THRESHOLDS.value]
     elif cfg.uses_likelihood:
-        cal = experiments.calibrate(config, loaded, eval_env, (_SEED.value,))
+        cal = from_config.calibrate(config, loaded, eval_env, (_SEED.value,))
         thresholds = [cal.future_threshold, cal.scratch_threshold]
     if thresholds is not None:
         cfg = dataclasses.replace(
@@ -231,7 +231,7 @@ def main(argv):
         flush=True,
     )
     out = dict(
-        checkpoint=experiments.repo_path(_CHECKPOINT.value),
+        checkpoint=from_config.repo_path(_CHECKPOINT.value),
         method=_METHOD.value,
         epsilon=_EPSILON.value,
         physics=_PHYSICS.value or "gym",

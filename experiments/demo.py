@@ -20,9 +20,8 @@ import jax
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
 import rdm_jax
-from experiments import evaluate
+from experiments import evaluate, from_config
 from experiments import train as train_lib
 from rdm_jax import plotting
 from rdm_jax.data import cache
@@ -89,7 +88,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     workdir = flags.FLAGS.workdir
     if not jax.config.jax_compilation_cache_dir:  # Re-runs of the demo skip compiling.
         jax.config.update("jax_compilation_cache_dir", os.path.join(workdir, "jax_cache"))

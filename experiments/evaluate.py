@@ -20,7 +20,7 @@ import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import evaluation, results_io, summaries
 
 
@@ -40,15 +40,15 @@ def run_evaluation(
       (EvalResult, summary rows, results folder).
     """
     e = config.eval
-    out_dir = experiments.results_dir(workdir, experiments.EVAL_SUBDIR, name)
-    experiments.refuse_existing_results(out_dir, overwrite)
+    out_dir = from_config.results_dir(workdir, from_config.EVAL_SUBDIR, name)
+    from_config.refuse_existing_results(out_dir, overwrite)
     if not e.methods:
         raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
-    settings = [experiments.replan_config(config, m) for m in e.methods]  # validates names
-    loaded, eval_env = experiments.load_for_eval(config, checkpoint or workdir)
+    settings = [from_config.replan_config(config, m) for m in e.methods]  # validates names
+    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir)
     cal = None
     if e.calibrate and any(s.uses_likelihood for s in settings):
-        cal = experiments.calibrate(config, loaded, eval_env, e.seeds)
+        cal = from_config.calibrate(config, loaded, eval_env, e.seeds)
         settings = [
             dataclasses.replace(
                 s, future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
@@ -69,8 +69,8 @@ def run_evaluation(
         plan_episodes=e.plan_episodes,
         controller=e.controller,
     )
-    meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
-    meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
+    meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
+    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
     if tensorboard:
         summaries.write_eval_summaries(out_dir, rows, result.logs)
@@ -100,7 +100,7 @@ def define_flags(name: str = "eval", subdir: str = "eval") -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     run_evaluation(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
 

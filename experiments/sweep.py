@@ -22,8 +22,7 @@ from __future__ import annotations
 import ml_collections
 from absl import app, flags, logging
 
-import experiments
-from experiments import evaluate
+from experiments import evaluate, from_config
 from rdm_jax import evaluation, results_io, summaries
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
@@ -45,16 +44,16 @@ def run_sweep(
       (EvalResult, summary rows, results folder).
     """
     s, e = config.sweep, config.eval
-    out_dir = experiments.results_dir(workdir, experiments.SWEEP_SUBDIR, name)
-    experiments.refuse_existing_results(out_dir, overwrite)
+    out_dir = from_config.results_dir(workdir, from_config.SWEEP_SUBDIR, name)
+    from_config.refuse_existing_results(out_dir, overwrite)
     seeds = tuple(s.seeds) or tuple(e.seeds)
     # Per-method bases: config.replan with config.methods[m]; the grid sets the swept fields.
-    bases = {m: experiments.replan_config(config, m) for m in rp.METHODS}
-    loaded, eval_env = experiments.load_for_eval(config, checkpoint or workdir)
+    bases = {m: from_config.replan_config(config, m) for m in rp.METHODS}
+    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir)
     cal = None
     rdm, rpdm = (), ()
     if s.rdm_quantiles or s.rpdm_quantiles:
-        cal = experiments.calibrate(config, loaded, eval_env, seeds)
+        cal = from_config.calibrate(config, loaded, eval_env, seeds)
         rdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rdm_quantiles, e.scratch_margin)
         rpdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rpdm_quantiles, e.scratch_margin)
     settings = settings_lib.sweep_settings(
@@ -85,9 +84,9 @@ def run_sweep(
         plan_episodes=e.plan_episodes,
         controller=e.controller,
     )
-    meta = experiments.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
+    meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed
-    meta["calibration_forwards"] = experiments.calibration_forwards(result.settings, cal)
+    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
     if tensorboard:
         summaries.write_eval_summaries(out_dir, rows, result.logs)
@@ -100,7 +99,7 @@ def run_sweep(
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     run_sweep(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
 

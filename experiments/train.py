@@ -28,7 +28,7 @@ import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
@@ -86,9 +86,9 @@ def train(
         )
     env = envs.make(config.env_name, check_finite_actions=False)  # ValueError if unknown.
     data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
-    seq = experiments.sequence_config(config)
-    mc = experiments.model_config(config, data.obs_dim, data.act_dim)
-    tc = experiments.train_config(config)
+    seq = from_config.sequence_config(config)
+    mc = from_config.model_config(config, data.obs_dim, data.act_dim)
+    tc = from_config.train_config(config)
     extra = {
         "dataset": os.path.abspath(config.dataset),
         "dataset_transitions": data.num_transitions,
@@ -216,7 +216,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from, f.tensorboard)
     if f.export_dir:

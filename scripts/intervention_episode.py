@@ -6,7 +6,7 @@
 The measured runs and their numbers: results/<dataset>/intervention/README.md.
 
 Loads a shipped locomotion planner, calibrates the RDM thresholds as `experiments/evaluate.py`
-does (`experiments.calibrate`, on the unpushed env; default: KL of the plans in use in 2
+does (`from_config.calibrate`, on the unpushed env; default: KL of the plans in use in 2
 episodes that plan from scratch every 8 steps), then runs ONE episode (key
 fold_in(PRNGKey(seed), 0), as `evaluate` keys episode 0 of a seed) in which
 `envs.wrappers.InterventionWrapper` adds the push payload to qvel after the physics of env
@@ -49,7 +49,7 @@ import numpy as np
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import calibration, envs, evaluation, plotting, results_io, rollout
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
@@ -60,9 +60,9 @@ from rdm_jax import settings as settings_lib
 from rdm_jax.envs import locomotion, render
 from rdm_jax.envs.wrappers import Intervention, InterventionWrapper
 
-DEFAULT_CONFIG = os.path.join(experiments.REPO_ROOT, "experiments", "configs", "locomotion.py")
+DEFAULT_CONFIG = os.path.join(from_config.REPO_ROOT, "experiments", "configs", "locomotion.py")
 DEFAULT_CHECKPOINT = os.path.join(
-    experiments.REPO_ROOT, "rdm_jax", "checkpoints", "hopper-medium-expert"
+    from_config.REPO_ROOT, "rdm_jax", "checkpoints", "hopper-medium-expert"
 )
 DECISION_NAMES = {int(d): d.name.lower() for d in rp.Decision}  # keep/future/scratch/past
 FILES = ("episode.json", "kl_curve.png", "episode.gif")
@@ -83,7 +83,7 @@ class EpisodeOptions:
         calibration seed. 101: the shipped hopper's unpushed RDM episode lives 1000 steps.
       episode_length: T, env steps.
       calibrate: calibrate the RDM thresholds (else config.replan's thresholds).
-      calibration_source: "in_use" or "fresh" (`experiments.calibrate`).
+      calibration_source: "in_use" or "fresh" (`from_config.calibrate`).
       calibration_interval: in-use calibration: scratch every k steps (0: open loop).
       calibration_episodes: in-use calibration: episodes.
       window: steps before / after the push whose decisions `around_push` counts.
@@ -125,10 +125,10 @@ class EpisodeOptions:
             raise ValueError(f"push={list(self.push)}; expected one or nv finite floats.")
         if self.method not in rp.METHODS:
             raise ValueError(f"method={self.method!r}; expected one of {rp.METHODS}.")
-        if self.calibration_source not in experiments.CALIBRATION_SOURCES:
+        if self.calibration_source not in from_config.CALIBRATION_SOURCES:
             raise ValueError(
                 f"calibration_source={self.calibration_source!r}; expected one of "
-                f"{experiments.CALIBRATION_SOURCES}."
+                f"{from_config.CALIBRATION_SOURCES}."
             )
         for name in ("calibration_interval", "window"):
             if getattr(self, name) < 0:
@@ -269,7 +269,7 @@ def per_step_lists(log, kl_probe: np.ndarray) -> dict[str, list]:
 def default_out(meta: dict[str, Any], env_name: str, method: str) -> str:
     """results/<dataset>/intervention/<method> (dataset from the checkpoint's meta)."""
     dataset = meta.get("extra", {}).get("dataset_metadata", {}).get("dataset") or env_name
-    return os.path.join(experiments.REPO_ROOT, "results", dataset, "intervention", method)
+    return os.path.join(from_config.REPO_ROOT, "results", dataset, "intervention", method)
 
 
 def episode_config(config: ml_collections.ConfigDict, env_name: str, opts: EpisodeOptions):
@@ -289,16 +289,16 @@ def episode_config(config: ml_collections.ConfigDict, env_name: str, opts: Episo
 def calibrated(config, loaded, eval_env, method: str, seed: int):
     """(the method's ReplanConfig, RDM's ReplanConfig, Calibration | None).
 
-    With `config.eval.calibrate`, RDM's thresholds come from `experiments.calibrate` (on
+    With `config.eval.calibrate`, RDM's thresholds come from `from_config.calibrate` (on
     the unpushed env, seeds disjoint from `seed`) and replace those of a method that uses
     the likelihood; for other methods they are only drawn for reference.
     """
-    setting = experiments.replan_config(config, method)
-    rdm = experiments.replan_config(config, "rdm")
+    setting = from_config.replan_config(config, method)
+    rdm = from_config.replan_config(config, "rdm")
     if not config.eval.calibrate:
         settings_lib.check_disjoint_seeds((seed,), config.eval.calibration_seed)
         return setting, rdm, None
-    cal = experiments.calibrate(config, loaded, eval_env, (seed,))
+    cal = from_config.calibrate(config, loaded, eval_env, (seed,))
     thresholds = dict(
         future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
     )
@@ -349,7 +349,7 @@ def run_intervention(
     if not opts.overwrite and any(os.path.exists(p) for p in paths.values()):
         raise FileExistsError(f"{out!r} already holds results; pass --overwrite to replace them.")
     config = episode_config(config, env_name, opts)
-    loaded, eval_env = experiments.load_for_eval(config, opts.checkpoint)
+    loaded, eval_env = from_config.load_for_eval(config, opts.checkpoint)
     payload = push_payload(opts.push, int(eval_env.env.sys.nv))
     clock.append(("load", time.perf_counter()))
     setting, rdm, cal = calibrated(config, loaded, eval_env, opts.method, opts.seed)
@@ -392,13 +392,13 @@ def run_intervention(
         render.write_video(episode_frames(eval_env.env, log, opts), paths["episode.gif"], fps)
     clock.append(("video", time.perf_counter()))
 
-    cal_meta = experiments.calibration_meta(config, cal)
+    cal_meta = from_config.calibration_meta(config, cal)
     if cal_meta is not None:
         cal_meta["n_kl"] = len(cal_meta.pop("kl"))
     timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
     result = {
         "env_name": env_name,
-        "checkpoint": experiments.repo_path(opts.checkpoint),
+        "checkpoint": from_config.repo_path(opts.checkpoint),
         "checkpoint_step": loaded.meta["step"],
         "method": opts.method,
         "setting": dataclasses.asdict(setting),
@@ -422,12 +422,12 @@ def run_intervention(
         "calibration": cal_meta,
         "flags": {
             **dataclasses.asdict(opts),
-            "checkpoint": experiments.repo_path(opts.checkpoint),
-            "out": experiments.repo_path(out),
+            "checkpoint": from_config.repo_path(opts.checkpoint),
+            "out": from_config.repo_path(out),
         },
-        "argv": experiments.repo_argv(argv),
+        "argv": from_config.repo_argv(argv),
         "files": {
-            k: experiments.repo_path(p) for k, p in paths.items() if opts.video or k in FILES[:2]
+            k: from_config.repo_path(p) for k, p in paths.items() if opts.video or k in FILES[:2]
         },
         "timing_s": {**timing, "total": clock[-1][1] - clock[0][1]},
         "wall_time_note": "totals.wall_time_s = timing_s.episode = compile + run (probe included)",
@@ -465,7 +465,7 @@ def define_flags() -> None:
     flags.DEFINE_integer("episode_length", d.episode_length, "T, env steps.")
     flags.DEFINE_bool("calibrate", d.calibrate, "Calibrate the RDM thresholds.")
     flags.DEFINE_string(
-        "calibration_source", d.calibration_source, "'in_use' or 'fresh' (experiments.calibrate)."
+        "calibration_source", d.calibration_source, "'in_use' or 'fresh' (from_config.calibrate)."
     )
     flags.DEFINE_integer(
         "calibration_interval", d.calibration_interval, "In-use: scratch every k steps."
@@ -482,7 +482,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     names = [fld.name for fld in dataclasses.fields(EpisodeOptions)]
     values = {n: f[n].value for n in names}

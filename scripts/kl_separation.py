@@ -26,7 +26,7 @@ import time
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import calibration, envs, evaluation, results_io
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
@@ -57,14 +57,14 @@ flags.DEFINE_string("out", "", "Output JSON path (default results/<env>/kl_separ
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     config = f.config
     config.eval.episode_length = f.episode_length
     if f.epsilon >= 0:
         config.eval.epsilon = f.epsilon
-    loaded, eval_env = experiments.load_for_eval(config, f.checkpoint)
-    episodes = experiments.replan_config(
+    loaded, eval_env = from_config.load_for_eval(config, f.checkpoint)
+    episodes = from_config.replan_config(
         config, f.method, scratch_interval=f.scratch_interval, future_interval=f.future_interval
     )
     keys, _ = evaluation.episode_keys((f.seed,), f.episodes)
@@ -93,7 +93,7 @@ def main(argv):
     }
     alive = rec.log.alive
     out = {
-        "checkpoint": experiments.repo_path(f.checkpoint),
+        "checkpoint": from_config.repo_path(f.checkpoint),
         "env_name": name,
         "episode_length": eval_env.episode_length,
         "epsilon": config.eval.epsilon,

@@ -5,8 +5,8 @@
       [--out=results/maze2d-umaze/gif/episode.gif] [--overwrite]
 
 Runs ONE episode (seed `--seed`, episode 0: key fold_in(PRNGKey(seed), 0)) as
-`experiments/evaluate.py` does: `experiments.load_for_eval`, RDM/RPDM thresholds from
-`experiments.calibrate` when `config.eval.calibrate` (its calibration seed, disjoint from
+`experiments/evaluate.py` does: `from_config.load_for_eval`, RDM/RPDM thresholds from
+`from_config.calibrate` when `config.eval.calibrate` (its calibration seed, disjoint from
 `--seed`), then `evaluation.evaluate` with the config's mode, batch size and controller and
 `log_plans=True, plan_episodes=1`. With the default seed 100 this is the episode that
 `python -m experiments.evaluate` runs as (seed 100, episode 0).
@@ -37,15 +37,15 @@ import numpy as np
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import envs, evaluation, plotting, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs import mazes, render
 
-DEFAULT_CONFIG = os.path.join(experiments.REPO_ROOT, "experiments", "configs", "maze2d.py")
-DEFAULT_CHECKPOINT = os.path.join(experiments.REPO_ROOT, "rdm_jax", "checkpoints", "maze2d-umaze")
-DEFAULT_OUT = os.path.join(experiments.REPO_ROOT, "results", "maze2d-umaze", "gif", "episode.gif")
+DEFAULT_CONFIG = os.path.join(from_config.REPO_ROOT, "experiments", "configs", "maze2d.py")
+DEFAULT_CHECKPOINT = os.path.join(from_config.REPO_ROOT, "rdm_jax", "checkpoints", "maze2d-umaze")
+DEFAULT_OUT = os.path.join(from_config.REPO_ROOT, "results", "maze2d-umaze", "gif", "episode.gif")
 DECISION_NAMES = {int(d): d.name.lower() for d in rp.Decision}  # keep/future/scratch/past
 
 
@@ -115,8 +115,8 @@ def run_episode_gif(
     if not opts.overwrite and any(os.path.exists(p) for p in (opts.out, out_json)):
         raise FileExistsError(f"{opts.out!r} or {out_json!r} exists; pass --overwrite.")
     e = config.eval
-    setting = experiments.replan_config(config, opts.method)
-    loaded, eval_env = experiments.load_for_eval(config, opts.checkpoint)
+    setting = from_config.replan_config(config, opts.method)
+    loaded, eval_env = from_config.load_for_eval(config, opts.checkpoint)
     env_name = envs.env_name_from_dataset(eval_env.name)
     if env_name not in envs.MAZE_ENVS:
         raise ValueError(
@@ -126,7 +126,7 @@ def run_episode_gif(
     clock.append(("load", time.perf_counter()))
     cal = None
     if e.calibrate and setting.uses_likelihood:  # as experiments/evaluate.py
-        cal = experiments.calibrate(config, loaded, eval_env, (opts.seed,))
+        cal = from_config.calibrate(config, loaded, eval_env, (opts.seed,))
         setting = dataclasses.replace(
             setting, future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
         )
@@ -162,14 +162,14 @@ def run_episode_gif(
     render.write_video(frames, opts.out, fps=opts.fps)
     clock.append(("gif", time.perf_counter()))
 
-    cal_meta = experiments.calibration_meta(config, cal)
+    cal_meta = from_config.calibration_meta(config, cal)
     if cal_meta is not None:
         cal_meta["n_kl"] = len(cal_meta.pop("kl"))
     counts = {name: int((decisions == k).sum()) for k, name in DECISION_NAMES.items()}
     timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
     summary = {
         "env_name": eval_env.name,
-        "checkpoint": experiments.repo_path(opts.checkpoint),
+        "checkpoint": from_config.repo_path(opts.checkpoint),
         "checkpoint_step": loaded.meta["step"],
         "method": opts.method,
         "setting_label": label,
@@ -195,7 +195,7 @@ def run_episode_gif(
         "calibration": cal_meta,
         "goal_xy": None if goal is None else goal.tolist(),
         "gif": {
-            "path": experiments.repo_path(opts.out),
+            "path": from_config.repo_path(opts.out),
             "frames": int(frames.shape[0]),
             "size_px": [int(frames.shape[2]), int(frames.shape[1])],
             "every": opts.every,
@@ -210,13 +210,13 @@ def run_episode_gif(
         },
         "flags": {
             **dataclasses.asdict(opts),
-            "checkpoint": experiments.repo_path(opts.checkpoint),
-            "out": experiments.repo_path(opts.out),
+            "checkpoint": from_config.repo_path(opts.checkpoint),
+            "out": from_config.repo_path(opts.out),
         },
-        "argv": experiments.repo_argv(argv),
+        "argv": from_config.repo_argv(argv),
         "files": {
-            "episode.gif": experiments.repo_path(opts.out),
-            "episode.json": experiments.repo_path(out_json),
+            "episode.gif": from_config.repo_path(opts.out),
+            "episode.json": from_config.repo_path(out_json),
         },
     }
     results_io.write_json(out_json, summary)
@@ -251,7 +251,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     f = flags.FLAGS
     values = {fld.name: f[fld.name].value for fld in dataclasses.fields(GifOptions)}
     run_episode_gif(f.config, GifOptions(**values), argv=sys.argv)

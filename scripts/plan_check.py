@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 
-import experiments
+from experiments import from_config
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
@@ -29,7 +29,7 @@ _W = flags.DEFINE_float("guidance_w", 1.2, "Classifier-free guidance weight of t
 
 def main(argv):
     del argv
-    experiments.quiet_library_logs()
+    from_config.quiet_library_logs()
     loaded = ckpt.load_planner(_CHECKPOINT.value)
     mc = loaded.config
     planner = model_lib.build_planner(mc)

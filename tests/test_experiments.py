@@ -18,9 +18,9 @@ import ml_collections
 import numpy as np
 import pytest
 
-import experiments
 from experiments import demo as demo_script
 from experiments import evaluate as evaluate_script
+from experiments import from_config
 from experiments import sweep as sweep_script
 from experiments import train as train_script
 from experiments.configs import tiny
@@ -318,11 +318,11 @@ def test_configs_build_every_method_and_document_every_field(name):
     mod = importlib.import_module(f"experiments.configs.{name}")
     c = mod.get_config()
     dims = (11, 3) if c.env_name == "hopper" else (4, 2)
-    mc = experiments.model_config(c, *dims)
-    experiments.sequence_config(c)
-    experiments.train_config(c)
+    mc = from_config.model_config(c, *dims)
+    from_config.sequence_config(c)
+    from_config.train_config(c)
     for m in rp.METHODS:
-        experiments.replan_config(c, m).validate_for(mc.n_diffusion_steps, mc.horizon)
+        from_config.replan_config(c, m).validate_for(mc.n_diffusion_steps, mc.horizon)
     # A comment on every field: on the assignment's line or on the line right above it.
     with open(mod.__file__) as f:
         lines = f.read().splitlines()

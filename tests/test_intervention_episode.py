@@ -84,7 +84,7 @@ def test_files_and_recorded_push(run):
     assert (
         saved["checkpoint"]
         == saved["flags"]["checkpoint"]
-        == ie.experiments.repo_path(ie.DEFAULT_CHECKPOINT)
+        == ie.from_config.repo_path(ie.DEFAULT_CHECKPOINT)
     )
     assert saved["checkpoint"] == os.path.join("rdm_jax", "checkpoints", "hopper-medium-expert")
     assert sorted(saved["files"]) == sorted(ie.FILES)
