@@ -313,7 +313,7 @@ def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
     assert not os.path.exists(other)  # nothing generated, trained or written
 
 
-@pytest.mark.parametrize("name", ["maze2d", "locomotion", "tiny", "demo"])
+@pytest.mark.parametrize("name", ["base", "maze2d", "locomotion", "manipulation", "tiny", "demo"])
 def test_configs_build_every_method_and_document_every_field(name):
     mod = importlib.import_module(f"experiments.configs.{name}")
     c = mod.get_config()
