@@ -83,6 +83,8 @@ def _title(meta: dict[str, Any], results_dir: str) -> tuple[str, list[str]]:
         + (f" (seeds {', '.join(map(str, seeds))})" if seeds else ""),
         f"mode: {meta.get('mode', 'n/a')}",
     ]
+    if meta.get("disturbance", "none") != "none":  # manipulation (DisturbanceWrapper)
+        facts.append(f"disturbance: {meta['disturbance']}")
     if meta.get("episode_length") is not None:
         facts.append(f"episode length: {meta['episode_length']}")
     for key in ("date", "created", "timestamp"):

@@ -5,9 +5,9 @@
 #                                                   # rdm_jax/checkpoints/TASK
 #   bash scripts/manipulation_table.sh table TASK   # every setting, clean and disturbed, on the
 #                                                   # evaluation seeds -> results/manipulation/TASK/
-#   bash scripts/manipulation_table.sh media TASK   # video + KL curve of one disturbed episode
+#   bash scripts/manipulation_table.sh media TASK   # video + KL curve of one disturbed RDM episode
 # TASK: open-box | close-box | close-fridge. Env: DATA (default data), WD (default workdir),
-# EPISODES (per seed, default 4), STEPS (train steps, default 24000), DISTURBANCES (default
+# EPISODES (per seed, default 4; the committed tables used 2), STEPS (train steps, default 24000), DISTURBANCES (default
 # "none both"). Extra arguments pass through to experiments.train / experiments.sweep.
 # The table is a sweep on the evaluation seeds 100-104 (no point is picked by its score):
 # RDM at two calibration quantile pairs, DD at three interval pairs, Diffuser open loop and
@@ -50,10 +50,12 @@ case "$STAGE" in
         --config.sweep.diffuser_intervals="(0,32)" \
         --config.sweep.sdm_thresholds="${SDM_T:-(0.6,)}" --tensorboard=False "$@"
       python -m experiments.plot --results="$OUT/sweep/$name"
+      python -m experiments.report --results="$OUT/sweep/$name"
     done ;;
   media)
     res=$OUT/sweep/disturbed
-    setting=$(python -c "import json; print(next(s for s in json.load(open('$res/meta.json'))['settings'] if s.startswith('rdm')))")
+    # SETTING (default: the last RDM point, quantiles (0.9, 0.99), the one at DD's budget).
+    setting=${SETTING:-$(python -c "import json; print([s for s in json.load(open('$res/meta.json'))['settings'] if s.startswith('rdm-')][-1])")}
     python -m experiments.video --results="$res" --setting="$setting" --episode=0 "$@" ;;
   *) echo "unknown stage $STAGE; expected data, train, table or media" >&2; exit 2 ;;
 esac
