@@ -21,7 +21,7 @@ from typing import Any
 
 from absl import app, flags, logging
 
-from rdm_jax import integrity, results_io
+from rdm_jax import integrity, records, results_io
 
 
 def _num(x: Any, fmt: str) -> str:
@@ -39,7 +39,7 @@ def _pm(row: dict[str, Any], key: str, fmt: str = "{:.1f}") -> str:
 def table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """(header, cells) of the summary table; per-env-step steps only where the rows have them."""
     per_step = any("diffusion_steps_per_step_mean" in r for r in rows)
-    tasks = any(_num(r.get("success_mean"), "{}") != "n/a" for r in rows)  # manipulation
+    tasks = records.has_success(rows)  # manipulation
     head = ["setting", "method", "seeds×eps"] + (["success", "success (any step)"] if tasks else [])
     head += ["norm. score", "return", "length"]
     head += ["diffusion steps / episode"] + (["diffusion steps / env step"] if per_step else [])

@@ -12,6 +12,7 @@ curve with the disturbance steps marked when the run had disturbances).
 from __future__ import annotations
 
 import os
+import types
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
@@ -34,12 +35,8 @@ def define_flags() -> None:
 
 def disturbance_markers(kind: str) -> list[tuple[float, str]]:
     """(step, label) of the disturbances of `kind` (one of `manipulation.DISTURBANCES`)."""
-    marks = []
-    if kind in ("grasp", "both"):
-        marks.append((manipulation.GRASP_STEP, "grasp pulled"))
-    if kind in ("nudge", "both"):
-        marks.append((manipulation.NUDGE_STEP, "hinge nudged"))
-    return marks
+    labels = {"grasp": "grasp pulled", "nudge": "hinge nudged"}
+    return [(step, labels[name]) for step, name in manipulation.disturbance_events(kind)]
 
 
 def write_episode_media(
@@ -59,7 +56,7 @@ def write_episode_media(
         raise ValueError(f"episode={episode} is outside the {len(pairs)} logged episodes.")
     alive = log.alive[episode]
     qpos = manipulation.qpos_from_obs(log.obs[episode][alive])  # [T, 6]
-    states = type("States", (), {"qpos": qpos, "qvel": np.zeros_like(qpos), "mocap_pos": None})
+    states = types.SimpleNamespace(qpos=qpos, qvel=np.zeros_like(qpos), mocap_pos=None)
     frames = render.render_frames(envs.make(name), states)
     stem = f"{setting}_{episode}"
     out = out or os.path.join(results, "plots", f"video_{stem}.gif")

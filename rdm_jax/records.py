@@ -182,3 +182,8 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             row[f"{m}_mean"], row[f"{m}_se"] = _mean_se(np.array(per_seed))
         rows.append(row)
     return rows
+
+
+def has_success(rows: Sequence[dict[str, Any]]) -> bool:
+    """Whether `summarize` rows (or their JSON, NaN as None) carry a task success rate."""
+    return any(r.get("success_mean") is not None and math.isfinite(r["success_mean"]) for r in rows)

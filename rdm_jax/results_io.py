@@ -136,7 +136,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     project's budget); "plan" only those of plans and repairs (the paper's count) and "KL
     checks" those of likelihood checks (diffusion steps = plan + KL checks).
     """
-    tasks = any(math.isfinite(r.get("success_mean") or math.nan) for r in rows)
+    tasks = records_lib.has_success(rows)
     head = (
         "setting",
         "seeds×eps",

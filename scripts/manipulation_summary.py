@@ -18,9 +18,9 @@ TASKS = ("open-box", "close-box", "close-fridge")
 CONDITIONS = ("clean", "disturbed")
 
 
-def _rows(path: str) -> dict[str, dict]:
+def _rows(path: str) -> list[dict]:
     with open(os.path.join(path, "summary.json")) as f:
-        return {r["setting"]: r for r in json.load(f)}
+        return json.load(f)
 
 
 def _kind(setting: str) -> str:
@@ -36,7 +36,7 @@ def main(argv):
         for cond in CONDITIONS:
             path = os.path.join(_ROOT.value, task, "sweep", cond)
             if os.path.isfile(os.path.join(path, "summary.json")):
-                found[(task, cond)] = list(_rows(path).values())
+                found[(task, cond)] = _rows(path)
     if not found:
         raise SystemExit(f"No results under {_ROOT.value!r}; run scripts/manipulation_table.sh.")
     cols = list(found)

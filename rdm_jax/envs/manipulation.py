@@ -60,7 +60,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import Env, State, Wrapper
 from flax import struct
 from mujoco import mjx
 
@@ -379,7 +379,19 @@ GRASP_STEP = 40  # env step at which the grasp is pulled away (mid drive in the 
 GRASP_PULL = 0.05  # m the grip point is moved back toward its start; the fingers open.
 NUDGE_STEP = 100  # env step at which the hinge is nudged back (after a demo has finished).
 NUDGE_ANGLE = 0.3  # rad the hinge is turned against the task's direction.
-DISTURBANCES = ("none", "grasp", "nudge", "both")  # values of `make_disturbed(kind=...)`
+DISTURBANCES = ("none", "grasp", "nudge", "both")  # values of `DisturbanceWrapper(kind=...)`
+
+
+def disturbance_events(kind: str) -> tuple[tuple[int, str], ...]:
+    """The (env step, "grasp" | "nudge") events of disturbance `kind`, in step order.
+
+    Raises:
+      ValueError: `kind` is not one of `DISTURBANCES`.
+    """
+    if kind not in DISTURBANCES:
+        raise ValueError(f"disturbance kind={kind!r}; expected one of {DISTURBANCES}.")
+    events = ((GRASP_STEP, "grasp"), (NUDGE_STEP, "nudge"))
+    return tuple(e for e in events if kind in (e[1], "both"))
 
 
 def disturb(params: TaskParams, data: mjx.Data, grasp: jax.Array, nudge: jax.Array) -> mjx.Data:
@@ -410,44 +422,27 @@ def disturb(params: TaskParams, data: mjx.Data, grasp: jax.Array, nudge: jax.Arr
     return data.replace(qpos=qpos, qvel=qvel)
 
 
-class DisturbanceWrapper(Env):
+class DisturbanceWrapper(Wrapper):
     """A `ManipulationEnv` whose grasp is pulled away and / or hinge nudged mid-episode.
 
-    `kind` (one of `DISTURBANCES`): "grasp" fires at env step `GRASP_STEP`, "nudge" at
-    `NUDGE_STEP`, "both" both. A disturbance fires inside that `step` call after the physics,
-    so the observation it returns is the disturbed state; reward and metrics are those of
-    the undisturbed physics step (the next step's reward counts the nudge's lost progress).
-    state.info: "disturb_t" int32 [] (env steps since reset), "disturbed" float32 [] (1.0
-    in a step that fired).
+    `kind` (one of `DISTURBANCES`; events from `disturbance_events`): "grasp" fires at env
+    step `GRASP_STEP`, "nudge" at `NUDGE_STEP`, "both" both. A disturbance fires inside that
+    `step` call after the physics, so the observation it returns is the disturbed state;
+    reward and metrics are those of the undisturbed physics step (the next step's reward
+    counts the nudge's lost progress). state.info: "disturb_t" int32 [] (env steps since
+    reset), "disturbed" float32 [] (1.0 in a step that fired).
     """
 
     def __init__(self, env: ManipulationEnv, kind: str = "both"):
-        if kind not in DISTURBANCES:
-            raise ValueError(f"disturbance kind={kind!r}; expected one of {DISTURBANCES}.")
+        steps = {name: step for step, name in disturbance_events(kind)}  # checks `kind`
         if not isinstance(env, ManipulationEnv):
             raise ValueError(
                 f"DisturbanceWrapper wraps a ManipulationEnv directly; got {type(env).__name__}."
             )
-        self.env = env
+        super().__init__(env)
         self.kind = kind
-        self.episode_length = env.episode_length
-
-    def __getattr__(self, name: str):
-        if name == "env":  # not yet set (e.g. during unpickling)
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    @property
-    def observation_size(self) -> int:
-        return self.env.observation_size
-
-    @property
-    def action_size(self) -> int:
-        return self.env.action_size
-
-    @property
-    def backend(self) -> str:
-        return self.env.backend
+        self._grasp_step = steps.get("grasp", -1)  # -1: never
+        self._nudge_step = steps.get("nudge", -1)
 
     def reset(self, rng: jax.Array) -> State:
         """The inner reset with the disturbance clock at 0."""
@@ -463,8 +458,7 @@ class DisturbanceWrapper(Env):
         """The inner step, then this step's disturbance (if any). Shapes as `ManipulationEnv`."""
         t = state.info["disturb_t"] + 1
         state = self.env.step(state, action)
-        grasp = (t == GRASP_STEP) & (self.kind in ("grasp", "both"))
-        nudge = (t == NUDGE_STEP) & (self.kind in ("nudge", "both"))
+        grasp, nudge = t == self._grasp_step, t == self._nudge_step
         params = self.env.params
         data = disturb(params, state.pipeline_state, grasp, nudge)
         info = {**state.info, "disturb_t": t, "disturbed": (grasp | nudge).astype(jnp.float32)}
