@@ -12,8 +12,8 @@ For each env × physics it measures
   step (same options, and "gym" options): model fidelity without the chaotic amplification;
 - native MuJoCo's env-steps/s (a Python loop over `mj_step`), the dataset-collection baseline.
 
-Actions are uniform in [-1, 1]. The envs are built with `check_finite_actions=False` (the
-NaN check is a host callback per step). Timings on a shared CPU vary with other load.
+Actions are uniform in [-1, 1]. The envs run without the NaN check (`envs.make`'s
+`check_finite_actions`, a host callback per step). Timings on a shared CPU vary with other load.
 
   python benchmarks/bench_envs.py --json /tmp/bench_envs.json
 """
@@ -205,7 +205,7 @@ def main() -> None:
     rows = []
     for name in args.envs.split(","):
         for physics in args.physics.split(","):
-            env = locomotion.make_locomotion(name, physics=physics, check_finite_actions=False)
+            env = locomotion.make_locomotion(name, physics=physics)
             single = bench_rollout(env, args.steps, None, args.repeats, args.seed)
             rollout = single.pop("rollout")
             row = {

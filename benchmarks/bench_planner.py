@@ -99,8 +99,8 @@ def run(config_name: str, batches: list[int], repeats: int, kl_steps: tuple[int,
     """Returns a list of result rows (dicts) for one configuration."""
     spec = CONFIGS[config_name]
     mc = model_lib.ModelConfig(**spec["model"])
-    planner = model_lib.build_planner(mc)
-    params = jax.jit(lambda k: model_lib.init_params(mc, k))(jax.random.PRNGKey(0))["denoiser"]
+    planner = model_lib.build_model(mc)
+    params = jax.jit(lambda k: model_lib.init_params(mc, k))(jax.random.PRNGKey(0)).denoiser
     rows = []
     for b in batches:
         row = _bench_batch(planner.diffusion, params, mc, spec, b, repeats, kl_steps)

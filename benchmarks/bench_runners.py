@@ -85,12 +85,10 @@ def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[floa
     The replanning settings are experiments/configs/locomotion.py's RDM settings (N_s, N_f,
     I, guidance, target return); the thresholds are `quantiles` of fresh-plan KL.
     """
-    loaded = ckpt.load_planner(path)
+    loaded = ckpt.load_checkpoint(path)
     mc = loaded.config
-    env = StochasticActionWrapper(
-        make(mc.env_name, physics=physics, check_finite_actions=False), epsilon
-    )
-    model = model_lib.build_planner(mc)
+    env = StochasticActionWrapper(make(mc.env_name, physics=physics), epsilon)
+    model = model_lib.build_model(mc)
     cfg = locomotion.get_config()
     base = from_config.replan_config(cfg, "rdm")
     return _calibrated(env, model, loaded.normalizers, loaded.params, base, quantiles)
@@ -100,13 +98,11 @@ def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]
     """Env, calibrated RDM planner and untrained params of network preset `net`."""
     spec = dict(NETS[net])
     n_future = spec.pop("n_future")
-    env = StochasticActionWrapper(
-        make("hopper", physics=physics, check_finite_actions=False), epsilon
-    )
+    env = StochasticActionWrapper(make("hopper", physics=physics), epsilon)
     mc = model_lib.ModelConfig(
         env_name="hopper", obs_dim=11, act_dim=3, condition="returns", **spec
     )
-    model = model_lib.build_planner(mc)
+    model = model_lib.build_model(mc)
     params = jax.jit(lambda k: model_lib.init_params(mc, k))(jax.random.PRNGKey(0))
     # Hopper-like ranges; the weights are untrained, so the scale only needs to be sane.
     norms = {

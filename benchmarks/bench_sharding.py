@@ -100,7 +100,7 @@ def bench_training(ks: list[int | None]) -> list[dict]:
     """Training steps/s per device count (None = the unsharded baseline)."""
     mc = _model_config(dim=11 if _MODEL.value == "locomotion" else 2, condition="returns")
     tc = training.TrainConfig(batch_size=_BATCH.value, ema_start=0)
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     dataset = make_sequence_dataset(
         _random_walks(mc.obs_dim), SequenceConfig(horizon=mc.horizon, max_path_length=100)
     )
@@ -147,7 +147,7 @@ def bench_sweeps(ks: list[int | None]) -> list[dict]:
     """Sweep episodes/s per device count and runner mode."""
     d = _POINT_DIM.value
     mc = _model_config(dim=d, condition="none")
-    model = model_lib.build_planner(mc)
+    model = model_lib.build_model(mc)
     params = jax.jit(lambda key: model_lib.init_params(mc, key))(jax.random.PRNGKey(0))
     ident = LimitsNormalizer(mins=-np.ones(d, np.float32), maxs=np.ones(d, np.float32))
     cfg = rp.ReplanConfig(

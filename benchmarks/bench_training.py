@@ -99,7 +99,7 @@ def benchmark_training(
     )
     dataset = make_sequence_dataset(data, seq)
     tc = training.TrainConfig(batch_size=batch, steps_per_call=steps_per_call, inv_pairs=inv_pairs)
-    planner = model_lib.build_planner(model_config)
+    planner = model_lib.build_model(model_config)
     state = training.init_train_state(model_config, tc)
     n_params = sum(int(a.size) for a in jax.tree.leaves(state.params))
     t0 = time.perf_counter()

@@ -93,7 +93,7 @@ def _per_iteration(body, carry, n: int) -> tuple[float, float]:
 
 def main(argv):
     del argv
-    loaded = ckpt.load_planner(_CHECKPOINT.value)
+    loaded = ckpt.load_checkpoint(_CHECKPOINT.value)
     mc = loaded.config
     config = locomotion.get_config()
     config.env_name = mc.env_name
@@ -105,7 +105,7 @@ def main(argv):
         config.env_kwargs.physics = _PHYSICS.value
     _, eval_env = from_config.load_for_eval(config, _CHECKPOINT.value)
     env = eval_env.env
-    model = model_lib.build_planner(mc)
+    model = model_lib.build_model(mc)
     cfg = from_config.replan_config(config, _METHOD.value)
     thresholds = None
     if cfg.uses_likelihood and _THRESHOLDS.value:
@@ -180,7 +180,7 @@ def main(argv):
     # A whole planner step that checks and keeps (thresholds out of reach; the plan is
     # fresh, so neither periodic scratch nor exhaustion fires within n < H − 1 steps).
     keep_cfg = dataclasses.replace(cfg, future_threshold=1e9, scratch_threshold=1e9)
-    keep_params = {**params, "knobs": keep_cfg.knobs()}
+    keep_params = params.with_knobs(keep_cfg.knobs())
 
     def step_keep(i, c):
         ps, acc = c

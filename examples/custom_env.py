@@ -181,7 +181,7 @@ class EpisodeOut(NamedTuple):
     counts: jax.Array
 
 
-def make_episode(env: Env, plan: planner_lib.PlannerFns, length: int):
+def make_episode(env: Env, plan: planner_lib.Planner, length: int):
     """The user's episode: `episode(params, key) -> EpisodeOut` ([T = length, ...]).
 
     The scan body is the whole integration: one call of the library's pure `plan.step`
@@ -277,12 +277,12 @@ def run(
     tc = training.TrainConfig(
         learning_rate=1e-3, batch_size=32, num_steps=steps, ema_start=steps, seed=seed
     )
-    model = model_lib.build_planner(mc)
+    model = model_lib.build_model(mc)
     state = training.init_train_state(mc, tc)
     state, history = training.run_training(
         training.make_train_step(model, tc), state, dataset, steps, log_every=steps
     )
-    params = state.ema_params  # {"denoiser": ..., "inverse_dynamics": ...}
+    params = state.ema_params  # model.PlannerParams (denoiser, inverse dynamics)
     normalizers = {"observations": dataset.obs_normalizer, "actions": dataset.act_normalizer}
     say(f"trained {steps} steps: loss {history[-1]['loss']:.4f}")
 

@@ -122,9 +122,9 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
     env explicitly (conflicting config and checkpoint).
 
     Returns:
-      (LoadedPlanner, evaluation.EvalEnv).
+      (Checkpoint, evaluation.EvalEnv).
     """
-    loaded = ckpt.load_planner(checkpoint)
+    loaded = ckpt.load_checkpoint(checkpoint)
     mc = loaded.config
     env_name = config.eval.env_name or mc.env_name
     if not config.eval.env_name and config.env_name and config.env_name != mc.env_name:
@@ -186,13 +186,25 @@ def calibrate(
         interval = int(e.get("calibration_interval", 0))
         episodes = dataclasses.replace(base, method="diffuser", scratch_interval=interval)
         cal = calibration.calibrate_in_use(
-            loaded, base, eval_env, keys, episodes=episodes, **quantiles
+            loaded,
+            base,
+            eval_env,
+            keys,
+            episodes=episodes,
+            controller=e.controller or None,
+            **quantiles,
         )
     else:
         start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
         obs, goals = calibration.calibration_starts(eval_env, start_key, e.calibration_states)
         cal = calibration.calibrate_thresholds(
-            loaded, replan_config(config, "rdm"), obs, plan_key, goals, **quantiles
+            loaded,
+            replan_config(config, "rdm"),
+            obs,
+            plan_key,
+            goals,
+            controller=e.controller or None,
+            **quantiles,
         )
     logging.info(
         "Calibrated RDM thresholds from %d %s KL values (seed %d, %d forwards): future %.4g "

@@ -84,7 +84,7 @@ def train(
             "config.dataset is empty; expected a D4RL-layout HDF5 file, e.g. "
             "--config.dataset=data/maze2d-umaze.hdf5 (experiments/make_dataset.py writes one)."
         )
-    env = envs.make(config.env_name, check_finite_actions=False)  # ValueError if unknown.
+    env = envs.make(config.env_name)  # ValueError if unknown.
     data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
     seq = from_config.sequence_config(config)
     mc = from_config.model_config(config, data.obs_dim, data.act_dim)
@@ -112,7 +112,7 @@ def train(
         dataset.num_windows,
         seq.horizon,
     )
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     step_fn = training.make_train_step(planner, tc)
     state = training.init_train_state(mc, tc)
     if ckpt.latest_step(workdir) is not None:
@@ -162,7 +162,7 @@ def _warm_start(
     state: training.TrainState, init_from: str, mc: model_lib.ModelConfig
 ) -> training.TrainState:
     """`state` with params = EMA = the weights of `init_from` and its step (fresh Adam)."""
-    loaded = ckpt.load_planner(init_from)
+    loaded = ckpt.load_checkpoint(init_from)
     if loaded.config != mc:
         raise ValueError(
             f"--init_from={init_from} has model config {loaded.config}; expected {mc}."

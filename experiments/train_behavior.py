@@ -68,9 +68,7 @@ def main(argv):
     start = time.perf_counter()
     env = None
     if _BACKEND.value == "native":
-        env = native.make_native_locomotion(
-            cfg.env, cfg.physics, check_finite_actions=False, num_threads=_THREADS.value
-        )
+        env = native.make_native_locomotion(cfg.env, cfg.physics, num_threads=_THREADS.value)
     curve = behavior.train_ppo(cfg, out_dir, _MEDIUM_FRACTION.value, log=logging.info, env=env)
     wall = time.perf_counter() - start
     logging.info(

@@ -355,7 +355,7 @@ def train_ppo(
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     if env is None:
-        env = locomotion.make_locomotion(cfg.env, cfg.physics, check_finite_actions=False)
+        env = locomotion.make_locomotion(cfg.env, cfg.physics)
     spec = PolicySpec(
         cfg.env, cfg.physics, env.observation_size, env.action_size, cfg.hidden_layer_sizes
     )

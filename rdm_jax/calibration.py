@@ -91,15 +91,17 @@ class InUseKL(NamedTuple):
 
 
 def make_kl_probe(
-    model: model_lib.Planner,
+    model: model_lib.DiffusionModel,
     normalizers: dict[str, Any],
     config: rp.ReplanConfig,
     contexts: Sequence[str] = rp.KL_CONTEXTS,
+    controller: str | None = None,
 ):
     """A `rollout.make_episode_fn` probe that records L_t of each context at every step.
 
     Args:
-      model, normalizers: as for `planner.make_planner`.
+      model, normalizers, controller: as for `planner.make_planner` (the probe computes no
+        action; the controller is the episode planner's, so it passes the same checks).
       config: the episode planner's config (its kl_steps, guidance and condition are used).
       contexts: likelihood contexts to record.
 
@@ -122,12 +124,13 @@ def make_kl_probe(
                 future_threshold=math.inf,
                 scratch_threshold=math.inf,
             ),
+            controller=controller,
         )
         for c in contexts
     ]
 
     def probe(params, state: planner_lib.PlannerState, obs: jax.Array, goal):
-        bare = {k: v for k, v in params.items() if k != "knobs"}
+        bare = params.with_knobs(None)
         kls = []
         for p in probes:
             ob = p.core.observe(bare, state, obs, goal)
@@ -154,9 +157,9 @@ def record_in_use_kl(
     keys: jax.Array,
     *,
     contexts: Sequence[str] = rp.KL_CONTEXTS,
-    controller: str = "auto",
+    controller: str | None = None,
     log_plans: bool = False,
-    model: model_lib.Planner | None = None,
+    model: model_lib.DiffusionModel | None = None,
 ) -> InUseKL:
     """Runs episodes with `config`'s planner and records the KL of its plans in use.
 
@@ -165,22 +168,22 @@ def record_in_use_kl(
     `evaluation.evaluate` for the same keys and config.
 
     Args:
-      loaded: the checkpoint (`checkpoint.LoadedPlanner`: config, params, normalizers).
+      loaded: the checkpoint (`checkpoint.Checkpoint`: config, params, normalizers).
       config: how the episodes replan (any method; e.g. "diffuser" with scratch_interval 0
         gives plans of every age 1 … H−1 untouched by the likelihood).
       eval_env: an `evaluation.EvalEnv` (env wrapped for ε, episode_length, goal_fn).
       keys: [B] episode keys.
       contexts: likelihood contexts to record.
-      model: networks (default `build_planner(loaded.config)`).
+      model: networks (default `build_model(loaded.config)`).
 
     Returns:
       InUseKL with [B, T] arrays.
     """
-    model = model or model_lib.build_planner(loaded.config)
+    model = model or model_lib.build_model(loaded.config)
     planner = planner_lib.make_planner(
         model, loaded.normalizers, config, controller=controller, log_plans=log_plans
     )
-    probe, kl_fw = make_kl_probe(model, loaded.normalizers, config, contexts)
+    probe, kl_fw = make_kl_probe(model, loaded.normalizers, config, contexts, controller)
     episode = rollout.make_episode_fn(
         eval_env.env, planner, eval_env.episode_length, eval_env.goal_fn, probe=probe
     )
@@ -325,7 +328,8 @@ def calibrate_in_use(
     future_quantile: float = 0.9,
     scratch_quantile: float = 0.99,
     scratch_margin: float = 1.0,
-    model: model_lib.Planner | None = None,
+    model: model_lib.DiffusionModel | None = None,
+    controller: str | None = None,
 ):
     """RDM thresholds from quantiles of the KL of plans in use (all ages pooled).
 
@@ -334,13 +338,14 @@ def calibrate_in_use(
     quantiles of that sample (`in_use_thresholds`).
 
     Args:
-      loaded: the checkpoint (`checkpoint.LoadedPlanner`).
+      loaded: the checkpoint (`checkpoint.Checkpoint`).
       base: the evaluated RDM/RPDM config (its kl_steps, kl_context, guidance are used).
       eval_env: an `evaluation.EvalEnv` (env, episode_length, goal_fn).
       keys: [B] calibration episode keys (disjoint from the evaluation's).
       episodes: how the calibration episodes replan; default open loop (`base` as
         "diffuser" with scratch_interval 0: plans of every age, no likelihood trigger).
-      model: networks (default `build_planner(loaded.config)`).
+      model: networks (default `build_model(loaded.config)`).
+      controller: the episodes' controller (`planner.make_planner`; Maze2D: "pd").
 
     Returns:
       `Calibration` with source "in_use", kl = the pooled [M] sample and
@@ -348,7 +353,13 @@ def calibrate_in_use(
     """
     episodes = episodes or dataclasses.replace(base, method="diffuser", scratch_interval=0)
     rec = record_in_use_kl(
-        loaded, episodes, eval_env, keys, contexts=(base.kl_context,), model=model
+        loaded,
+        episodes,
+        eval_env,
+        keys,
+        contexts=(base.kl_context,),
+        model=model,
+        controller=controller,
     )
     kl, _ = _finite(rec, base.kl_context)
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
@@ -443,7 +454,7 @@ def calibration_starts(eval_env: Any, key: jax.Array, m: int):
 
 
 def calibrate_thresholds(
-    loaded: ckpt.LoadedPlanner,
+    loaded: ckpt.Checkpoint,
     base: rp.ReplanConfig,
     obs: jax.Array,
     key: jax.Array,
@@ -452,7 +463,8 @@ def calibrate_thresholds(
     future_quantile: float = 0.9,
     scratch_quantile: float = 0.99,
     scratch_margin: float = 1.0,
-    model: model_lib.Planner | None = None,
+    model: model_lib.DiffusionModel | None = None,
+    controller: str | None = None,
 ) -> Calibration:
     """RDM thresholds from quantiles of the KL of fresh, exactly executed plans.
 
@@ -469,7 +481,9 @@ def calibrate_thresholds(
       obs: [M, obs_dim] start states (env resets, `calibration_starts`, or dataset states).
       key: PRNG key of the fresh plans (use keys disjoint from the evaluation seeds).
       goals: [M, obs_dim] goals for goal-conditioned planners.
-      model: networks (default `build_planner(loaded.config)`).
+      model: networks (default `build_model(loaded.config)`).
+      controller: the planner's controller (`planner.make_planner`; Maze2D: "pd"). The KL
+        does not depend on it (the second step observes the planned state).
 
     Returns:
       Calibration, with forwards = M × (a scratch plan + one likelihood check).
@@ -477,8 +491,8 @@ def calibrate_thresholds(
     # Infinite thresholds: the second step keeps its plan (no repair is computed).
     inf = math.inf
     cfg = dataclasses.replace(base, method="rdm", future_threshold=inf, scratch_threshold=inf)
-    model = model or model_lib.build_planner(loaded.config)
-    planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
+    model = model or model_lib.build_model(loaded.config)
+    planner = planner_lib.make_planner(model, loaded.normalizers, cfg, controller=controller)
     kl = np.asarray(planner_lib.fresh_plan_kl(planner, loaded.params, obs, key, goals))
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
     scratch_fw = int(planner.branch_forwards[cfg.branches.index(rp.Decision.SCRATCH)])

@@ -8,10 +8,10 @@ Layout (`<workdir>/checkpoints/<step>/`, written by `orbax.checkpoint.Checkpoint
 * `meta/` — JSON: format tag, package version, ModelConfig, TrainConfig, normalizer kinds
   and any extra fields (dataset name, env physics, ...).
 * `SHA256SUMS` — the SHA-256 of every file of the step (`integrity`), written after the
-  save and verified by `load_planner` / `restore_train_state` (a damaged file is refused
+  save and verified by `load_checkpoint` / `restore_train_state` (a damaged file is refused
   with an error naming it).
 
-A checkpoint alone is enough to rebuild the planner (`load_planner`).
+A checkpoint alone is enough to rebuild the planner (`load_checkpoint`).
 """
 
 from __future__ import annotations
@@ -217,23 +217,23 @@ def restore_train_state(
     return state, meta
 
 
-class LoadedPlanner(NamedTuple):
+class Checkpoint(NamedTuple):
     """A planner restored from a checkpoint.
 
     Attributes:
       config: the ModelConfig.
-      params: the EMA parameters {"denoiser": ..., "inverse_dynamics": ...}.
+      params: the EMA parameters (`model.PlannerParams`, float32).
       normalizers: name → normalizer.
       meta: the checkpoint's meta dict (train_config, extra, step, ...).
     """
 
     config: model_lib.ModelConfig
-    params: Any
+    params: model_lib.PlannerParams
     normalizers: dict[str, Any]
     meta: dict[str, Any]
 
 
-def load_planner(path: str, step: int | None = None) -> LoadedPlanner:
+def load_checkpoint(path: str, step: int | None = None) -> Checkpoint:
     """Loads the EMA parameters, config and normalizers of a checkpoint for planning.
 
     Args:
@@ -247,8 +247,9 @@ def load_planner(path: str, step: int | None = None) -> LoadedPlanner:
     params = items["state"]["ema_params"] if weights == "state" else items["params"]
     # Exports may store weights as float16 (`export_planner(dtype=...)`); plan in float32.
     params = jax.tree.map(lambda x: np.asarray(x, np.float32), params)
+    params = model_lib.PlannerParams.from_state_dict(params)
     config = model_lib.ModelConfig.from_dict(meta["model_config"])
-    return LoadedPlanner(config, params, _normalizers_from(meta, items["normalizers"]), meta)
+    return Checkpoint(config, params, _normalizers_from(meta, items["normalizers"]), meta)
 
 
 EXPORT_DTYPES = ("float32", "float16")
@@ -258,11 +259,11 @@ def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str 
     """Writes a small, parameters-only copy (EMA weights + normalizers + meta) for shipping.
 
     Args:
-      path: a workdir / checkpoint folder (`load_planner`).
+      path: a workdir / checkpoint folder (`load_checkpoint`).
       out_dir: the export folder (an orbax folder holding one step).
       step: which step (default: the latest).
       dtype: storage dtype of the weights, "float32" or "float16" (half the size; weights
-        are cast back to float32 by `load_planner`, a relative change of at most 2^-11).
+        are cast back to float32 by `load_checkpoint`, a relative change of at most 2^-11).
 
     Returns:
       The exported step folder.
@@ -272,7 +273,7 @@ def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str 
     """
     if dtype not in EXPORT_DTYPES:
         raise ValueError(f"Unknown export dtype {dtype!r}; expected one of {EXPORT_DTYPES}.")
-    loaded = load_planner(path, step)
+    loaded = load_checkpoint(path, step)
     params = loaded.params
     if dtype == "float16":
         biggest = max(float(np.max(np.abs(x))) for x in jax.tree.leaves(params))
@@ -287,7 +288,7 @@ def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str 
         mgr.save(
             loaded.meta["step"],
             args=ocp.args.Composite(
-                params=ocp.args.StandardSave(params),
+                params=ocp.args.StandardSave(serialization.to_state_dict(params)),
                 normalizers=ocp.args.StandardSave(arrays),
                 meta=ocp.args.JsonSave(meta),
             ),

@@ -392,6 +392,71 @@ def denoise(
     return SampleOutput(x0=x, n_forwards=n_fw)
 
 
+class Start(NamedTuple):
+    """The start of a denoising run: its first iterate and the key of its steps.
+
+    Attributes:
+      x: [B, H, D] the iterate the first denoising step reads (inpainting applied).
+      loop_key: key of the per-step noise (`reverse_step` draws fold_in(loop_key, t)).
+    """
+
+    x: jax.Array
+    loop_key: jax.Array
+
+
+def scratch_start(
+    key: jax.Array,
+    shape: Sequence[int],
+    temperature: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> Start:
+    """The start of a plan from scratch: τ^N ~ N(0, temperature² I) of `shape` (B, H, D).
+
+    The one implementation of a scratch start: `sample_from_scratch` and the planner's
+    scratch branch (`planner.PlannerCore.start`) both call it.
+    """
+    init_key, loop_key = jax.random.split(key)
+    xn = temperature * jax.random.normal(init_key, tuple(shape), jnp.float32)
+    return Start(_maybe_inpaint(xn, inpaint), loop_key)
+
+
+def repair_start(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    n: int | jax.Array,
+    renoise_scale: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> Start:
+    """The start of a plan repair: the plan x0 [B, H, D] re-noised to paper step n.
+
+    The one implementation of a repair start: `sample_from_trajectory` and the planner's
+    future- and past-context branches both call it.
+    """
+    noise_key, loop_key = jax.random.split(key)
+    xn = noise_to_step(schedule, noise_key, x0, n, renoise_scale)
+    return Start(_maybe_inpaint(xn, inpaint), loop_key)
+
+
+def kl_level(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    step: int | jax.Array,
+    j: int | jax.Array,
+    inpaint: Inpaint | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Level j of the likelihood check: (τ^i [B, H, D] inpainted, network index t [B]).
+
+    τ^i ~ q(τ^i | τ⁰ = x0) at paper step i = `step`, its noise drawn from fold_in(key, j),
+    so one level can be recomputed alone. The one implementation of a likelihood level:
+    `plan_kl` and the planner's check (`planner.PlannerCore.kl_input`) both call it.
+    """
+    t = jnp.full((x0.shape[0],), jnp.asarray(step, jnp.int32) - 1, jnp.int32)
+    noise = jax.random.normal(jax.random.fold_in(key, j), x0.shape, jnp.float32)
+    return _maybe_inpaint(q_sample(schedule, x0, t, noise), inpaint), t
+
+
 def sample_from_scratch(
     diffusion: Diffusion,
     params: Any,
@@ -411,13 +476,12 @@ def sample_from_scratch(
     Returns:
       SampleOutput with x0 [B, H, D].
     """
-    init_key, loop_key = jax.random.split(key)
-    xn = temperature * jax.random.normal(init_key, tuple(shape), jnp.float32)
+    start = scratch_start(key, shape, temperature, inpaint)
     return denoise(
         diffusion,
         params,
-        loop_key,
-        xn,
+        start.loop_key,
+        start.x,
         diffusion.n_steps,
         cond=cond,
         inpaint=inpaint,
@@ -470,13 +534,12 @@ def sample_from_trajectory(
     Returns:
       SampleOutput with x0 [B, H, D].
     """
-    noise_key, loop_key = jax.random.split(key)
-    xn = noise_to_step(diffusion.schedule, noise_key, x0, n, renoise_scale)
+    start = repair_start(diffusion.schedule, key, x0, n, renoise_scale, inpaint)
     return denoise(
         diffusion,
         params,
-        loop_key,
-        xn,
+        start.loop_key,
+        start.x,
         n,
         cond=cond,
         inpaint=inpaint,
@@ -574,18 +637,11 @@ def plan_kl(
     k = len(steps)
     b, h, d = x0.shape
     sched = diffusion.schedule
-    t = jnp.repeat(jnp.asarray(steps, jnp.int32) - 1, b)  # [K*B], step-major
+    levels = [kl_level(sched, key, x0, s, j, inpaint) for j, s in enumerate(steps)]
+    xt = jnp.concatenate([x for x, _ in levels])  # [K*B, H, D], step-major
+    t = jnp.concatenate([t for _, t in levels])  # [K*B]
     xk = jnp.tile(x0, (k, 1, 1))  # [K*B, H, D]
-    # Level j's noise comes from fold_in(key, j), so one level can be recomputed alone.
-    noise = jnp.concatenate(
-        [jax.random.normal(jax.random.fold_in(key, j), x0.shape, jnp.float32) for j in range(k)]
-    )
-    xt = q_sample(sched, xk, t, noise)
     ck = None if cond is None else jnp.tile(cond, (k, 1))
-    if inpaint is not None:
-        values = jnp.tile(jnp.broadcast_to(inpaint.values, x0.shape), (k, 1, 1))
-        known = jnp.tile(jnp.broadcast_to(inpaint.mask, x0.shape), (k, 1, 1))
-        xt = Inpaint(values, known).apply(xt)
     x0_hat = model_x0(diffusion, params, xt, t, ck, guidance_w)
     w = None if mask is None else jnp.tile(jnp.broadcast_to(mask, (b, h, d)), (k, 1, 1))
     kl = step_kl(sched, xk, xt, t, x0_hat, w)  # [K*B]

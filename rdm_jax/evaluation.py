@@ -3,7 +3,7 @@
 One *setting* is a labelled `ReplanConfig` (a method with its thresholds or intervals).
 `evaluate` builds one planner and one compiled batched runner (`rollout`) per setting
 *structure* (`ReplanConfig.structure()`: the config without its thresholds / intervals, which
-travel traced as `params["knobs"]`), runs every (seed, episode) pair of every setting and
+travel traced as `params.knobs`), runs every (seed, episode) pair of every setting and
 turns the logs into one record per episode (`records.RECORD_FIELDS`).
 
 Every setting sees the same episode keys, so methods are compared on identical starts and
@@ -67,10 +67,9 @@ def make_eval_env(
       disturbance: manipulation only: one of `manipulation.DISTURBANCES` ("none", "grasp",
         "nudge", "both"; `manipulation.DisturbanceWrapper`).
       **env_kwargs: forwarded to `envs.make` (e.g. physics="gym" for locomotion). NaN checks of
-        actions are off unless `check_finite_actions=True` is passed; records flag non-finite
-        episodes instead.
+        actions are off (`envs.make`'s default) unless `check_finite_actions=True` is passed;
+        records flag non-finite episodes instead.
     """
-    env_kwargs.setdefault("check_finite_actions", False)
     env = envs.make(name, **env_kwargs)
     if disturbance != "none":
         if envs.env_name_from_dataset(name) not in envs.MANIPULATION_ENVS:
@@ -155,7 +154,7 @@ def _run_batched(compiled, params, keys, n: int, batch: int, keep_plans: int, pr
 
 
 def evaluate(
-    loaded: ckpt.LoadedPlanner,
+    loaded: ckpt.Checkpoint,
     settings: Sequence[rp.ReplanConfig],
     eval_env: EvalEnv,
     seeds: Sequence[int],
@@ -165,19 +164,19 @@ def evaluate(
     batch_size: int = 0,
     log_plans: bool = False,
     plan_episodes: int = 2,
-    controller: str = "auto",
-    model: model_lib.Planner | None = None,
+    controller: str | None = None,
+    model: model_lib.DiffusionModel | None = None,
 ) -> EvalResult:
     """Runs every setting on the same (seed, episode) keys, one compile per structure.
 
     Settings that differ only in their thresholds / intervals (equal `cfg.structure()`)
     share one planner and one compiled runner: the knobs travel traced in the params
-    (`{**loaded.params, "knobs": cfg.knobs()}`). `timing[label]["compile_s"]` is the
+    (`loaded.params.with_knobs(cfg.knobs())`). `timing[label]["compile_s"]` is the
     compile time for the first setting of each structure and 0 for the settings that
     reused its executable.
 
     Args:
-      loaded: a checkpoint (`checkpoint.load_planner`).
+      loaded: a checkpoint (`checkpoint.load_checkpoint`).
       settings: distinct ReplanConfigs (labels from `setting_labels`).
       eval_env: from `make_eval_env`.
       seeds, episodes_per_seed: episode keys are fold_in(PRNGKey(seed), episode).
@@ -187,7 +186,7 @@ def evaluate(
         observation space: `log.plan` is then [min(B, plan_episodes), T, H, obs_dim]
         (without log_plans it is [0, T, 0, 0]).
       controller: see `planner.make_planner`.
-      model: networks to plan with (default `build_planner(loaded.config)`; tests pass
+      model: networks to plan with (default `build_model(loaded.config)`; tests pass
         hand-set models).
 
     Returns:
@@ -201,7 +200,7 @@ def evaluate(
     n = len(pairs)
     batch = batch_size if 0 < batch_size < n else n
     padded = rollout.pad_keys(keys, batch)
-    model = model or model_lib.build_planner(mc)
+    model = model or model_lib.build_model(mc)
     keep = plan_episodes if log_plans else 0
     last_use = {cfg.structure(): i for i, cfg in enumerate(settings)}
     built = {}  # structure -> (planner, compiled runner), dropped after its last setting
@@ -209,7 +208,7 @@ def evaluate(
     bar = progress_lib.Progress("evaluate", n * len(settings), "episodes")
     for i, (label, cfg) in enumerate(zip(labels, settings, strict=True)):
         structure = cfg.structure()
-        params = {**loaded.params, "knobs": cfg.knobs()}
+        params = loaded.params.with_knobs(cfg.knobs())
         compile_s = 0.0
         if structure not in built:
             planner = planner_lib.make_planner(
@@ -237,7 +236,7 @@ def evaluate(
     return EvalResult(records, logs, dict(zip(labels, settings, strict=True)), timing, pairs)
 
 
-def plans_in_obs_space(plans: np.ndarray, loaded: ckpt.LoadedPlanner) -> np.ndarray:
+def plans_in_obs_space(plans: np.ndarray, loaded: ckpt.Checkpoint) -> np.ndarray:
     """Normalized plans [..., H, D] -> unnormalized observation channels [..., H, obs_dim]."""
     mc = loaded.config
     obs = np.asarray(plans)[..., mc.obs_offset : mc.obs_offset + mc.obs_dim]

@@ -1,4 +1,4 @@
-"""The planner model: its typed config, construction and parameter initialization.
+"""The diffusion model: its typed config, networks + schedule, and typed parameters.
 
 A `ModelConfig` is everything needed to rebuild the networks of a checkpoint. It is a
 frozen dataclass (the library boundary); experiment scripts convert their
@@ -16,13 +16,14 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from flax import struct
+from flax import serialization, struct
 
 from rdm_jax import diffusion as diff
 from rdm_jax import networks
+from rdm_jax.enums import Architecture, Condition, parse
 
-CONDITIONS = ("none", "returns", "goal")
-ARCHITECTURES = ("unet", "mlp")
+CONDITIONS = tuple(c.value for c in Condition)
+ARCHITECTURES = tuple(a.value for a in Architecture)
 
 
 def dataclass_from_dict(cls, d: dict[str, Any]):
@@ -53,36 +54,31 @@ class ModelConfig:
     # What the plan is conditioned on besides the current state (always inpainted at
     # position 0): "none"; "returns" (DD: a returns embedding with classifier-free
     # guidance); "goal" (Diffuser Maze2D: the goal state inpainted at the last position).
-    condition: str = "none"
+    condition: Condition = Condition.NONE
     use_inverse_dynamics: bool = True  # train an inverse-dynamics model (s_t, s_t+1) -> a_t.
     inv_hidden_dim: int = 256  # hidden width of the inverse-dynamics MLP.
     # Denoiser: "unet" (Diffuser's temporal U-Net: dim, dim_mults) or "mlp"
     # (networks.TrajectoryMLP over the flattened plan: dim = embedding width, mlp_width,
     # mlp_depth; dim_mults unused).
-    architecture: str = "unet"
+    architecture: Architecture = Architecture.UNET
     mlp_width: int = 512  # hidden width of the MLP denoiser's residual blocks.
     mlp_depth: int = 3  # residual blocks of the MLP denoiser.
 
     def __post_init__(self):
         object.__setattr__(self, "dim_mults", tuple(int(m) for m in self.dim_mults))
-        if self.condition not in CONDITIONS:
-            raise ValueError(
-                f"condition {self.condition!r} is unknown; expected one of {CONDITIONS}."
-            )
+        object.__setattr__(self, "condition", parse(Condition, self.condition, "condition"))
+        arch = parse(Architecture, self.architecture, "architecture")
+        object.__setattr__(self, "architecture", arch)
         for name in ("obs_dim", "act_dim", "horizon", "n_diffusion_steps", "dim"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer; got {v!r}.")
-        if self.architecture not in ARCHITECTURES:
-            raise ValueError(
-                f"architecture {self.architecture!r} is unknown; expected one of {ARCHITECTURES}."
-            )
         if not self.include_actions and not self.use_inverse_dynamics:
             raise ValueError(
                 "A states-only planner (include_actions=False) needs use_inverse_dynamics=True "
                 "to produce actions."
             )
-        if self.architecture == "unet":
+        if self.architecture == Architecture.UNET:
             networks.check_horizon(self.horizon, self.dim_mults)
 
     @property
@@ -98,7 +94,7 @@ class ModelConfig:
     @property
     def cond_dim(self) -> int:
         """Size of the condition vector fed to the U-Net (0 = unconditional)."""
-        return 1 if self.condition == "returns" else 0
+        return 1 if self.condition == Condition.RETURNS else 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable dict."""
@@ -113,8 +109,11 @@ class ModelConfig:
 
 
 @struct.dataclass
-class Planner:
-    """Networks of a planner bound to its diffusion schedule (a pytree; functions static).
+class DiffusionModel:
+    """The diffusion model: networks bound to their diffusion schedule (a pytree).
+
+    Not a planner: `planner.make_planner` builds one from this; `build_model` makes this
+    from a `ModelConfig`.
 
     Attributes:
       config: the ModelConfig (static).
@@ -127,6 +126,60 @@ class Planner:
     inv_apply: Any = struct.field(pytree_node=False, default=None)
 
 
+@struct.dataclass
+class PlannerParams:
+    """The parameters a planner reads (a pytree): trained weights and optional knobs.
+
+    Attributes:
+      denoiser: the denoiser's flax variables (`{"params": ...}`).
+      inverse_dynamics: the inverse-dynamics model's variables (`{}` when the model has none).
+      knobs: `replan.ReplanKnobs` or None. When set, the planner takes its thresholds and
+        intervals from these traced values instead of its `ReplanConfig`, so settings of one
+        structure share one compile. Not trained and never saved in checkpoints.
+    """
+
+    denoiser: Any
+    inverse_dynamics: Any = struct.field(default_factory=dict)
+    knobs: Any = None
+
+    def with_knobs(self, knobs: Any) -> PlannerParams:
+        """A copy whose planner step reads `knobs` (`ReplanConfig.knobs()`, or None)."""
+        return self.replace(knobs=knobs)
+
+    @classmethod
+    def from_state_dict(cls, d: dict[str, Any]) -> PlannerParams:
+        """From the checkpoint layout `{"denoiser": ..., "inverse_dynamics": ...}`."""
+        unknown = sorted(set(d) - {"denoiser", "inverse_dynamics"})
+        if "denoiser" not in d or unknown:
+            raise ValueError(
+                f"Planner parameters have keys {sorted(d)}; expected 'denoiser' and "
+                "optionally 'inverse_dynamics'."
+            )
+        return cls(denoiser=d["denoiser"], inverse_dynamics=d.get("inverse_dynamics") or {})
+
+
+def _params_to_state_dict(p: PlannerParams) -> dict[str, Any]:
+    # The checkpoint layout: the two networks only (knobs are settings, not state).
+    return {
+        "denoiser": serialization.to_state_dict(p.denoiser),
+        "inverse_dynamics": serialization.to_state_dict(p.inverse_dynamics),
+    }
+
+
+def _params_from_state_dict(target: PlannerParams, d: dict[str, Any]) -> PlannerParams:
+    return target.replace(
+        denoiser=serialization.from_state_dict(target.denoiser, d["denoiser"], name="denoiser"),
+        inverse_dynamics=serialization.from_state_dict(
+            target.inverse_dynamics, d.get("inverse_dynamics") or {}, name="inverse_dynamics"
+        ),
+    )
+
+
+serialization.register_serialization_state(
+    PlannerParams, _params_to_state_dict, _params_from_state_dict, override=True
+)
+
+
 def condition_mask(config: ModelConfig) -> jax.Array:
     """[H, D] bool: the trajectory entries fixed by inpainting during training and planning.
 
@@ -135,14 +188,14 @@ def condition_mask(config: ModelConfig) -> jax.Array:
     """
     h, d, o = config.horizon, config.transition_dim, config.obs_offset
     mask = jnp.zeros((h, d), bool).at[0, o : o + config.obs_dim].set(True)
-    if config.condition == "goal":
+    if config.condition == Condition.GOAL:
         mask = mask.at[h - 1, o : o + config.obs_dim].set(True)
     return mask
 
 
 def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.TrajectoryMLP:
     """The denoiser network of `config.architecture`."""
-    if config.architecture == "mlp":
+    if config.architecture == Architecture.MLP:
         return networks.TrajectoryMLP(
             horizon=config.horizon,
             transition_dim=config.transition_dim,
@@ -160,7 +213,7 @@ def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.Trajector
     )
 
 
-def build_planner(config: ModelConfig) -> Planner:
+def build_model(config: ModelConfig) -> DiffusionModel:
     """Constructs the U-Net, inverse-dynamics model and schedule described by `config`."""
     net = _denoiser(config)
     diffusion = diff.Diffusion(
@@ -173,23 +226,23 @@ def build_planner(config: ModelConfig) -> Planner:
     if config.use_inverse_dynamics:
         inv = networks.InverseDynamics(action_dim=config.act_dim, hidden_dim=config.inv_hidden_dim)
         inv_apply = inv.apply
-    return Planner(config=config, diffusion=diffusion, inv_apply=inv_apply)
+    return DiffusionModel(config=config, diffusion=diffusion, inv_apply=inv_apply)
 
 
-def init_params(config: ModelConfig, key: jax.Array) -> dict[str, Any]:
-    """Initial parameters `{"denoiser": variables, "inverse_dynamics": variables | {}}`."""
+def init_params(config: ModelConfig, key: jax.Array) -> PlannerParams:
+    """Initial parameters of the denoiser and (if used) the inverse-dynamics model."""
     net_key, inv_key = jax.random.split(key)
     net = _denoiser(config)
     x = jnp.zeros((1, config.horizon, config.transition_dim), jnp.float32)
     t = jnp.zeros((1,), jnp.int32)
     cond = jnp.zeros((1, config.cond_dim), jnp.float32) if config.cond_dim else None
     mask = jnp.ones((1,), jnp.float32) if config.cond_dim else None
-    params = {"denoiser": net.init(net_key, x, t, cond, mask), "inverse_dynamics": {}}
+    inv_vars = {}
     if config.use_inverse_dynamics:
         inv = networks.InverseDynamics(action_dim=config.act_dim, hidden_dim=config.inv_hidden_dim)
         s = jnp.zeros((1, config.obs_dim), jnp.float32)
-        params["inverse_dynamics"] = inv.init(inv_key, s, s)
-    return params
+        inv_vars = inv.init(inv_key, s, s)
+    return PlannerParams(denoiser=net.init(net_key, x, t, cond, mask), inverse_dynamics=inv_vars)
 
 
 def check_env_dims(config: ModelConfig, obs_dim: int, act_dim: int) -> None:

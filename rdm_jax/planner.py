@@ -20,7 +20,7 @@ is 1. Batch over episodes with `rollout` (vmap / lax.map), not here.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -31,8 +31,9 @@ from flax import struct
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
+from rdm_jax.enums import Condition, Controller, KLContext, parse
 
-CONTROLLERS = ("auto", "inverse_dynamics", "actions", "pd")
+CONTROLLERS = tuple(c.value for c in Controller)
 
 
 @struct.dataclass
@@ -135,7 +136,7 @@ class PlannerCore(NamedTuple):
     * `kl_input(ob, j) -> (x [1, H, D], t [1])`: likelihood level j's noised, inpainted plan;
     * `kl_value(ob, x [R, H, D], t [R], x0_hat [R, H, D]) -> [R]` KL of each row;
     * `likelihood(params, ob) -> []` L_t, the three pieces above over all levels at once;
-    * `decide(params, state, ob, kl) -> Decision` (reads the optional `params["knobs"]`);
+    * `decide(params, state, ob, kl) -> Decision` (reads the optional `params.knobs`);
     * `start(kind, state, ob) -> ReplanStart` (its `x` already inpainted);
     * `model_x0(params, x [R, H, D], t [R]) -> [R, H, D]` (guided τ⁰ estimates);
     * `reverse(rs, x0_hat [1, H, D], x [1, H, D], t) -> [1, H, D]`: one ancestral step from
@@ -154,17 +155,20 @@ class PlannerCore(NamedTuple):
     finish: Callable
 
 
-class PlannerFns(NamedTuple):
-    """A planner as pure functions.
+class Planner(NamedTuple):
+    """A planner: a pure `init` / `step` pair (as optax's `GradientTransformation`).
+
+    Built by `make_planner` from a `model.DiffusionModel`; `step` reads a
+    `model.PlannerParams` (a checkpoint's `Checkpoint.params`). The other fields describe
+    the planner (its config, model, normalizer and costs) for runners and summaries.
 
     Attributes:
       init: `init(key) -> PlannerState`.
       step: `step(params, state, obs [obs_dim], goal [obs_dim] | None)
-        -> (action [act_dim], state, StepInfo)`, with params
-        `{"denoiser": ..., "inverse_dynamics": ...}` (as trained) and optionally
-        `"knobs": ReplanKnobs` (traced thresholds/intervals; default `replan_config.knobs()`).
+        -> (action [act_dim], state, StepInfo)`, with `params` a `model.PlannerParams`
+        (its optional `knobs`: traced thresholds/intervals; default `replan_config`).
       replan_config: the ReplanConfig.
-      model: the model_lib.Planner.
+      model: the model_lib.DiffusionModel.
       kl_forwards: per-sample forwards of one likelihood check (0 if unused).
       branch_forwards: [n_branches] int forwards of each switch branch, in
         `replan_config.branches` order.
@@ -175,65 +179,70 @@ class PlannerFns(NamedTuple):
     init: Callable[[jax.Array], PlannerState]
     step: Callable[..., tuple[jax.Array, PlannerState, StepInfo]]
     replan_config: rp.ReplanConfig
-    model: model_lib.Planner
+    model: model_lib.DiffusionModel
     kl_forwards: int
     branch_forwards: np.ndarray
     obs_normalizer: Any = None
     core: PlannerCore | None = None
 
 
-def knobs_of(params) -> rp.ReplanKnobs | None:
-    """`params["knobs"]` (traced replanning thresholds/intervals), or None if absent."""
-    return params.get("knobs") if isinstance(params, Mapping) else None
+def resolve_controller(
+    controller: Controller | str | None, mc: model_lib.ModelConfig
+) -> Controller:
+    """The controller to use: `controller`, checked against the model, or the model's own.
 
-
-def _resolve_controller(controller: str, mc: model_lib.ModelConfig) -> str:
-    if controller not in CONTROLLERS:
-        raise ValueError(f"Unknown controller {controller!r}; expected one of {CONTROLLERS}.")
-    if controller == "auto":
+    None means the model's own action source: the planned actions of an `include_actions`
+    model, else inverse dynamics. The PD tracker is never implied: Maze2D planners name it
+    (`"pd"`, as `experiments/configs/maze2d.py` does), and None raises for them.
+    """
+    if controller is None:
         if mc.env_name.startswith(("maze2d", "multi2d")):
-            return "pd"
-        return "actions" if mc.include_actions else "inverse_dynamics"
-    if controller == "actions" and not mc.include_actions:
+            raise ValueError(
+                f"A planner for {mc.env_name!r} needs its controller named: expected "
+                f"controller='pd' (Diffuser's Maze2D tracker) or one of {CONTROLLERS}."
+            )
+        return Controller.ACTIONS if mc.include_actions else Controller.INVERSE_DYNAMICS
+    controller = parse(Controller, controller, "controller")
+    if controller == Controller.ACTIONS and not mc.include_actions:
         raise ValueError("controller='actions' needs a model with include_actions=True.")
-    if controller == "inverse_dynamics" and not mc.use_inverse_dynamics:
+    if controller == Controller.INVERSE_DYNAMICS and not mc.use_inverse_dynamics:
         raise ValueError("controller='inverse_dynamics' needs use_inverse_dynamics=True.")
     return controller
 
 
 def make_planner(
-    model: model_lib.Planner,
+    model: model_lib.DiffusionModel,
     normalizers: dict[str, Any],
     config: rp.ReplanConfig,
     *,
-    controller: str = "auto",
+    controller: Controller | str | None = None,
     log_plans: bool = False,
-) -> PlannerFns:
+) -> Planner:
     """Builds `init` / `step` for one environment.
 
     Args:
-      model: networks + diffusion (`model_lib.build_planner`, or hand-set functions).
+      model: networks + diffusion (`model_lib.build_model`, or hand-set functions).
       normalizers: {"observations": ..., "actions": ...} fitted on the training data.
       config: when/how to replan.
-      controller: "auto" (PD for Maze2D, planned actions for Diffuser-style models,
-        inverse dynamics otherwise), or one of those explicitly.
+      controller: a `Controller` (or its name); None = the model's own action source
+        (`resolve_controller`; Maze2D planners must name theirs).
       log_plans: put the [H, D] plan into every StepInfo (for plots; memory grows with T).
 
     Returns:
-      PlannerFns. Its `step` takes the thresholds and intervals from `params["knobs"]`
+      Planner. Its `step` takes the thresholds and intervals from `params.knobs`
       (`ReplanConfig.knobs()`) when present, so a planner built from `config.structure()`
       serves every config of that structure with one compile; without knobs, from `config`.
     """
     mc = model.config
     config.validate_for(mc.n_diffusion_steps, mc.horizon)
-    controller = _resolve_controller(controller, mc)
+    controller = resolve_controller(controller, mc)
     dif = model.diffusion
     h, d, o, n_obs = mc.horizon, mc.transition_dim, mc.obs_offset, mc.obs_dim
     obs_norm = normalizers["observations"]
     act_norm = normalizers.get("actions")
-    if controller in ("inverse_dynamics", "actions") and act_norm is None:
+    if controller != Controller.PD and act_norm is None:
         raise ValueError("normalizers must include 'actions' for this controller.")
-    guided = mc.condition == "returns" and config.guidance_w is not None
+    guided = mc.condition == Condition.RETURNS and config.guidance_w is not None
     w = config.guidance_w if guided else None
     passes = 2 if guided else 1
     cmask = model_lib.condition_mask(mc)  # [H, D]
@@ -247,7 +256,9 @@ def make_planner(
     obs_slice = slice(o, o + n_obs)
 
     cond1 = (
-        jnp.full((1, 1), config.target_return, jnp.float32) if mc.condition == "returns" else None
+        jnp.full((1, 1), config.target_return, jnp.float32)
+        if mc.condition == Condition.RETURNS
+        else None
     )
 
     def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array):
@@ -256,7 +267,7 @@ def make_planner(
         chan = (jnp.arange(d) >= o) & (jnp.arange(d) < o + n_obs)
         mask = (pos <= fixed_until) & chan[None, :]
         values = x
-        if mc.condition == "goal":
+        if mc.condition == Condition.GOAL:
             values = values.at[h - 1, obs_slice].set(goal)
             mask = mask | cmask
         return diff.Inpaint(values=values[None], mask=mask[None])
@@ -278,7 +289,7 @@ def make_planner(
     def observe(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None) -> Observed:
         if obs.shape != (n_obs,):
             raise ValueError(f"obs has shape {obs.shape}; expected ({n_obs},) (one env).")
-        if mc.condition == "goal" and goal is None:
+        if mc.condition == Condition.GOAL and goal is None:
             raise ValueError("This planner is goal-conditioned: pass goal [obs_dim].")
         s = obs_norm.normalize(obs.astype(jnp.float32))  # [obs]
         g = jnp.zeros_like(s) if goal is None else obs_norm.normalize(goal.astype(jnp.float32))
@@ -305,7 +316,7 @@ def make_planner(
 
     def scored_plan(plan: jax.Array, index: jax.Array, s: jax.Array) -> jax.Array:
         """[H, D] the plan the likelihood scores (`config.kl_context`)."""
-        if config.kl_context == "remaining":
+        if config.kl_context == KLContext.REMAINING:
             return rp.shift_plan(plan, index).at[0, obs_slice].set(s)
         return plan
 
@@ -314,10 +325,9 @@ def make_planner(
 
         Level j's noise is drawn from fold_in(kl_key, j), as `diffusion.plan_kl` draws it.
         """
-        t = jnp.asarray(config.kl_steps, jnp.int32)[j][None] - 1
-        noise = jax.random.normal(jax.random.fold_in(ob.kl_key, j), (1, h, d), jnp.float32)
-        xt = diff.q_sample(dif.schedule, ob.scored[None], t, noise)
-        return inpaint_for(ob.scored, 0, ob.g).apply(xt), t
+        step = jnp.asarray(config.kl_steps, jnp.int32)[j]
+        inpaint = inpaint_for(ob.scored, 0, ob.g)
+        return diff.kl_level(dif.schedule, ob.kl_key, ob.scored[None], step, j, inpaint)
 
     def kl_value(ob: Observed, xt: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
         """[R] KL of each row (levels) from the model's τ⁰ estimates x0_hat [R, H, D]."""
@@ -332,15 +342,15 @@ def make_planner(
 
     def periodic_due(params, state: PlannerState) -> jax.Array:
         """bool: periodic scratch is on and H − 1 steps have passed since the last one."""
-        knobs = knobs_of(params)
+        knobs = params.knobs
         on = config.periodic if knobs is None else knobs.periodic_scratch
         return on & (state.since_scratch >= h - 1)
 
     def decide(params, state: PlannerState, ob: Observed, kl: jax.Array) -> jax.Array:
-        """The step's `Decision`; thresholds/intervals from `params["knobs"]` if present."""
+        """The step's `Decision`; thresholds/intervals from `params.knobs` if set."""
         return rp.decide(
             config,
-            knobs=knobs_of(params),
+            knobs=params.knobs,
             has_plan=state.has_plan,
             exhausted=ob.exhausted,
             kl=kl,
@@ -358,12 +368,9 @@ def make_planner(
         zero = jnp.zeros((), jnp.int32)
         if kind == rp.Decision.SCRATCH:
             x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
-            init_key, loop_key = jax.random.split(ob.plan_key)
-            xn = config.temperature * jax.random.normal(init_key, (1, h, d), jnp.float32)
             inpaint = inpaint_for(x, 0, ob.g)
-            return ReplanStart(
-                inpaint.apply(xn), jnp.int32(config.n_scratch), inpaint, loop_key, zero
-            )
+            st = diff.scratch_start(ob.plan_key, (1, h, d), config.temperature, inpaint)
+            return ReplanStart(st.x, jnp.int32(config.n_scratch), inpaint, st.loop_key, zero)
         if kind == rp.Decision.FUTURE:
             # (s̄_k, s_{k+1}, ..., s_H, s_H, ...): executed states dropped, s̄_k fixed at 0.
             x = rp.shift_plan(ob.plan, state.index).at[0, obs_slice].set(ob.s)
@@ -380,10 +387,9 @@ def make_planner(
             fixed_until, index, n = state.index, state.index, config.n_past
         else:
             raise ValueError(f"No plan update starts for decision {kind!r}.")
-        noise_key, loop_key = jax.random.split(ob.plan_key)
-        xn = diff.noise_to_step(dif.schedule, noise_key, x[None], n, config.renoise_scale)
         inpaint = inpaint_for(x, fixed_until, ob.g)
-        return ReplanStart(inpaint.apply(xn), jnp.int32(n), inpaint, loop_key, index)
+        st = diff.repair_start(dif.schedule, ob.plan_key, x[None], n, config.renoise_scale, inpaint)
+        return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index)
 
     def reverse(rs: ReplanStart, x0_hat: jax.Array, x: jax.Array, t: jax.Array) -> jax.Array:
         """One ancestral step of update `rs` from network index t: [1, H, D] → [1, H, D]."""
@@ -403,7 +409,7 @@ def make_planner(
     def model_x0(params, x: jax.Array, t: jax.Array) -> jax.Array:
         """Guided τ⁰ estimates for rows x [R, H, D] at indices t [R] (one batched forward)."""
         c = None if cond1 is None else jnp.tile(cond1, (x.shape[0], 1))
-        return diff.model_x0(dif, params["denoiser"], x, t, c, w)
+        return diff.model_x0(dif, params.denoiser, x, t, c, w)
 
     def finish(params, state: PlannerState, ob: Observed, kl, decision, new_plan, index):
         action = _action(new_plan, index, ob.obs, params)
@@ -458,11 +464,11 @@ def make_planner(
 
     def _action(plan: jax.Array, index: jax.Array, obs: jax.Array, params) -> jax.Array:
         nxt = jnp.minimum(index + 1, h - 1)
-        if controller == "actions":
+        if controller == Controller.ACTIONS:
             return act_norm.unnormalize(plan[index, : mc.act_dim])
-        if controller == "inverse_dynamics":
+        if controller == Controller.INVERSE_DYNAMICS:
             a = model.inv_apply(
-                params["inverse_dynamics"], plan[index, obs_slice][None], plan[nxt, obs_slice][None]
+                params.inverse_dynamics, plan[index, obs_slice][None], plan[nxt, obs_slice][None]
             )
             return act_norm.unnormalize(a[0])
         # PD tracker of the next waypoint (Diffuser's Maze2D controller):
@@ -471,7 +477,7 @@ def make_planner(
         a = (wp[:2] - obs[:2]) + (wp[2:4] - obs[2:4])
         return jnp.clip(a, -1.0, 1.0)
 
-    return PlannerFns(
+    return Planner(
         init=init,
         step=step,
         replan_config=config,
@@ -494,7 +500,7 @@ def make_planner(
 
 
 def fresh_plan_kl(
-    planner: PlannerFns,
+    planner: Planner,
     params,
     obs: jax.Array,
     key: jax.Array,
@@ -507,7 +513,7 @@ def fresh_plan_kl(
     distribution). Episodes run one by one (`lax.map`), so only the branches taken cost.
 
     Args:
-      planner: a likelihood method's PlannerFns (`rdm` or `rpdm`).
+      planner: a likelihood method's Planner (`rdm` or `rpdm`).
       obs: [M, obs_dim] start states (e.g. dataset states or env resets).
       key: PRNG key; goals: [M, obs_dim] for goal-conditioned planners.
 
@@ -527,7 +533,7 @@ def fresh_plan_kl(
 
     def one(args):
         s, g, k = args
-        goal = g if mc.condition == "goal" else None
+        goal = g if mc.condition == Condition.GOAL else None
         _, state, _ = planner.step(params, planner.init(k), s, goal)
         planned_next = state.plan[state.index, o : o + n]
         next_obs = planner_obs_unnormalize(planner, planned_next)
@@ -537,6 +543,6 @@ def fresh_plan_kl(
     return jax.jit(lambda a: jax.lax.map(one, a))((obs, goals, keys))
 
 
-def planner_obs_unnormalize(planner: PlannerFns, s: jax.Array) -> jax.Array:
+def planner_obs_unnormalize(planner: Planner, s: jax.Array) -> jax.Array:
     """Unnormalizes a planned state [obs_dim] with the planner's observation normalizer."""
     return planner.obs_normalizer.unnormalize(s)

@@ -101,7 +101,7 @@ def _success(env_name: str, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def episode_records(
     log: rollout.EpisodeLog,
-    planner: planner_lib.PlannerFns,
+    planner: planner_lib.Planner,
     mode: str,
     env_name: str,
     label: str,

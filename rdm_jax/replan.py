@@ -46,8 +46,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-METHODS = ("rdm", "dd", "diffuser", "sdm", "rpdm")
-KL_CONTEXTS = ("observed_prefix", "remaining")
+from rdm_jax.enums import KLContext, Method, parse
+
+METHODS = tuple(m.value for m in Method)
+KL_CONTEXTS = tuple(c.value for c in KLContext)
 # The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
 MIN_KL_STEP = 2
 # The ReplanConfig fields that `ReplanKnobs` carries as traced values, with the canonical
@@ -77,7 +79,7 @@ class Decision(enum.IntEnum):
 class ReplanKnobs:
     """The numeric replanning triggers as traced values (float32 / int32 scalars).
 
-    A planner reads these from `params["knobs"]` when present, so settings that differ only
+    A planner reads these from `PlannerParams.knobs` when set, so settings that differ only
     in thresholds or intervals share one compiled runner (`ReplanConfig.structure()`).
 
     Attributes:
@@ -103,7 +105,7 @@ class ReplanConfig:
     compiled planner serves every config with the same `structure()`.
     """
 
-    method: str = "rdm"  # one of METHODS.
+    method: Method = Method.RDM  # the method (a `Method`, or its name).
     n_scratch: int = 200  # N_s: denoising steps of a plan from scratch (<= N).
     n_future: int = 40  # N_f: noise level / steps of a future-context repair.
     n_past: int = 40  # N_p: noise level / steps of a past-context repair (RPDM).
@@ -121,7 +123,7 @@ class ReplanConfig:
     # Which plan the likelihood scores (KL_CONTEXTS): "observed_prefix" = the whole plan with
     # the executed prefix overwritten by the observed states; "remaining" = the remaining
     # plan re-anchored at the current state (shifted as for a future-context repair).
-    kl_context: str = "observed_prefix"
+    kl_context: KLContext = KLContext.OBSERVED_PREFIX
     # RPDM: False = the paper's past context (all executed states fixed in place, the plan
     # not shifted); True = the windowed variant (keep the last `past_context` executed
     # states, shifted to the plan's start, the end padded with the final state).
@@ -134,14 +136,8 @@ class ReplanConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "kl_steps", tuple(int(s) for s in self.kl_steps))
-        if self.method not in METHODS:
-            raise ValueError(
-                f"Unknown replanning method {self.method!r}; expected one of {METHODS}."
-            )
-        if self.kl_context not in KL_CONTEXTS:
-            raise ValueError(
-                f"Unknown kl_context {self.kl_context!r}; expected one of {KL_CONTEXTS}."
-            )
+        object.__setattr__(self, "method", parse(Method, self.method, "replanning method"))
+        object.__setattr__(self, "kl_context", parse(KLContext, self.kl_context, "kl_context"))
         for name in ("n_scratch", "n_future", "n_past"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}.")
@@ -192,7 +188,7 @@ class ReplanConfig:
         """This config with the knob fields set to canonical values (`KNOB_FIELDS`).
 
         Two configs that differ only in knobs have equal (and equally hashed) structures: a
-        planner built from the structure, stepped with `params["knobs"] = config.knobs()`,
+        planner built from the structure, stepped with `params.with_knobs(config.knobs())`,
         decides exactly as one built from the config.
         """
         return dataclasses.replace(self, **KNOB_FIELDS)
@@ -207,18 +203,12 @@ class ReplanConfig:
     @property
     def uses_likelihood(self) -> bool:
         """Whether the method computes the plan KL every step."""
-        return self.method in ("rdm", "rpdm")
+        return self.method.uses_likelihood
 
     @property
     def branches(self) -> tuple[Decision, ...]:
         """The decisions this method can take (the branches of its `lax.switch`)."""
-        return {
-            "rdm": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
-            "dd": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
-            "diffuser": (Decision.KEEP, Decision.SCRATCH),
-            "sdm": (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
-            "rpdm": (Decision.KEEP, Decision.PAST, Decision.SCRATCH),
-        }[self.method]
+        return _BRANCHES[self.method]
 
     def validate_for(self, n_diffusion_steps: int, horizon: int) -> None:
         """Checks the config against a model (N and H); raises ValueError."""
@@ -232,7 +222,7 @@ class ReplanConfig:
                 raise ValueError(
                     f"kl_steps {bad} are outside [{MIN_KL_STEP}, N] with N={n_diffusion_steps}."
                 )
-        if self.method == "rpdm" and self.past_shift and self.past_context >= horizon - 1:
+        if self.method == Method.RPDM and self.past_shift and self.past_context >= horizon - 1:
             raise ValueError(
                 f"past_context={self.past_context} leaves no future to replan in a horizon of "
                 f"{horizon}; expected past_context < horizon - 1 = {horizon - 1}."
@@ -271,27 +261,62 @@ def decide(
     Returns:
       int32 scalar in `Decision`.
     """
-    keep, future, scratch, past = (jnp.int32(d) for d in Decision)
-    m = config.method
     k = config if knobs is None else knobs  # the same field names
-    if m == "rdm":
-        d = jnp.where(kl > k.scratch_threshold, scratch, keep)
-        d = jnp.where((kl > k.future_threshold) & (d == keep), future, d)
-    elif m == "rpdm":
-        d = jnp.where(kl > k.scratch_threshold, scratch, keep)
-        d = jnp.where((kl > k.future_threshold) & (d == keep), past, d)
-    elif m == "sdm":
-        d = jnp.where(distance > k.distance_threshold, future, keep)
-    else:  # dd, diffuser: fixed intervals (0 = off)
-        d = keep
-        if m == "dd":
-            every = (k.future_interval > 0) & (since_replan >= k.future_interval)
-            d = jnp.where(every, future, d)
-        every = (k.scratch_interval > 0) & (since_scratch >= k.scratch_interval)
-        d = jnp.where(every, scratch, d)
+    d = _TRIGGERS[config.method](k, kl, distance, since_scratch, since_replan)
     periodic = config.periodic if knobs is None else knobs.periodic_scratch
     fresh = ~has_plan | exhausted | (periodic & horizon_used)
-    return jnp.where(fresh, scratch, d).astype(jnp.int32)
+    return jnp.where(fresh, int(Decision.SCRATCH), d).astype(jnp.int32)
+
+
+def _likelihood_trigger(repair: Decision):
+    """RDM / RPDM: scratch above the scratch threshold, else `repair` above the future one."""
+
+    def trigger(k, kl, distance, since_scratch, since_replan):
+        d = jnp.where(kl > k.scratch_threshold, int(Decision.SCRATCH), int(Decision.KEEP))
+        return jnp.where((kl > k.future_threshold) & (d == Decision.KEEP), int(repair), d)
+
+    return trigger
+
+
+def _distance_trigger(k, kl, distance, since_scratch, since_replan):
+    """SDM: a future-context repair when the state error exceeds the distance threshold."""
+    return jnp.where(distance > k.distance_threshold, int(Decision.FUTURE), int(Decision.KEEP))
+
+
+def _interval_trigger(repairs: bool):
+    """DD (`repairs`) / Diffuser: fixed scratch (and future-repair) intervals; 0 = off."""
+
+    def trigger(k, kl, distance, since_scratch, since_replan):
+        d = jnp.int32(Decision.KEEP)
+        if repairs:
+            every = (k.future_interval > 0) & (since_replan >= k.future_interval)
+            d = jnp.where(every, int(Decision.FUTURE), d)
+        every = (k.scratch_interval > 0) & (since_scratch >= k.scratch_interval)
+        return jnp.where(every, int(Decision.SCRATCH), d)
+
+    return trigger
+
+
+# Each method's trigger: (knobs or config, kl, distance, since_scratch, since_replan)
+# -> int32 Decision before the fresh-plan rules of `decide`; and the branches it can take.
+_TRIGGERS = types.MappingProxyType(
+    {
+        Method.RDM: _likelihood_trigger(Decision.FUTURE),
+        Method.RPDM: _likelihood_trigger(Decision.PAST),
+        Method.SDM: _distance_trigger,
+        Method.DD: _interval_trigger(repairs=True),
+        Method.DIFFUSER: _interval_trigger(repairs=False),
+    }
+)
+_BRANCHES = types.MappingProxyType(
+    {
+        Method.RDM: (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+        Method.DD: (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+        Method.DIFFUSER: (Decision.KEEP, Decision.SCRATCH),
+        Method.SDM: (Decision.KEEP, Decision.FUTURE, Decision.SCRATCH),
+        Method.RPDM: (Decision.KEEP, Decision.PAST, Decision.SCRATCH),
+    }
+)
 
 
 def shift_plan(plan: jax.Array, index: jax.Array, keep_before: jax.Array | int = 0) -> jax.Array:

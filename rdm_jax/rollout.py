@@ -16,6 +16,7 @@ Both return identical episodes for the same keys.
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -88,7 +89,7 @@ def maze_goal(env_state) -> jax.Array:
 
 def make_episode_fn(
     env,
-    planner: planner_lib.PlannerFns,
+    planner: planner_lib.Planner,
     episode_length: int,
     goal_fn: Callable[[Any], jax.Array] | None = None,
     probe: Callable[..., Any] | None = None,
@@ -159,20 +160,56 @@ def run_vmap(episode_fn, params, keys: jax.Array) -> EpisodeLog:
     return jax.vmap(episode_fn, in_axes=(None, 0))(params, keys)
 
 
-RUNNERS = {"map": run_map, "vmap": run_vmap}
+def _executed_map(planner, needed: np.ndarray, steps: int) -> np.ndarray:
+    # Conds skip untaken branches and ended episodes: the hardware runs what was asked for.
+    return needed.copy()
+
+
+def _executed_vmap(planner, needed: np.ndarray, steps: int) -> np.ndarray:
+    # Lock-step: every step of every episode runs the check and all of the method's branches.
+    per_step = planner.kl_forwards + int(planner.branch_forwards.sum())
+    return np.full_like(needed, steps * per_step)
+
+
+class Runner(NamedTuple):
+    """A way to batch episodes, with its own accounting of the forwards it executes.
+
+    Attributes:
+      name: "map" or "vmap" (`c.eval.mode`).
+      run: `run(episode_fn, params, keys [B]) -> EpisodeLog [B, T, ...]`.
+      executed: `executed(planner, needed [B], steps T) -> [B]` per-sample denoiser
+        forwards the hardware runs for episodes that asked for `needed`.
+    """
+
+    name: str
+    run: Callable
+    executed: Callable
+
+
+RUNNERS = types.MappingProxyType(
+    {
+        "map": Runner("map", run_map, _executed_map),
+        "vmap": Runner("vmap", run_vmap, _executed_vmap),
+    }
+)
+
+
+def runner_of(mode: str) -> Runner:
+    """The `Runner` named `mode`, or a ValueError naming the known modes."""
+    if mode not in RUNNERS:
+        raise ValueError(f"Unknown runner mode {mode!r}; expected one of {sorted(RUNNERS)}.")
+    return RUNNERS[mode]
 
 
 def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
     """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once).
 
-    `params` may carry `"knobs"` (`ReplanConfig.knobs()`): the planner's thresholds and
+    `params.knobs` may be set (`ReplanConfig.knobs()`): the planner's thresholds and
     intervals are then traced, so one compiled runner of a planner built from
     `config.structure()` serves every config of that structure.
     """
-    if mode not in RUNNERS:
-        raise ValueError(f"Unknown runner mode {mode!r}; expected one of {sorted(RUNNERS)}.")
+    batched = runner_of(mode).run
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
-    batched = RUNNERS[mode]
     return jax.jit(lambda params, keys: batched(episode_fn, params, keys))
 
 
@@ -198,23 +235,16 @@ class EpisodeSummary(NamedTuple):
     counts: np.ndarray
 
 
-def summarize(log: EpisodeLog, planner: planner_lib.PlannerFns, mode: str) -> EpisodeSummary:
-    """Totals of a batched EpisodeLog [B, T, ...].
+def summarize(log: EpisodeLog, planner: planner_lib.Planner, mode: str) -> EpisodeSummary:
+    """Totals of a batched EpisodeLog [B, T, ...] run by the runner `mode` ("map" / "vmap").
 
-    Executed forwards under "map" equal the needed ones (conds skip untaken branches and
-    ended episodes). Under "vmap" every step of every episode runs the likelihood check
-    and all of the method's replan branches: T × (kl + Σ branches) per episode.
+    Executed forwards are the runner's (`Runner.executed`): under "map" the needed ones
+    (conds skip untaken branches and ended episodes); under "vmap" T × (kl + Σ branches)
+    per episode, as every step of every episode runs the check and all branches.
     """
     alive = np.asarray(log.alive)
     needed = np.asarray(log.forwards).sum(axis=1)
-    if mode == "map":
-        executed = needed.copy()
-    elif mode == "vmap":
-        t = alive.shape[1]
-        per_step = planner.kl_forwards + int(planner.branch_forwards.sum())
-        executed = np.full_like(needed, t * per_step)
-    else:
-        raise ValueError(f"Unknown runner mode {mode!r}; expected 'map' or 'vmap'.")
+    executed = runner_of(mode).executed(planner, needed, alive.shape[1])
     decisions = np.asarray(log.decision)
     counts = np.stack([((decisions == d) & alive).sum(axis=1) for d in range(4)], axis=1)
     # A decision's plan forwards are fixed (`branch_forwards`); the rest are likelihood checks.

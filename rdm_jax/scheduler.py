@@ -40,6 +40,7 @@ from rdm_jax import diffusion as diff
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout
+from rdm_jax.enums import Condition
 
 KL, DENOISE, IDLE = 0, 1, 2
 
@@ -91,12 +92,12 @@ class _Carry(NamedTuple):
 
 
 def make_scheduler(
-    env, planner: planner_lib.PlannerFns, episode_length: int, goal_fn=None, slots=None
+    env, planner: planner_lib.Planner, episode_length: int, goal_fn=None, slots=None
 ):
     """Returns a jitted `run(params, keys [N]) -> (EpisodeLog [N, T, ...], ScheduleStats)`.
 
     Episode keys are used exactly as `rollout.make_episode_fn` uses them; `params` may carry
-    `"knobs"` (traced thresholds/intervals) as in `planner.step`. `slots` = S episodes in
+    `knobs` (`PlannerParams.knobs`) as in `planner.step`. `slots` = S episodes in
     flight (None or >= N: all N at once); with S < N, ended episodes' slots are refilled.
     """
     if slots is not None and slots < 1:
@@ -106,7 +107,7 @@ def make_scheduler(
     mc = planner.model.config
     n_levels = len(config.kl_steps)
     updates = [b for b in config.branches if b != rp.Decision.KEEP]
-    passes = 2 if (mc.condition == "returns" and config.guidance_w is not None) else 1
+    passes = 2 if (mc.condition == Condition.RETURNS and config.guidance_w is not None) else 1
     t_max = episode_length
     # Worst case per env step: a full likelihood check, the largest update, one idle tick.
     per_episode = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from rdm_jax import replan as rp
+from rdm_jax.enums import Method
 
 
 def check_disjoint_seeds(eval_seeds: Sequence[int], calibration_seed: int) -> None:
@@ -33,9 +34,9 @@ def setting_label(config: rp.ReplanConfig) -> str:
     m = config.method
     if config.uses_likelihood:
         return f"{m}-f{config.future_threshold:.3g}-s{config.scratch_threshold:.3g}"
-    if m == "dd":
+    if m == Method.DD:
         return f"dd-s{config.scratch_interval}-f{config.future_interval}"
-    if m == "diffuser":
+    if m == Method.DIFFUSER:
         return f"diffuser-s{config.scratch_interval}"
     return f"{m}-d{config.distance_threshold:.3g}"
 

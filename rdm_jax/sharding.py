@@ -110,7 +110,7 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
 
 
 def make_sharded_train_step(
-    planner: model_lib.Planner,
+    planner: model_lib.DiffusionModel,
     train_config: training.TrainConfig,
     mesh: Mesh,
     optimizer: optax.GradientTransformation | None = None,
@@ -147,9 +147,9 @@ def make_sharded_runner(
 ) -> Callable[[Any, jax.Array], rollout.EpisodeLog]:
     """`runner(params, keys [B]) -> EpisodeLog [B, T, ...]`, episodes split over `mesh`.
 
-    Compiled once per padded batch size. Each device runs `rollout.RUNNERS[mode]` over its
+    Compiled once per padded batch size. Each device runs `rollout.RUNNERS[mode].run` over its
     contiguous block of keys; the result is in the order of `keys` and equals
-    `rollout.RUNNERS[mode](episode_fn, params, keys)` on one device. B not divisible by
+    `rollout.RUNNERS[mode].run(episode_fn, params, keys)` on one device. B not divisible by
     the device count is padded (`rollout.pad_keys`) and the padding's episodes are dropped.
 
     Args:
@@ -157,12 +157,8 @@ def make_sharded_runner(
       mesh: from `make_mesh`.
       mode: "map" (`lax.map` per device: branches skipped exactly) or "vmap".
     """
-    if mode not in rollout.RUNNERS:
-        raise ValueError(
-            f"Unknown runner mode {mode!r}; expected one of {sorted(rollout.RUNNERS)}."
-        )
+    batched = rollout.runner_of(mode).run  # raises for an unknown mode
     n = num_shards(mesh)
-    batched = rollout.RUNNERS[mode]
 
     def local(params, keys):  # keys [B / n] of this device
         return batched(episode_fn, params, keys)

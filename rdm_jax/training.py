@@ -24,6 +24,7 @@ from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import progress as progress_lib
 from rdm_jax.data import sequence
+from rdm_jax.enums import Condition
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +71,7 @@ class TrainState:
 
     Attributes:
       step: int32 scalar, number of completed steps.
-      params: {"denoiser": ..., "inverse_dynamics": ...}.
+      params: `model.PlannerParams` (the denoiser and inverse-dynamics variables).
       ema_params: EMA of `params` (used for planning).
       opt_state: optax state.
     """
@@ -119,7 +120,7 @@ def loss_weights(model_config: model_lib.ModelConfig, config: TrainConfig) -> ja
 
 
 def compute_losses(
-    planner: model_lib.Planner,
+    planner: model_lib.DiffusionModel,
     params: Any,
     key: jax.Array,
     batch: sequence.Batch,
@@ -149,12 +150,12 @@ def compute_losses(
     cmask = model_lib.condition_mask(mc)[None]
     xt = diff.Inpaint(values=x0, mask=cmask).apply(diff.q_sample(dif.schedule, x0, t, noise))
     cond = cond_mask = None
-    if mc.condition == "returns":
+    if mc.condition == Condition.RETURNS:
         cond = batch.returns.reshape(b, 1)
         cond_mask = jax.random.bernoulli(drop_key, 1.0 - config.cond_dropout, (b,)).astype(
             jnp.float32
         )
-    out = dif.apply_fn(params["denoiser"], xt, t, cond, cond_mask)
+    out = dif.apply_fn(params.denoiser, xt, t, cond, cond_mask)
     target = noise if dif.predict_epsilon else x0
     w = loss_weights(mc, config)[None]
     diffusion_loss = jnp.sum(w * jnp.square(out - target)) / (b * jnp.sum(w))
@@ -167,7 +168,7 @@ def compute_losses(
         if config.inv_pairs > 0:  # a uniform subsample of the pairs: [inv_pairs, k]
             idx = jax.random.randint(pair_key, (config.inv_pairs,), 0, s_t.shape[0])
             s_t, s_next, a_t, pair_ok = (x[idx] for x in (s_t, s_next, a_t, pair_ok))
-        a_pred = planner.inv_apply(params["inverse_dynamics"], s_t, s_next)
+        a_pred = planner.inv_apply(params.inverse_dynamics, s_t, s_next)
         err = jnp.square(a_pred - a_t) * pair_ok
         inv_loss = jnp.sum(err) / jnp.maximum(jnp.sum(pair_ok) * mc.act_dim, 1.0)
     loss = diffusion_loss + config.inv_loss_weight * inv_loss
@@ -175,7 +176,7 @@ def compute_losses(
 
 
 def train_step_fn(
-    planner: model_lib.Planner, config: TrainConfig, optimizer=None, *, batch_sharding=None
+    planner: model_lib.DiffusionModel, config: TrainConfig, optimizer=None, *, batch_sharding=None
 ) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
     """The (un-jitted) `train_step(state, dataset) -> (state, metrics)`.
 
@@ -210,7 +211,7 @@ def train_step_fn(
 
 
 def make_train_step(
-    planner: model_lib.Planner, config: TrainConfig, optimizer=None
+    planner: model_lib.DiffusionModel, config: TrainConfig, optimizer=None
 ) -> Callable[[TrainState, sequence.SequenceDataset], tuple[TrainState, dict[str, jax.Array]]]:
     """Returns a jitted `train_step(state, dataset) -> (state, metrics)` (state donated).
 

@@ -358,7 +358,7 @@ def run_intervention(
     schedule = (Intervention(opts.push_step, "push", payload),)
     pushed = eval_env._replace(env=InterventionWrapper(eval_env.env, schedule=schedule))
     keys, pairs = evaluation.episode_keys((opts.seed,), 1)
-    model = model_lib.build_planner(loaded.config)
+    model = model_lib.build_model(loaded.config)
     rec = calibration.record_in_use_kl(
         loaded, setting, pushed, keys, contexts=(rdm.kl_context,), model=model
     )

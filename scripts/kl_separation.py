@@ -69,7 +69,7 @@ def main(argv):
     )
     keys, _ = evaluation.episode_keys((f.seed,), f.episodes)
     t0 = time.perf_counter()
-    rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys)
+    rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys, controller="pd")
     wall = time.perf_counter() - t0
     name = eval_env.name
     tracking = None

@@ -30,9 +30,9 @@ _W = flags.DEFINE_float("guidance_w", 1.2, "Classifier-free guidance weight of t
 def main(argv):
     del argv
     from_config.quiet_library_logs()
-    loaded = ckpt.load_planner(_CHECKPOINT.value)
+    loaded = ckpt.load_checkpoint(_CHECKPOINT.value)
     mc = loaded.config
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     data = load_d4rl(_DATASET.value, obs_dim=mc.obs_dim, act_dim=mc.act_dim)
     on, an = loaded.normalizers["observations"], loaded.normalizers["actions"]
     rng = np.random.default_rng(0)
@@ -43,7 +43,7 @@ def main(argv):
         for x in (data.observations[pairs], data.observations[pairs + 1], data.actions[pairs])
     )
     pred = an.unnormalize(
-        planner.inv_apply(loaded.params["inverse_dynamics"], on.normalize(s), on.normalize(s2))
+        planner.inv_apply(loaded.params.inverse_dynamics, on.normalize(s), on.normalize(s2))
     )
     corr = [
         float(np.corrcoef(np.asarray(pred)[:, i], np.asarray(a)[:, i])[0, 1])
@@ -60,7 +60,7 @@ def main(argv):
     inpaint = diff.inpaint_states(b, h, mc.transition_dim, {0: s0}, mc.obs_offset)
     plans = diff.sample_from_scratch(
         planner.diffusion,
-        loaded.params["denoiser"],
+        loaded.params.denoiser,
         jax.random.PRNGKey(0),
         (b, h, mc.transition_dim),
         cond=jnp.full((b, 1), _TARGET.value),

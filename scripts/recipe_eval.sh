@@ -10,7 +10,7 @@ OUT=${2:?}
 SEEDS=${3:-(300,301,302)}
 ENV=${4:-hopper}
 N=$(python -c "import sys; from rdm_jax import checkpoint as c
-print(c.load_planner(sys.argv[1]).config.n_diffusion_steps)" "$EXPORT" 2>/dev/null | tail -1)
+print(c.load_checkpoint(sys.argv[1]).config.n_diffusion_steps)" "$EXPORT" 2>/dev/null | tail -1)
 python -m experiments.evaluate --config=experiments/configs/locomotion.py \
   --config.env_name="$ENV" --checkpoint="$EXPORT" --workdir="$OUT" --name=closed_loop --overwrite \
   --config.eval.methods="('dd','diffuser')" --config.methods.dd.scratch_interval=1 \

@@ -92,7 +92,8 @@ def test_load_policy_modes(tmp_path):
     s1, s1b, s2 = jax.jit(sto)(obs, k1), jax.jit(sto)(obs, k1), jax.jit(sto)(obs, k2)
     np.testing.assert_array_equal(s1, s1b)
     assert not np.allclose(s1, s2) and not np.allclose(s1, a)
-    assert behavior.load_policy(path)(obs[0], k1).shape == (3,)
+    # One unbatched obs, default mode (deterministic): row 0 of the batched actions.
+    np.testing.assert_allclose(behavior.load_policy(path)(obs[0], k1), a[0], atol=1e-6)
 
 
 def test_policy_file_errors(tmp_path):
@@ -172,7 +173,7 @@ def test_native_env_healthy_rules():
 def test_native_env_matches_mjx_env():
     """Same start, same actions: obs, reward and done agree with envs.locomotion (fast
     physics keeps the MJX compile short; the physics options live in mj_model either way)."""
-    env = locomotion.make_locomotion("hopper", physics="fast", check_finite_actions=False)
+    env = locomotion.make_locomotion("hopper", physics="fast")
     native = locomotion_data.NativeLocomotion("hopper", physics="fast")
     actions = jax.random.uniform(jax.random.PRNGKey(3), (40, 3), minval=-1, maxval=1)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))

@@ -40,7 +40,7 @@ def test_brax_ppo_trains_on_hopper():
     from brax.training.agents.ppo import train as ppo
 
     compat.install_brax_compat()
-    env = locomotion.make_locomotion("hopper", physics="fast", check_finite_actions=False)
+    env = locomotion.make_locomotion("hopper", physics="fast")
     progress = []
     # 4 envs x unroll 5 x (batch 4 x 2 minibatches / 4 envs) = 40 env steps per training
     # step; 80 timesteps -> 2 training steps, evaluated before and after (num_evals=2).

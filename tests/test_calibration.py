@@ -1,6 +1,6 @@
 """In-use likelihood records, thresholds from them, failure labels and ROC AUC (toy env).
 
-The planner is test_planner's oracle, which knows one trajectory x* in absolute plan
+The planner is the oracle of toys.py, which knows one trajectory x* in absolute plan
 positions: a plan that follows x* from position 0 has KL 0, and the same plan shifted
 (the "remaining" context re-anchors the plan at the current state) does not.
 """
@@ -10,7 +10,7 @@ import math
 import jax
 import numpy as np
 import pytest
-import test_planner as tp
+import toys
 
 from rdm_jax import calibration, evaluation, rollout
 from rdm_jax import checkpoint as ckpt
@@ -19,15 +19,15 @@ from rdm_jax.envs import mazes
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 T = 9
-SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
+SHIFTED = InterventionWrapper(toys.POINT, random=(0.3, "shift", 0.2))
 
 
-MODEL = tp.oracle_model()
-LOADED = ckpt.LoadedPlanner(MODEL.config, tp.P, tp.IDENTITY, {"step": 0})
+MODEL = toys.oracle_model()
+LOADED = ckpt.Checkpoint(MODEL.config, toys.P, toys.IDENTITY, {"step": 0})
 
 
 def _record(method, env, n=3, **kw):
-    cfg = tp.make(method, **kw).replan_config
+    cfg = toys.make(method, **kw).replan_config
     keys = jax.random.split(jax.random.PRNGKey(2), n)
     eval_env = evaluation.EvalEnv(env, "point", T, None)
     rec = calibration.record_in_use_kl(LOADED, cfg, eval_env, keys, log_plans=True, model=MODEL)
@@ -37,7 +37,7 @@ def _record(method, env, n=3, **kw):
 def test_open_loop_records_every_age_and_both_contexts():
     # Open loop on the exact env: one scratch plan at t = 0, followed exactly, exhausted at
     # t = H - 1 = 7, a new scratch plan there. Ages are steps since the last plan.
-    rec, _, _ = _record("diffuser", tp.POINT, n=1, scratch_interval=0)
+    rec, _, _ = _record("diffuser", toys.POINT, n=1, scratch_interval=0)
     np.testing.assert_array_equal(rec.age[0], [0, 1, 2, 3, 4, 5, 6, 7, 1])
     np.testing.assert_array_equal(rec.log.decision[0, [0, 7]], rp.Decision.SCRATCH)
     prefix, remaining = rec.context_kl("observed_prefix"), rec.context_kl("remaining")
@@ -46,14 +46,14 @@ def test_open_loop_records_every_age_and_both_contexts():
     assert np.all(prefix[0, checked] < 1e-6)  # x* followed exactly, in place
     assert np.all(remaining[0, checked] > 1e-2)  # x* shifted is not x*
     # The probe's checks: one per checked step and context, |I| forwards each.
-    assert rec.probe_forwards == 2 * len(checked) * len(tp.KL_STEPS)
+    assert rec.probe_forwards == 2 * len(checked) * len(toys.KL_STEPS)
     assert rec.forwards == int(rec.log.forwards.sum()) + rec.probe_forwards
 
 
 def test_probe_records_the_planners_own_kl_and_leaves_the_episode_unchanged():
     rec, _, keys = _record("rdm", SHIFTED)
-    planner = tp.make("rdm")
-    plain = jax.tree.map(np.asarray, rollout.make_runner(SHIFTED, planner, T)(tp.P, keys))
+    planner = toys.make("rdm")
+    plain = jax.tree.map(np.asarray, rollout.make_runner(SHIFTED, planner, T)(toys.P, keys))
     for field in ("obs", "action", "decision", "forwards", "kl"):
         np.testing.assert_array_equal(getattr(rec.log, field), getattr(plain, field))
     own = plain.kl  # the planner's L_t (observed_prefix): the same key, the same plan
@@ -114,14 +114,14 @@ def test_wall_distance_in_the_umaze():
 def test_calibrate_in_use_counts_its_forwards():
     # One open-loop episode on the exact env (H = 8, T = 9): scratch plans at t = 0 and 7
     # (N = 10 each), likelihood checks at t = 1..6 and 8 (|I| = 3 each): 20 + 21 forwards.
-    base = tp.make("rdm").replan_config
-    eval_env = evaluation.EvalEnv(tp.POINT, "point", T, None)
+    base = toys.make("rdm").replan_config
+    eval_env = evaluation.EvalEnv(toys.POINT, "point", T, None)
     keys = jax.random.split(jax.random.PRNGKey(2), 1)
     cal = calibration.calibrate_in_use(
         LOADED, base, eval_env, keys, future_quantile=0.5, scratch_quantile=1.0, model=MODEL
     )
     assert cal.source == "in_use" and cal.kl.shape == (7,)
-    assert cal.forwards == 2 * tp.N + 7 * len(tp.KL_STEPS)
+    assert cal.forwards == 2 * toys.N + 7 * len(toys.KL_STEPS)
     assert np.all(cal.kl < 1e-6)  # x* followed exactly: a healthy plan at every age
     assert cal.future_threshold == pytest.approx(float(np.median(cal.kl)))
     assert cal.scratch_threshold == pytest.approx(float(cal.kl.max()))

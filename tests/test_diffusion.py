@@ -109,7 +109,10 @@ def test_posterior_mean_is_exact_bayes_for_gaussian_prior():
     np.testing.assert_allclose(
         float(mean.mean()), 0.7 * math.sqrt(float(sched.alphas_cumprod_prev[5])), atol=5e-3
     )
+    # The posterior variance does not depend on x0 or x_t: β̃_5 = β_5 (1 − ᾱ_4) / (1 − ᾱ_5).
+    betas, ac = diff.cosine_betas(10), np.cumprod(1 - diff.cosine_betas(10))
     assert var.shape == (20000, 1, 1)
+    np.testing.assert_allclose(var, betas[5] * (1 - ac[4]) / (1 - ac[5]), rtol=1e-5)
 
 
 # --- likelihood -------------------------------------------------------------------------

@@ -2,9 +2,9 @@
 
 Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step),
 jit(is_healthy) and one jitted `lax.scan` rollout of `ROLLOUT_STEPS` steps. The shared envs
-use `check_finite_actions=False`: a host callback in a jitted function keeps JAX's persistent
-compilation cache from storing it, so every run would recompile. The NaN check is tested on
-its own env.
+have no NaN check (the envs check only shapes; the `FiniteActionCheck` wrapper adds one): a
+host callback in a jitted function keeps JAX's persistent compilation cache from storing it,
+so every run would recompile. The NaN check is tested on its own wrapped env.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class Kit:
 
     def __init__(self, name: str):
         self.name = name
-        self.env = locomotion.make_locomotion(name, check_finite_actions=False)
+        self.env = locomotion.make_locomotion(name)
         self.reset = jax.jit(self.env.reset)
         self.step = jax.jit(self.env.step)
         self.is_healthy = jax.jit(self.env.is_healthy)
@@ -256,6 +256,11 @@ def test_rollout_deterministic_and_matches_step(kit):
     _, out_b = kit.rollout(state, actions)
     for x, y in zip(jax.tree.leaves(out_a), jax.tree.leaves(out_b), strict=True):
         np.testing.assert_array_equal(x, y)
+    # Other actions, another rollout from the first step on (were the actions ignored, the
+    # equality above would hold all the same).
+    other = jnp.asarray(random_actions(kit.env.action_size, seed=2))
+    _, out_c = kit.rollout(state, other)
+    assert not np.allclose(out_c["obs"][0], out_a["obs"][0], atol=1e-4)
     s = state
     for t in range(3):  # scan(step) == repeated jit(step), up to XLA fusion rounding.
         s = kit.step(s, actions[t])
@@ -273,19 +278,19 @@ def test_wrong_action_shape_raises(kit):
 
 
 def test_nan_action_raises():
-    env = locomotion.make_locomotion("hopper", physics="fast")  # check_finite_actions=True.
+    env = envs.make("hopper", physics="fast", check_finite_actions=True)  # FiniteActionCheck
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     nan_action = jnp.zeros(env.action_size).at[1].set(jnp.nan)
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match=r"hopper: action .*nan.* contains NaN"):
         env.step(state, nan_action)  # Eager: raised before any physics runs.
     step = jax.jit(env.step)
     jax.block_until_ready(step(state, jnp.zeros(env.action_size)))  # Finite: no error.
-    with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match="NaN"):
+    with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match=r"hopper: action .*NaN"):
         jax.block_until_ready(step(state, nan_action))  # Under jit: the host callback raises.
 
 
 def test_fast_physics_matches_its_native_model():
-    env = locomotion.make_locomotion("hopper", physics="fast", check_finite_actions=False)
+    env = locomotion.make_locomotion("hopper", physics="fast")
     assert env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (8, 4)
     state = jax.jit(env.reset)(jax.random.PRNGKey(1))

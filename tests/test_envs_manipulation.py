@@ -27,9 +27,9 @@ T = manipulation.EPISODE_LENGTH
 
 @pytest.fixture(scope="module")
 def task_envs():
-    # No NaN host callback (JAX does not persist executables with host callbacks); the
-    # check is tested eagerly in test_step_api_and_action_errors.
-    return {name: envs.make(name, check_finite_actions=False) for name in TASKS}
+    # No NaN host callback (envs.make's default: JAX does not persist executables with host
+    # callbacks); the check is tested eagerly in test_step_api_and_action_errors.
+    return {name: envs.make(name) for name in TASKS}
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +135,8 @@ def test_step_api_and_action_errors(task_envs):
     assert out.pipeline_state.qpos.shape == (6,)
     with pytest.raises(ValueError, match=r"open-box: action has shape \(3,\); expected \(4,\)"):
         env.step(state, jnp.zeros(3))
-    checked = envs.make("close-box")  # check_finite_actions=True
-    with pytest.raises(ValueError, match="close-box: action contains NaN"):
+    checked = envs.make("close-box", check_finite_actions=True)  # FiniteActionCheck
+    with pytest.raises(ValueError, match=r"close-box: action \[.*nan.*\] contains NaN"):
         checked.step(state, jnp.array([0.0, jnp.nan, 0.0, 0.0]))
 
 

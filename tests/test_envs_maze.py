@@ -48,11 +48,10 @@ def fns():
 
 @pytest.fixture(scope="module")
 def maze_envs():
-    # No NaN host callback: JAX does not persist executables with host callbacks, and the
-    # check itself is tested eagerly in test_action_validation.
-    return {
-        m: maze2d.make_maze(f"maze2d-{m}", check_finite_actions=False) for m in mazes.MAZE_NAMES
-    }
+    # No NaN host callback (the envs check only shapes): JAX does not persist executables
+    # with host callbacks. The NaN check (FiniteActionCheck) is tested in
+    # test_action_validation.
+    return {m: maze2d.make_maze(f"maze2d-{m}") for m in mazes.MAZE_NAMES}
 
 
 def _place(fns, env, xy, goal=None):
@@ -193,11 +192,11 @@ def test_env_contract_and_registry(maze_envs):
 
 
 def test_action_validation(fns):
-    env = maze2d.make_maze("maze2d-umaze")  # check_finite_actions=True (the default)
+    env = envs.make("maze2d-umaze", check_finite_actions=True)  # FiniteActionCheck
     state = _place(fns, env, [1.0, 1.0])
     with pytest.raises(ValueError, match=r"expected \(2,\)"):
         env.step(state, jnp.zeros(3))
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match=r"maze2d-umaze: action .* contains NaN"):
         env.step(state, jnp.array([jnp.nan, 0.0]))
 
 
@@ -257,10 +256,18 @@ def test_reward_fires_only_inside_goal_radius(fns, maze_envs):
 @pytest.mark.slow
 def test_same_key_same_rollout(fns, maze_envs):
     env = maze_envs["medium"]
-    state = fns["reset"](env.params, env.config, jax.random.PRNGKey(3))
-    a = fns["rollout"](env.params, env.config, state, jnp.zeros(2), True)
-    b = fns["rollout"](env.params, env.config, state, jnp.zeros(2), True)
+
+    def run(seed):
+        state = fns["reset"](env.params, env.config, jax.random.PRNGKey(seed))
+        return fns["rollout"](env.params, env.config, state, jnp.zeros(2), True)
+
+    a, b = run(3), run(3)
     jax.tree.map(np.testing.assert_array_equal, a, b)
+    # Another key: another start (cell and noise), so another rollout; were the key
+    # ignored, the equality above would hold all the same.
+    obs_a, obs_c = np.asarray(a[1][0]), np.asarray(run(4)[1][0])  # [T, 4]
+    assert not np.allclose(obs_a[0], obs_c[0], atol=1e-3)
+    assert not np.allclose(obs_a, obs_c, atol=1e-3)
 
 
 @pytest.mark.slow
@@ -287,7 +294,7 @@ def test_mjx_matches_native_mujoco(fns, maze_envs):
 
 
 def test_multi2d_goals_per_key(fns):
-    env = maze2d.make_maze("multi2d-large", check_finite_actions=False)
+    env = maze2d.make_maze("multi2d-large")
     keys = jax.random.split(jax.random.PRNGKey(0), 32)
     states = [fns["reset"](env.params, env.config, k) for k in keys]  # one compile
     goals = np.stack([np.asarray(s.info["goal"]) for s in states])
@@ -302,7 +309,7 @@ def test_multi2d_goals_per_key(fns):
     eager = env.reset(keys[1])
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), eager, states[1])
     # maze2d keeps D4RL's fixed goal whatever the key.
-    fixed = maze2d.make_maze("maze2d-large", check_finite_actions=False)
+    fixed = maze2d.make_maze("maze2d-large")
     for k in keys[:4]:
         state = fns["reset"](fixed.params, fixed.config, k)
         np.testing.assert_array_equal(state.info["goal"], [7.0, 9.0])

@@ -12,7 +12,7 @@ from rdm_jax.envs import locomotion, native
 
 @pytest.fixture(scope="module")
 def hopper():
-    return native.make_native_locomotion("hopper", check_finite_actions=False, num_threads=2)
+    return native.make_native_locomotion("hopper", num_threads=2)
 
 
 def test_matches_sequential_native_stepping(hopper):
@@ -55,6 +55,8 @@ def test_batched_in_brax_training_wrappers_and_deterministic(hopper):
     final, obs = run(jax.random.PRNGKey(1))
     _, obs2 = run(jax.random.PRNGKey(1))
     np.testing.assert_array_equal(obs, obs2)
+    _, obs3 = run(jax.random.PRNGKey(2))  # another key: other resets, so other starts
+    assert not np.allclose(obs3[0], obs[0])
     assert obs.shape == (80, b, 11) and np.all(np.isfinite(obs))
     # Random actions topple the hopper: episodes end and auto-reset inside the scan.
     assert float(final.info["eval_metrics"].episode_steps.sum()) > 0

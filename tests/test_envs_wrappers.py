@@ -1,7 +1,7 @@
 """Random-action and intervention wrappers (and brax's EpisodeWrapper) on the U-Maze env.
 
 One compiled, vmapped rollout of the full wrapper stack serves the statistical, schedule and
-episode-limit tests.
+episode-limit tests. The NaN/inf action check (`FiniteActionCheck`) is tested on the toy env.
 """
 
 import math
@@ -14,8 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdm_jax.envs import maze2d
+from rdm_jax import envs
+from rdm_jax.envs import maze2d, toy
 from rdm_jax.envs.wrappers import (
+    FiniteActionCheck,
     Intervention,
     InterventionWrapper,
     RandomIntervention,
@@ -33,7 +35,7 @@ TELEPORT = Intervention(5, "teleport", (3.0, 3.0))  # bottom-right cell of the U
 
 @pytest.fixture(scope="module")
 def base():
-    return maze2d.make_maze("maze2d-umaze", check_finite_actions=False)
+    return maze2d.make_maze("maze2d-umaze")
 
 
 @pytest.fixture(scope="module")
@@ -163,3 +165,39 @@ def test_bad_arguments_raise(base):
     with pytest.raises(ValueError, match="episode_length"):
         with_episode_limit(base, 0)
     assert with_episode_limit(base).episode_length == 300  # D4RL's U-Maze length
+
+
+def test_finite_action_check_on_the_toy_env():
+    bare = toy.PointEnv(dim=3, reset_noise=0.5)
+    env = FiniteActionCheck(bare)
+    assert env.env_name == "point" and env.action_size == 3 and env.unwrapped is bare
+    state = env.reset(jax.random.PRNGKey(0))
+    jax.tree.map(np.testing.assert_array_equal, state, bare.reset(jax.random.PRNGKey(0)))
+    action = jnp.array([0.3, -2.0, 0.7])
+    # Finite actions: the wrapped step is the bare step, bit for bit, eagerly and under jit.
+    jax.tree.map(np.testing.assert_array_equal, env.step(state, action), bare.step(state, action))
+    step = jax.jit(env.step)
+    want = jax.jit(bare.step)(state, action)
+    jax.tree.map(np.testing.assert_array_equal, step(state, action), want)
+    # The bare env checks only the shape: a NaN passes through.
+    nan_action = action.at[1].set(jnp.nan)
+    assert np.isnan(np.asarray(bare.step(state, nan_action).obs[1]))
+    for bad in (nan_action, action.at[2].set(jnp.inf)):
+        with pytest.raises(ValueError, match=r"point: action \[.*\] contains NaN or inf"):
+            env.step(state, bad)  # Eager: raised directly, before the inner step.
+        with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match="point: action"):
+            jax.block_until_ready(step(state, bad))  # Under jit: the host callback raises.
+    # Under vmap (wrap first, then batch) one bad row is enough.
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 2))
+    batch_step = jax.jit(jax.vmap(env.step))
+    jax.block_until_ready(batch_step(states, jnp.stack([action, action])))
+    with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match="point: action"):
+        jax.block_until_ready(batch_step(states, jnp.stack([action, nan_action])))
+
+
+def test_make_adds_the_finite_check_only_when_asked():
+    plain = envs.make("maze2d-umaze")  # default: no check (no host callback)
+    checked = envs.make("maze2d-umaze", check_finite_actions=True)
+    assert isinstance(plain, maze2d.MazeEnv)
+    assert isinstance(checked, FiniteActionCheck) and isinstance(checked.env, maze2d.MazeEnv)
+    assert checked.env_name == "maze2d-umaze" and checked.episode_length == plain.episode_length

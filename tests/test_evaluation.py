@@ -1,7 +1,7 @@
 """Evaluation records, summaries, files, calibration, sweeps and plots (toy env, no MJX).
 
-The planner is a hand-set oracle that knows one straight-line trajectory x* (as in
-test_planner.py): sampling returns x* with the current state inpainted, its KL is 0 when the
+The planner is a hand-set oracle that knows one straight-line trajectory x* (toys.py, as
+in test_planner.py): sampling returns x* with the current state inpainted, its KL is 0 when the
 execution follows x*, and the point env's inverse dynamics a = s_{t+1} − s_t follow the plan
 exactly. That makes the diffusion-step counts derivable by hand.
 """
@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-# The oracle planner of test_planner.py (x*, identity normalizers, the same replan settings).
-from test_planner import DIM, IDENTITY, KL_STEPS, X_STAR, H, N, oracle_model
+# The oracle planner of tests/toys.py (x*, identity normalizers, the same replan settings).
+import toys
+from toys import DIM, IDENTITY, X_STAR, H, N
 
 from rdm_jax import calibration, evaluation, plotting, results_io, rollout
-from rdm_jax import checkpoint as ckpt
 from rdm_jax import planner as planner_lib
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
@@ -28,30 +28,13 @@ from rdm_jax import settings as settings_lib
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
-T = 9
-SEEDS = (3, 4)
-MODEL = oracle_model()
-LOADED = ckpt.LoadedPlanner(
-    MODEL.config, {"denoiser": {}, "inverse_dynamics": {}}, IDENTITY, {"step": 0}
-)
-BASE = rp.ReplanConfig(
-    n_scratch=N,
-    n_future=3,
-    n_past=3,
-    kl_steps=KL_STEPS,
-    future_threshold=0.05,
-    scratch_threshold=50.0,
-    temperature=0.5,
-    guidance_w=None,
-    past_context=2,
-)
-SETTINGS = (
-    BASE,
-    dataclasses.replace(BASE, method="dd", scratch_interval=4, future_interval=2),
-    dataclasses.replace(BASE, method="diffuser", scratch_interval=0),
-)
-# Small start noise: every (seed, episode) starts elsewhere; the plan still leads back to x*.
-ENV = evaluation.EvalEnv(toy.PointEnv(dim=DIM, reset_noise=0.05), "point", T, None)
+T = toys.EVAL_T
+SEEDS = toys.EVAL_SEEDS
+MODEL = toys.EVAL_MODEL
+LOADED = toys.EVAL_LOADED
+BASE = toys.BASE_CONFIG
+SETTINGS = toys.EVAL_SETTINGS
+ENV = toys.EVAL_ENV
 
 
 @pytest.fixture(scope="module")

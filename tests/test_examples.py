@@ -50,7 +50,13 @@ def test_custom_env_is_a_brax_env_of_its_own(custom_env):
     state = env.reset(jax.random.PRNGKey(0))
     nxt = env.step(state, np.ones(env.action_size, np.float32))
     assert state.obs.shape == nxt.obs.shape == (env.observation_size,)
-    assert np.isfinite(float(nxt.reward)) and float(nxt.done) == 0.0
+    # One step from rest (dt 0.1, force 2, damping 1) with a = (1, 1): v' = 0.9·0 + 0.1·2·1
+    # = 0.2, p' = p + 0.1·0.2 = p + 0.02, reward −‖p' − goal‖.
+    p0 = np.asarray(state.obs[:2])
+    assert np.all(np.abs(p0) <= 1.0) and np.all(np.asarray(state.obs[2:]) == 0.0)
+    np.testing.assert_allclose(nxt.obs, np.r_[p0 + 0.02, 0.2, 0.2], atol=1e-6)
+    want = -np.linalg.norm(p0 + 0.02 - np.asarray(custom_env.GOAL))
+    assert float(nxt.reward) == pytest.approx(want, abs=1e-6) and float(nxt.done) == 0.0
 
 
 def test_custom_env_scan_shapes_and_finite_returns(result):

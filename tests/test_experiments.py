@@ -207,7 +207,7 @@ def test_train_warm_starts_from_an_export(pipeline, tmp_path):
     cfg.dataset = ckpt.read_meta(workdir)["extra"]["dataset"]
     cfg.train.num_steps = 60  # = the export's step: nothing to train, the warm state returns
     state = train_script.train(cfg, str(tmp_path / "wd"), init_from=export)
-    exported = ckpt.load_planner(export).params
+    exported = ckpt.load_checkpoint(export).params
     assert int(state.step) == 60
     for tree in (state.params, state.ema_params):
         for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(exported), strict=True):

@@ -40,22 +40,22 @@ def test_byte_flipped_checkpoint_is_refused_naming_the_file(tmp_path):
     copy = str(tmp_path / "maze")
     shutil.copytree(MAZE, copy)
     (step,) = os.listdir(copy)
-    ckpt.load_planner(copy)  # intact: loads
-    ckpt.load_planner(copy)  # loading does not change the files it verifies
+    ckpt.load_checkpoint(copy)  # intact: loads
+    ckpt.load_checkpoint(copy)  # loading does not change the files it verifies
     victim = _largest_file(os.path.join(copy, step, "params"))
     _flip_byte(victim, os.path.getsize(victim) // 2)
     with pytest.raises(integrity.ChecksumError, match=f"{victim} is damaged"):
-        ckpt.load_planner(copy)
+        ckpt.load_checkpoint(copy)
 
 
 def test_export_writes_checksums_and_a_removed_file_is_refused(tmp_path):
     out = ckpt.export_planner(MAZE, str(tmp_path / "export"))
     assert os.path.isfile(os.path.join(out, integrity.SUMS_FILE))
-    ckpt.load_planner(str(tmp_path / "export"))
+    ckpt.load_checkpoint(str(tmp_path / "export"))
     victim = _largest_file(os.path.join(out, "normalizers"))
     os.remove(victim)
     with pytest.raises(integrity.ChecksumError, match=f"{victim} is listed .* but missing"):
-        ckpt.load_planner(str(tmp_path / "export"))
+        ckpt.load_checkpoint(str(tmp_path / "export"))
 
 
 def test_byte_flipped_policy_is_refused_naming_the_file(tmp_path):

@@ -98,7 +98,7 @@ def test_state_jumps_by_the_payload_at_the_push_step(run):
     # Replay the episode's actions without the push in native MuJoCo (same model and
     # options as the MJX env; no compile), from the logged start state. Root x is not
     # observed, and the dynamics do not depend on it: x = 0.
-    env = envs.make("hopper", physics="fast", check_finite_actions=False)
+    env = envs.make("hopper", physics="fast")
     mj = env.mj_model
     data = mujoco.MjData(mj)
     data.qpos[:] = np.concatenate([[0.0], log.obs[0, : mj.nq - 1]])

@@ -15,7 +15,7 @@ from rdm_jax.envs import manipulation as m
 
 @pytest.fixture(scope="module")
 def box():
-    return m.make_manipulation("close-box", check_finite_actions=False)
+    return m.make_manipulation("close-box")
 
 
 def _data(env, angle, gripper):

@@ -272,7 +272,16 @@ def test_guidance_batch_rows_are_independent(tiny):
 
 def test_time_changes_the_output(tiny):
     _, params, apply, x, t, cond = tiny
-    assert float(jnp.max(jnp.abs(apply(params, x, t + 1, cond) - apply(params, x, t, cond)))) > 0
+    assert float(jnp.max(jnp.abs(apply(params, x, t + 1, cond) - apply(params, x, t, cond)))) > 1e-3
+    # The step enters through the transformer sinusoidal embedding, sin(t ω_k) ⊕ cos(t ω_k)
+    # with ω_k = 10000^(−k / (half − 1)), half = dim / 2 = 4: ω = 1, 10^(−4/3), 10^(−8/3), 1e-4.
+    steps = np.array([0, 1, 7, 19])
+    args = steps[:, None] * 10000.0 ** (-np.arange(4) / 3)
+    want = np.concatenate([np.sin(args), np.cos(args)], axis=-1)
+    got = networks.sinusoidal_embedding(jnp.asarray(steps), 8)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    np.testing.assert_array_equal(got[0], [0, 0, 0, 0, 1, 1, 1, 1])  # t = 0
+    assert float(got[1, 0]) == pytest.approx(0.8414710, abs=1e-6)  # sin(1)
 
 
 def test_gradient_is_finite_and_nonzero(tiny):
@@ -286,6 +295,22 @@ def test_gradient_is_finite_and_nonzero(tiny):
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
     assert sum(float(jnp.sum(jnp.abs(g))) for g in leaves) > 0
     assert bool(jnp.all(jnp.isfinite(g_x))) and float(jnp.sum(jnp.abs(g_x))) > 0
+    # The gradient's value: directional derivatives along random directions equal central
+    # differences (L(θ + hv) − L(θ − hv)) / 2h of the loss (float32, h = 1e-2).
+    f, h = jax.jit(loss), 1e-2
+    v_x = jnp.asarray(_normal(13, x.shape))
+    fd_x = (float(f(params, x + h * v_x)) - float(f(params, x - h * v_x))) / (2 * h)
+    np.testing.assert_allclose(np.vdot(np.asarray(g_x, np.float64), v_x), fd_x, rtol=1e-2)
+    rng = np.random.default_rng(14)
+    v_p = jax.tree.map(lambda a: (0.1 * rng.normal(size=a.shape)).astype(np.float32), params)
+    plus = jax.tree.map(lambda a, v: a + h * v, params, v_p)
+    minus = jax.tree.map(lambda a, v: a - h * v, params, v_p)
+    fd_p = (float(f(plus, x)) - float(f(minus, x))) / (2 * h)
+    dot_p = sum(
+        np.vdot(np.asarray(g, np.float64), v)
+        for g, v in zip(leaves, jax.tree_util.tree_leaves(v_p), strict=True)
+    )
+    np.testing.assert_allclose(dot_p, fd_p, rtol=1e-2)
 
 
 def test_bfloat16_compute_is_close_to_float32(tiny):
@@ -355,8 +380,19 @@ def test_inverse_dynamics_shapes_params_and_errors():
     expected = (2 * obs * hidden + hidden) + (hidden * hidden + hidden) + (hidden * act + act)
     assert param_count(params) == expected
     np.testing.assert_allclose(model.apply(params, s, s_next), out, **TOL)
+    # NumPy reference (float64): ReLU MLP of s_t ⊕ s_next with the same weights.
+    w = jax.tree.map(lambda v: np.asarray(v, np.float64), params["params"])
+
+    def reference(a, b):
+        h = np.concatenate([np.asarray(a, np.float64), np.asarray(b, np.float64)], axis=-1)
+        for i in range(2):
+            h = np.maximum(h @ w[f"hidden_{i}"]["kernel"] + w[f"hidden_{i}"]["bias"], 0.0)
+        return h @ w["out"]["kernel"] + w["out"]["bias"]
+
+    np.testing.assert_allclose(out, reference(s, s_next), **TOL)
     swapped = model.apply(params, s_next, s)  # order matters: the MLP sees s_t ⊕ s_next
-    assert float(jnp.max(jnp.abs(swapped - out))) > 0
+    np.testing.assert_allclose(swapped, reference(s_next, s), **TOL)
+    assert float(jnp.max(jnp.abs(swapped - out))) > 1e-3
     with pytest.raises(ValueError, match=r"s_t \(3, 5\) and s_next \(3, 4\)"):
         model.apply(params, s, s_next[:, :4])
 

@@ -1,9 +1,10 @@
 """Planner, replanning rules and episode runners on a toy env with a hand-set model.
 
-The hand-set "network" is an oracle that knows one straight-line trajectory x*: it returns
-the ε that makes its τ⁰ estimate exactly x*. Sampling then returns x* (inpainted), its KL
-is 0 for x* and positive for any plan that deviates, and the inverse dynamics
-a = s_{t+1} − s_t of the point env follow the plan exactly.
+The hand-set "network" (tests/toys.py, `oracle_model`) is an oracle that knows one
+straight-line trajectory x*: it returns the ε that makes its τ⁰ estimate exactly x*.
+Sampling then returns x* (inpainted), its KL is 0 for x* and positive for any plan that
+deviates, and the inverse dynamics a = s_{t+1} − s_t of the point env follow the plan
+exactly.
 """
 
 import dataclasses
@@ -12,68 +13,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from toys import DIM, IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 
 from rdm_jax import diffusion as diff
-from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout
-from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
-
-H, DIM, N = 8, 2, 10
-X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
-KL_STEPS = (2, 4, 6)
-
-
-def oracle_model():
-    sched = diff.cosine_schedule(N)
-
-    def apply(params, x, t, cond, cond_mask):
-        del params, cond, cond_mask
-        ac = sched.alphas_cumprod[t][:, None, None]
-        return (x - jnp.sqrt(ac) * X_STAR[None]) / jnp.sqrt(1 - ac)
-
-    mc = model_lib.ModelConfig(
-        env_name="point",
-        obs_dim=DIM,
-        act_dim=DIM,
-        horizon=H,
-        n_diffusion_steps=N,
-        dim=8,
-        dim_mults=(1, 2),
-        condition="none",
-    )
-    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
-    inv = lambda params, s, s_next: s_next - s
-    return model_lib.Planner(config=mc, diffusion=dif, inv_apply=inv)
-
-
-P = {"denoiser": {}, "inverse_dynamics": {}}  # the oracle has no parameters
-IDENTITY = {
-    "observations": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
-    "actions": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
-}
-
-
-def make(method="rdm", **kw):
-    cfg = dict(
-        method=method,
-        n_scratch=N,
-        n_future=3,
-        n_past=3,
-        kl_steps=KL_STEPS,
-        future_threshold=0.05,
-        scratch_threshold=50.0,
-        temperature=0.5,
-        guidance_w=None,
-        past_context=2,
-    )
-    cfg.update(kw)
-    return planner_lib.make_planner(oracle_model(), IDENTITY, rp.ReplanConfig(**cfg))
 
 
 def run_episode(planner, env, steps, key=0):
@@ -81,7 +30,6 @@ def run_episode(planner, env, steps, key=0):
     return jax.tree.map(np.asarray, fn(P, jax.random.PRNGKey(key)))
 
 
-POINT = toy.PointEnv(dim=DIM)
 TELEPORT_AT = 3
 
 
@@ -229,6 +177,7 @@ def test_runners_agree_with_python_loop_and_count_forwards():
     assert np.all(s_vmap.forwards_needed < s_vmap.forwards_executed)  # vmap pays all branches
     again = jax.tree.map(np.asarray, rollout.make_runner(env, planner, 9, mode="map")(P, keys))
     np.testing.assert_array_equal(again.obs, by_map.obs)  # same keys => identical episodes
+    assert len({o.tobytes() for o in by_map.obs}) == len(keys)  # other keys => other episodes
 
 
 def test_done_masks_later_steps():
@@ -379,7 +328,7 @@ def test_structure_planner_with_knobs_equals_planner_of_the_config(method, kw_a,
     runner = rollout.make_runner(env, shared, 6)
 
     def check(cfg):
-        with_knobs = jax.tree.map(np.asarray, runner({**P, "knobs": cfg.knobs()}, keys))
+        with_knobs = jax.tree.map(np.asarray, runner(P.with_knobs(cfg.knobs()), keys))
         direct = jax.tree.map(np.asarray, rollout.make_runner(env, build(cfg), 6)(P, keys))
         for field in EPISODE_FIELDS:
             np.testing.assert_array_equal(getattr(with_knobs, field), getattr(direct, field))

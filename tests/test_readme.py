@@ -18,5 +18,6 @@ def test_readme_api_example_runs(capsys):
     # (MJX may print an import notice first: keep the example's own two lines.)
     out = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(("(", "["))]
     assert out[0] == "(4,)"
-    forwards = [int(v) for v in out[1].strip("[]").split()]
+    assert out[1] == "(2,) 2"  # one action; the first step's decision is SCRATCH
+    forwards = [int(v) for v in out[2].strip("[]").split()]
     assert len(forwards) == 8 and min(forwards) >= 20  # at least the first plan from scratch

@@ -16,7 +16,7 @@ from rdm_jax.envs import maze2d, render
 
 @pytest.fixture(scope="module")
 def env_and_states():
-    env = maze2d.make_maze("maze2d-umaze", check_finite_actions=False)
+    env = maze2d.make_maze("maze2d-umaze")
     reset_to = jax.jit(maze2d.maze_reset_to)
     goal = jnp.array([1.0, 1.0])
     states = [

@@ -1,9 +1,10 @@
 """experiments/report.py: one Markdown + HTML page per results folder (toy env, no MJX).
 
 The results folder is written as evaluate.py does it: `evaluation.evaluate` of the oracle
-planner of test_evaluation.py, then `results_io.write_results`. The point env has no D4RL
-reference scores (normalized score NaN), so the fixture sets each record's normalized score
-by hand (50 + return + seed) before writing, to give the table a non-trivial mean ± SE.
+planner (the evaluation fixture of tests/toys.py), then `results_io.write_results`. The
+point env has no D4RL reference scores (normalized score NaN), so the fixture sets each
+record's normalized score by hand (50 + return + seed) before writing, to give the table a
+non-trivial mean ± SE.
 """
 
 import html
@@ -14,7 +15,11 @@ import re
 import urllib.parse
 
 import pytest
-from test_evaluation import ENV, LOADED, MODEL, SEEDS, SETTINGS
+from toys import EVAL_ENV as ENV
+from toys import EVAL_LOADED as LOADED
+from toys import EVAL_MODEL as MODEL
+from toys import EVAL_SEEDS as SEEDS
+from toys import EVAL_SETTINGS as SETTINGS
 
 from experiments import report
 from rdm_jax import evaluation, results_io

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import test_planner as tp
+import toys
 
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
@@ -18,22 +18,26 @@ pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast l
 
 T = 9
 N_EPISODES = 5
-SHIFTED = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))
+SHIFTED = InterventionWrapper(toys.POINT, random=(0.3, "shift", 0.2))
 
 
 def _compare(method, knobs=False, slots=(None,), env=SHIFTED, **kw):
     """Scheduler (for each S in `slots`) vs map runner on N_EPISODES episodes; with `knobs`,
     the scheduler's planner is built from the config's structure and gets the thresholds /
-    intervals as traced `params["knobs"]`. Returns the map log and {S: ScheduleStats}."""
-    planner = tp.make(method, **kw)
+    intervals as traced `params.knobs`. Returns the map log and {S: ScheduleStats}."""
+    planner = toys.make(method, **kw)
     keys = jax.random.split(jax.random.PRNGKey(5), N_EPISODES)
-    by_map = jax.tree.map(np.asarray, rollout.make_runner(env, planner, T, mode="map")(tp.P, keys))
+    by_map = jax.tree.map(
+        np.asarray, rollout.make_runner(env, planner, T, mode="map")(toys.P, keys)
+    )
     needed = rollout.summarize(by_map, planner, "map").forwards_needed.sum()
     cfg = planner.replan_config
-    sched_planner, params = planner, tp.P
+    sched_planner, params = planner, toys.P
     if knobs:
-        sched_planner = planner_lib.make_planner(tp.oracle_model(), tp.IDENTITY, cfg.structure())
-        params = {**tp.P, "knobs": cfg.knobs()}
+        sched_planner = planner_lib.make_planner(
+            toys.oracle_model(), toys.IDENTITY, cfg.structure()
+        )
+        params = toys.P.with_knobs(cfg.knobs())
     all_stats = {}
     for s in slots:
         run = scheduler.make_scheduler(env, sched_planner, T, slots=s)
@@ -59,7 +63,7 @@ def test_scheduler_matches_map_runner_rdm():
     # 5 episodes in 2 slots: three waves, the last one a single episode (5 % 2 = 1). A tight
     # bound ends episodes at different steps (the plan moves 0.1 per step in x, the random
     # shifts ±0.2), so slots are freed before T and at different ticks.
-    env = InterventionWrapper(toy.PointEnv(dim=tp.DIM, bound=0.45), random=(0.3, "shift", 0.2))
+    env = InterventionWrapper(toy.PointEnv(dim=toys.DIM, bound=0.45), random=(0.3, "shift", 0.2))
     # (No periodic scratch plan: it would replan at t = H - 1 and keep one episode in bounds.)
     by_map, stats = _compare("rdm", slots=(None, 2, 1), env=env, periodic_scratch=False)
     lengths = by_map.alive.sum(axis=1)
@@ -88,7 +92,7 @@ def test_scheduler_reads_traced_knobs():
 
 def test_scheduler_rejects_bad_slots():
     with pytest.raises(ValueError, match="slots"):
-        scheduler.make_scheduler(SHIFTED, tp.make("rdm"), T, slots=0)
+        scheduler.make_scheduler(SHIFTED, toys.make("rdm"), T, slots=0)
 
 
 # --- A denoiser that mixes plan positions ------------------------------------------------
@@ -100,8 +104,8 @@ MIX = 0.3
 
 
 def mixing_model():
-    """The oracle of test_planner with ε += MIX · (x[h−1] − x[h]) along the horizon."""
-    base = tp.oracle_model()
+    """The oracle of toys.py with ε += MIX · (x[h−1] − x[h]) along the horizon."""
+    base = toys.oracle_model()
 
     def apply(params, x, t, cond, cond_mask):
         eps = base.diffusion.apply_fn(params, x, t, cond, cond_mask)
@@ -111,8 +115,8 @@ def mixing_model():
 
 
 def _mixing_planner(method, **kw):
-    cfg = dataclasses.replace(tp.make(method).replan_config, **kw)
-    return planner_lib.make_planner(mixing_model(), tp.IDENTITY, cfg)
+    cfg = dataclasses.replace(toys.make(method).replan_config, **kw)
+    return planner_lib.make_planner(mixing_model(), toys.IDENTITY, cfg)
 
 
 @pytest.mark.parametrize(
@@ -128,7 +132,7 @@ def test_scheduler_matches_map_with_a_position_mixing_denoiser(method, kw, repai
     planner = _mixing_planner(method, **kw)
     keys = jax.random.split(jax.random.PRNGKey(7), N_EPISODES)
     by_map = jax.tree.map(
-        np.asarray, rollout.make_runner(SHIFTED, planner, T, mode="map")(tp.P, keys)
+        np.asarray, rollout.make_runner(SHIFTED, planner, T, mode="map")(toys.P, keys)
     )
     alive = by_map.alive
     decisions = set(by_map.decision[:, 1:][alive[:, 1:]].tolist())
@@ -137,7 +141,7 @@ def test_scheduler_matches_map_with_a_position_mixing_denoiser(method, kw, repai
     assert repair is None or repair in decisions, decisions
     for s in (None, 2):
         run = scheduler.make_scheduler(SHIFTED, planner, T, slots=s)
-        log, _ = jax.tree.map(np.asarray, run(tp.P, keys))
+        log, _ = jax.tree.map(np.asarray, run(toys.P, keys))
         np.testing.assert_array_equal(log.alive, alive)
         np.testing.assert_array_equal(log.decision[alive], by_map.decision[alive])
         for field in ("obs", "action", "kl", "distance"):

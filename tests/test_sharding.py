@@ -51,17 +51,16 @@ def _child_train_checks(mesh) -> dict:
     else must agree to TOL.
     """
     import optax
-    import test_training
     import toys
 
     from rdm_jax import model as model_lib
     from rdm_jax import training
     from rdm_jax.data import SequenceConfig, make_sequence_dataset
 
-    mc = test_training.tiny_model()
+    mc = toys.tiny_model()
     assert (mc.dim, mc.horizon, mc.n_diffusion_steps) == (8, 8, 10)
     tc = training.TrainConfig(batch_size=8, ema_start=1, ema_decay=0.5)
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     dataset = make_sequence_dataset(
         toys.line_dataset(n_episodes=16, length=24),
         SequenceConfig(horizon=8, max_path_length=24, normalizer="limits"),
@@ -96,6 +95,9 @@ def _child_train_checks(mesh) -> dict:
     ref_state, ref_hist = run(ref_step, TRAIN_STEPS, False)
     state, hist = run(sharded_step, TRAIN_STEPS, True)
     again, _ = run(sharded_step, TRAIN_STEPS, True)
+    # The same initial state at another step count: another batch and noise key.
+    moved = training.init_train_state(mc, tc).replace(step=jnp.int32(5))
+    _, moved_metrics = sharded_step(sharding.replicate(moved, mesh), ds)
     params_off, params_on = split_diff(ref_state.params, state.params)
     ema_off, ema_on = split_diff(ref_state.ema_params, state.ema_params)
     rel_metrics = max(
@@ -126,6 +128,8 @@ def _child_train_checks(mesh) -> dict:
         loss_change=abs(float(ref_hist[-1]["loss"]) - float(ref_hist[0]["loss"])),
         train_step=int(state.step),
         train_repeat_diff=_max_diff(state, again),
+        train_other_key_loss_rel_diff=abs(float(moved_metrics["loss"]) - float(hist[0]["loss"]))
+        / abs(float(hist[0]["loss"])),
         train_params_replicated=bool(leaf.sharding.is_fully_replicated),
         train_params_devices=len(leaf.sharding.device_set),
         train_hlo_all_reduce="all-reduce" in hlo,
@@ -138,14 +142,14 @@ def _pairs(a, b):
 
 
 def _child_sweep_checks(mesh) -> dict:
-    """Sharded vs one-device sweeps of the oracle planner (tests/test_planner.py)."""
-    import test_planner as tp
+    """Sharded vs one-device sweeps of the oracle planner (tests/toys.py)."""
+    import toys
 
     from rdm_jax import rollout
     from rdm_jax.envs.wrappers import InterventionWrapper
 
-    env = InterventionWrapper(tp.POINT, random=(0.3, "shift", 0.2))  # varied decisions
-    episode_fn = rollout.make_episode_fn(env, tp.make("rdm"), 9)
+    env = InterventionWrapper(toys.POINT, random=(0.3, "shift", 0.2))  # varied decisions
+    episode_fn = rollout.make_episode_fn(env, toys.make("rdm"), 9)
     traces = []
 
     def counted(params, key):
@@ -155,8 +159,8 @@ def _child_sweep_checks(mesh) -> dict:
     out = {}
     for mode, b in (("map", 8), ("vmap", 6)):  # 6 is padded to 8 and trimmed
         keys = jax.random.split(jax.random.PRNGKey(3), b)
-        ref = jax.jit(lambda p, k, m=mode: rollout.RUNNERS[m](episode_fn, p, k))(tp.P, keys)
-        got = sharding.run_sharded(counted, tp.P, keys, mesh, mode)
+        ref = jax.jit(lambda p, k, m=mode: rollout.RUNNERS[m].run(episode_fn, p, k))(toys.P, keys)
+        got = sharding.run_sharded(counted, toys.P, keys, mesh, mode)
         name = f"{mode}{b}"
         out[f"sweep_{name}_diff"] = _max_diff(ref, got)
         out[f"sweep_{name}_batch"] = int(got.obs.shape[0])
@@ -173,7 +177,7 @@ def _child_sweep_checks(mesh) -> dict:
             )
             out["sweep_shard_devices"] = len({s.device for s in shards})
     before = len(traces)
-    sharding.run_sharded(counted, tp.P, jax.random.split(jax.random.PRNGKey(4), 6), mesh, "map")
+    sharding.run_sharded(counted, toys.P, jax.random.split(jax.random.PRNGKey(4), 6), mesh, "map")
     out["sweep_retraces"] = len(traces) - before
     return out
 
@@ -246,6 +250,8 @@ def test_sharded_adam_steps_equal_unsharded(child):
 
 def test_sharded_train_step_is_deterministic_and_data_parallel(child):
     assert child["train_repeat_diff"] == 0.0  # same key => bit-identical
+    # Another key (the first step's state at step 5): another batch and noise, another loss.
+    assert child["train_other_key_loss_rel_diff"] > 1e-3
     # State stays replicated on all 4 devices; the gradient mean became an all-reduce.
     assert child["train_params_replicated"]
     assert child["train_params_devices"] == N_DEVICES

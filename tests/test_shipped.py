@@ -29,10 +29,10 @@ def test_something_is_shipped():
 
 @pytest.mark.parametrize("name", _CHECKPOINTS)
 def test_shipped_planner_loads_and_denoises(name):
-    loaded = ckpt.load_planner(os.path.join(_ROOT, "checkpoints", name))
+    loaded = ckpt.load_checkpoint(os.path.join(_ROOT, "checkpoints", name))
     mc = loaded.config
     assert loaded.meta["kind"] == "planner" and loaded.meta["param_dtype"] == "float16"
-    env = envs.make(mc.env_name, check_finite_actions=False)
+    env = envs.make(mc.env_name)
     model_lib.check_env_dims(mc, env.observation_size, env.action_size)  # raises on mismatch
     assert set(loaded.normalizers) >= {"observations"}
     # Every weight was cast back to float32 and is finite.
@@ -40,11 +40,11 @@ def test_shipped_planner_loads_and_denoises(name):
         x.dtype == np.float32 and np.isfinite(x).all() for x in jax.tree.leaves(loaded.params)
     )
     # One denoiser call on a noisy batch gives a finite x0 estimate of the right shape.
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     x = jax.random.normal(jax.random.PRNGKey(0), (2, mc.horizon, mc.transition_dim))
     t = jnp.full((2,), mc.n_diffusion_steps // 2, jnp.int32)
     cond = jnp.ones((2, 1)) if mc.condition == "returns" else None
-    x0 = diff.model_x0(planner.diffusion, loaded.params["denoiser"], x, t, cond)
+    x0 = diff.model_x0(planner.diffusion, loaded.params.denoiser, x, t, cond)
     assert x0.shape == x.shape and np.isfinite(np.asarray(x0)).all()
 
 
@@ -60,7 +60,7 @@ def test_shipped_policies_have_roles_and_act(env_name):
     assert 0.2 < medium["eval_return"] / expert["eval_return"] < 0.5
     assert medium["env_steps"] < expert["env_steps"]
     assert roles["replay"][-1] == roles["medium"]
-    env = envs.make(env_name, check_finite_actions=False)
+    env = envs.make(env_name)
     act = behavior.load_policy(os.path.join(policy_dir, roles["expert"]))
     a = act(jnp.zeros((env.observation_size,)), jax.random.PRNGKey(0))
     assert a.shape == (env.action_size,) and np.all(np.abs(np.asarray(a)) <= 1.0)
@@ -79,7 +79,7 @@ def test_shipped_locomotion_planner_stays_upright(name):
     from rdm_jax import evaluation
     from rdm_jax import replan as rp
 
-    loaded = ckpt.load_planner(os.path.join(_ROOT, "checkpoints", name))
+    loaded = ckpt.load_checkpoint(os.path.join(_ROOT, "checkpoints", name))
     mc = loaded.config
     n = mc.n_diffusion_steps
     setting = rp.ReplanConfig(

@@ -18,30 +18,13 @@ from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
 
-HORIZON = 8
+HORIZON = toys.TINY_HORIZON
 # One small train config shared by the resume/seed/checkpoint tests, so they share one
 # compiled train step (through the persistent compilation cache).
 TC_SMALL = training.TrainConfig(batch_size=8, num_steps=6, ema_start=2, ema_decay=0.5)
 
 
-def tiny_model(**overrides):
-    kw = dict(
-        env_name="toy",
-        obs_dim=2,
-        act_dim=2,
-        horizon=HORIZON,
-        n_diffusion_steps=10,
-        predict_epsilon=True,
-        clip_denoised=True,
-        include_actions=False,
-        dim=8,
-        dim_mults=(1, 2),
-        condition="returns",
-        use_inverse_dynamics=True,
-        inv_hidden_dim=16,
-    )
-    kw.update(overrides)
-    return model_lib.ModelConfig(**kw)
+tiny_model = toys.tiny_model
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +41,7 @@ def trained(dataset):
     tc = training.TrainConfig(
         learning_rate=2e-3, batch_size=32, num_steps=300, ema_decay=0.9, ema_start=50
     )
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     step = training.make_train_step(planner, tc)
     state = training.init_train_state(mc, tc)
     state, history = training.run_training(step, state, dataset, tc.num_steps, log_every=25)
@@ -85,7 +68,7 @@ def test_samples_are_closer_to_data_than_noise(trained, dataset):
     cond = jnp.full((b, 1), 0.0)
     out = diff.sample_from_scratch(
         planner.diffusion,
-        state.ema_params["denoiser"],
+        state.ema_params.denoiser,
         jax.random.PRNGKey(0),
         (b, HORIZON, mc.transition_dim),
         cond=cond,
@@ -122,7 +105,7 @@ def _leaves_equal(a, b):
 def test_keep_period_keeps_multiples_besides_the_newest_three(tmp_path, dataset):
     mc = tiny_model()
     tc = dataclasses.replace(TC_SMALL, keep_period=2)
-    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    step = training.make_train_step(model_lib.build_model(mc), tc)
 
     def save(s):
         norms = {"observations": dataset.obs_normalizer}
@@ -136,7 +119,7 @@ def test_keep_period_keeps_multiples_besides_the_newest_three(tmp_path, dataset)
 def test_exact_resume(tmp_path, dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     step = training.make_train_step(planner, tc)
     straight, _ = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=100)
 
@@ -163,7 +146,7 @@ def test_exact_resume(tmp_path, dataset):
 def test_wall_budget_stops_and_saves(dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    step = training.make_train_step(model_lib.build_model(mc), tc)
     saved = []
     # Any positive budget has run out by the first log point (step 1 with log_every=1).
     state, history = training.run_training(
@@ -179,7 +162,7 @@ def test_wall_budget_stops_and_saves(dataset):
 def test_summary_fn_writes_the_logged_history_to_tensorboard(dataset, tmp_path):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    step = training.make_train_step(model_lib.build_model(mc), tc)
     writer = summaries.make_writer(str(tmp_path))
     fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
     _, history = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=2, summary_fn=fn)
@@ -199,10 +182,16 @@ def test_summary_fn_writes_the_logged_history_to_tensorboard(dataset, tmp_path):
 def test_same_seed_same_training(dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    step = training.make_train_step(model_lib.build_model(mc), tc)
     a, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
     b, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
     _leaves_equal(a.params, b.params)
+    # Were the step's keys ignored, the equality above would hold all the same. The same
+    # params at another step count draw another batch and noise (fold_in(root, step)):
+    # another loss, by about the batch-to-batch spread.
+    _, m0 = step(_fresh(mc, tc), dataset)
+    _, m5 = step(_fresh(mc, tc).replace(step=jnp.int32(5)), dataset)
+    assert abs(float(m5["loss"]) - float(m0["loss"])) > 1e-3 * float(m0["loss"])
     tc2 = training.TrainConfig(batch_size=8, num_steps=6, ema_start=2, ema_decay=0.5, seed=1)
     c = _fresh(mc, tc2)
     assert not np.allclose(jax.tree.leaves(c.params)[0], jax.tree.leaves(_fresh(mc, tc).params)[0])
@@ -213,7 +202,7 @@ def saved_workdir(tmp_path_factory, dataset):
     workdir = str(tmp_path_factory.mktemp("ckpt"))
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_planner(mc), tc)
+    step = training.make_train_step(model_lib.build_model(mc), tc)
     state, _ = training.run_training(step, _fresh(mc, tc), dataset, 1)
     ckpt.save_checkpoint(
         workdir,
@@ -228,7 +217,7 @@ def saved_workdir(tmp_path_factory, dataset):
 
 def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
     workdir, mc, state, dataset = saved_workdir
-    loaded = ckpt.load_planner(workdir)
+    loaded = ckpt.load_checkpoint(workdir)
     assert loaded.config == mc
     assert loaded.meta["extra"] == {"dataset": "toy-lines"}
     _leaves_equal(loaded.params, state.ema_params)
@@ -239,13 +228,13 @@ def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
     # Exported (parameters-only) checkpoints load the same way but cannot resume.
     out = str(tmp_path / "export")
     ckpt.export_planner(workdir, out)
-    exported = ckpt.load_planner(out)
+    exported = ckpt.load_checkpoint(out)
     _leaves_equal(exported.params, state.ema_params)
     with pytest.raises(ValueError, match="cannot resume"):
         ckpt.restore_train_state(out, _fresh(mc, training.TrainConfig()))
     # A float16 export loads as float32 weights equal to the float16 rounding of the EMA.
     ckpt.export_planner(workdir, str(tmp_path / "half"), dtype="float16")
-    half = ckpt.load_planner(str(tmp_path / "half"))
+    half = ckpt.load_checkpoint(str(tmp_path / "half"))
     assert half.meta["param_dtype"] == "float16"
     for got, want in zip(
         jax.tree.leaves(half.params), jax.tree.leaves(state.ema_params), strict=True
@@ -258,9 +247,9 @@ def test_checkpoint_round_trip_load_planner(saved_workdir, tmp_path):
 
 def test_missing_and_empty_checkpoint_dirs(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        ckpt.load_planner(str(tmp_path / "nope"))
+        ckpt.load_checkpoint(str(tmp_path / "nope"))
     with pytest.raises(FileNotFoundError, match="holds no checkpoint"):
-        ckpt.load_planner(str(tmp_path))
+        ckpt.load_checkpoint(str(tmp_path))
 
 
 def test_truncated_checkpoint(saved_workdir, tmp_path):
@@ -270,10 +259,10 @@ def test_truncated_checkpoint(saved_workdir, tmp_path):
     step_dir = os.path.join(broken, "checkpoints", str(ckpt.latest_step(broken)))
     shutil.rmtree(os.path.join(step_dir, "state"))
     with pytest.raises(ValueError, match="truncated"):
-        ckpt.load_planner(broken)
+        ckpt.load_checkpoint(broken)
     shutil.rmtree(os.path.join(step_dir, "meta"))
     with pytest.raises(ValueError, match="not an rdm_jax planner checkpoint"):
-        ckpt.load_planner(broken)
+        ckpt.load_checkpoint(broken)
 
 
 def test_foreign_checkpoint(tmp_path):
@@ -287,7 +276,7 @@ def test_foreign_checkpoint(tmp_path):
         mgr.save(1, args=ocp.args.Composite(meta=ocp.args.JsonSave({"format": "other/v9"})))
         mgr.wait_until_finished()
     with pytest.raises(ValueError, match="format 'other/v9'"):
-        ckpt.load_planner(root)
+        ckpt.load_checkpoint(root)
 
 
 def test_restore_into_other_model_fails_clearly(saved_workdir):
@@ -302,7 +291,7 @@ def test_restore_into_other_model_fails_clearly(saved_workdir):
 def test_model_config_errors():
     with pytest.raises(ValueError, match="horizon"):
         tiny_model(horizon=7)
-    with pytest.raises(ValueError, match="condition 'reward' is unknown"):
+    with pytest.raises(ValueError, match="Unknown condition 'reward'"):
         tiny_model(condition="reward")
     with pytest.raises(ValueError, match="use_inverse_dynamics"):
         tiny_model(use_inverse_dynamics=False)
@@ -323,7 +312,7 @@ def test_steps_per_call_trains_like_single_steps(dataset):
     # near-zero gradients, whose sign float reassociation can flip.) Wrong batch keys would
     # change the losses by the batch-to-batch spread, ~10%, not ~1e-4.
     mc = tiny_model()
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     single = training.make_train_step(planner, TC_SMALL)
     a, hist_a = training.run_training(single, _fresh(mc, TC_SMALL), dataset, 6, log_every=1)
     tc3 = training.TrainConfig(**{**TC_SMALL.to_dict(), "steps_per_call": 3})
@@ -347,7 +336,7 @@ def test_inv_pairs_subsample_trains_inverse_dynamics(dataset):
     # With inv_pairs the inverse-dynamics loss uses a random subsample of the batch's pairs:
     # a different (noisier) loss value than all pairs, but the same diffusion loss.
     mc = tiny_model()
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     params = _fresh(mc, TC_SMALL).params
     batch = sample_batch(dataset, jax.random.PRNGKey(0), 8)
     key = jax.random.PRNGKey(1)
@@ -356,7 +345,17 @@ def test_inv_pairs_subsample_trains_inverse_dynamics(dataset):
     _, sub = training.compute_losses(planner, params, key, batch, sub_tc)
     np.testing.assert_allclose(sub["diffusion_loss"], full["diffusion_loss"], rtol=1e-6)
     assert float(sub["inv_loss"]) != float(full["inv_loss"])
-    assert np.isfinite(float(sub["inv_loss"])) and float(sub["inv_loss"]) > 0
+    # Reference: the per-pair squared error of a_t from (s_t, s_t+1), averaged over the
+    # action dims, for every valid pair of the batch. All pairs: their mean; 5 drawn pairs:
+    # a mean of 5 of them, so inside their range.
+    obs, act = np.asarray(batch.observations), np.asarray(batch.actions)
+    flat = lambda x: x.reshape(-1, x.shape[-1])
+    pred = planner.inv_apply(params.inverse_dynamics, flat(obs[:, :-1]), flat(obs[:, 1:]))
+    err = np.mean(np.square(np.asarray(pred) - flat(act[:, :-1])), axis=-1)
+    valid = np.asarray(batch.valid)
+    err = err[(valid[:, :-1] & valid[:, 1:]).ravel()]
+    np.testing.assert_allclose(float(full["inv_loss"]), err.mean(), rtol=1e-5)
+    assert err.min() * (1 - 1e-5) <= float(sub["inv_loss"]) <= err.max() * (1 + 1e-5)
 
 
 def test_mlp_denoiser_trains_and_samples(dataset):
@@ -366,24 +365,24 @@ def test_mlp_denoiser_trains_and_samples(dataset):
     tc = training.TrainConfig(
         learning_rate=2e-3, batch_size=32, num_steps=150, ema_decay=0.9, ema_start=20
     )
-    planner = model_lib.build_planner(mc)
+    planner = model_lib.build_model(mc)
     state, hist = training.run_training(
         training.make_train_step(planner, tc), _fresh(mc, tc), dataset, 150, log_every=25
     )
     assert hist[-1]["diffusion_loss"] < 0.5 * hist[0]["diffusion_loss"], hist
     x = jnp.zeros((3, HORIZON, mc.transition_dim))
     out = planner.diffusion.apply_fn(
-        state.params["denoiser"], x, jnp.zeros((3,), jnp.int32), jnp.ones((3, 1)), None
+        state.params.denoiser, x, jnp.zeros((3,), jnp.int32), jnp.ones((3, 1)), None
     )
     assert out.shape == (3, HORIZON, mc.transition_dim)
     with pytest.raises(ValueError, match=r"x has shape \(3, 4, 2\)"):
         planner.diffusion.apply_fn(
-            state.params["denoiser"], x[:, :4], jnp.zeros((3,), jnp.int32), None, None
+            state.params.denoiser, x[:, :4], jnp.zeros((3,), jnp.int32), None, None
         )
 
 
 def test_architecture_is_validated():
-    with pytest.raises(ValueError, match="architecture 'transformer' is unknown"):
+    with pytest.raises(ValueError, match="Unknown architecture 'transformer'"):
         tiny_model(architecture="transformer")
     # The MLP has no pooling, so any horizon works (the U-Net needs H divisible by 2).
     assert tiny_model(architecture="mlp", horizon=7).horizon == 7

@@ -1,8 +1,27 @@
-"""Small generated datasets for tests (no env, no download)."""
+"""Shared test helpers: small generated datasets (no env, no download) and the oracle planner.
 
+The oracle planner (`oracle_model`, `make`) is a hand-set "network" that knows one
+straight-line trajectory x* (`X_STAR`): it returns the ε that makes its τ⁰ estimate exactly
+x*. Sampling then returns x* (inpainted), its KL is 0 for x* and positive for any plan that
+deviates, and the inverse dynamics a = s_{t+1} − s_t of the point env (`POINT`) follow the
+plan exactly. Used by test_planner, test_evaluation, test_calibration, test_scheduler and
+test_sharding; the evaluation fixture (`EVAL_*`) by test_evaluation and test_report; the
+tiny trainable model (`tiny_model`) by test_training and test_sharding.
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
 import numpy as np
 
-from rdm_jax.data import TransitionData
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import diffusion as diff
+from rdm_jax import evaluation
+from rdm_jax import model as model_lib
+from rdm_jax import planner as planner_lib
+from rdm_jax import replan as rp
+from rdm_jax.data import LimitsNormalizer, TransitionData
+from rdm_jax.envs import toy
 
 
 def line_dataset(
@@ -32,3 +51,106 @@ def line_dataset(
         terminals=np.zeros(len(obs), bool),
         timeouts=timeouts,
     )
+
+
+# --- The oracle planner on the point env ---------------------------------------------------
+
+H, DIM, N = 8, 2, 10
+X_STAR = jnp.stack([jnp.linspace(0.0, 0.7, H), jnp.linspace(0.0, -0.35, H)], axis=1)  # [H, 2]
+KL_STEPS = (2, 4, 6)
+
+
+def oracle_model():
+    """A DiffusionModel (H = 8, obs = act = 2, N = 10) whose denoiser's τ⁰ estimate is x*."""
+    sched = diff.cosine_schedule(N)
+
+    def apply(params, x, t, cond, cond_mask):
+        del params, cond, cond_mask
+        ac = sched.alphas_cumprod[t][:, None, None]
+        return (x - jnp.sqrt(ac) * X_STAR[None]) / jnp.sqrt(1 - ac)
+
+    mc = model_lib.ModelConfig(
+        env_name="point",
+        obs_dim=DIM,
+        act_dim=DIM,
+        horizon=H,
+        n_diffusion_steps=N,
+        dim=8,
+        dim_mults=(1, 2),
+        condition="none",
+    )
+    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
+    inv = lambda params, s, s_next: s_next - s
+    return model_lib.DiffusionModel(config=mc, diffusion=dif, inv_apply=inv)
+
+
+P = model_lib.PlannerParams(denoiser={})  # the oracle has no parameters
+IDENTITY = {
+    "observations": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+    "actions": LimitsNormalizer(mins=-jnp.ones(DIM), maxs=jnp.ones(DIM)),
+}
+
+
+# The test ReplanConfig of the oracle planner (RDM; other methods by `dataclasses.replace`).
+BASE_CONFIG = rp.ReplanConfig(
+    method="rdm",
+    n_scratch=N,
+    n_future=3,
+    n_past=3,
+    kl_steps=KL_STEPS,
+    future_threshold=0.05,
+    scratch_threshold=50.0,
+    temperature=0.5,
+    guidance_w=None,
+    past_context=2,
+)
+
+
+def make(method="rdm", **kw):
+    """The oracle planner of `method`; `kw` override `BASE_CONFIG`'s fields."""
+    cfg = dataclasses.replace(BASE_CONFIG, method=method, **kw)
+    return planner_lib.make_planner(oracle_model(), IDENTITY, cfg)
+
+
+POINT = toy.PointEnv(dim=DIM)
+
+
+# --- The evaluation fixture: the oracle planner as a checkpoint, three methods, two seeds ---
+
+EVAL_T = 9  # episode length
+EVAL_SEEDS = (3, 4)
+EVAL_MODEL = oracle_model()
+EVAL_LOADED = ckpt.Checkpoint(EVAL_MODEL.config, P, IDENTITY, {"step": 0})
+EVAL_SETTINGS = (
+    BASE_CONFIG,
+    dataclasses.replace(BASE_CONFIG, method="dd", scratch_interval=4, future_interval=2),
+    dataclasses.replace(BASE_CONFIG, method="diffuser", scratch_interval=0),
+)
+# Small start noise: every (seed, episode) starts elsewhere; the plan still leads back to x*.
+EVAL_ENV = evaluation.EvalEnv(toy.PointEnv(dim=DIM, reset_noise=0.05), "point", EVAL_T, None)
+
+
+# --- A tiny trainable model (returns-conditioned U-Net + inverse dynamics, toy env) --------
+
+TINY_HORIZON = 8
+
+
+def tiny_model(**overrides) -> model_lib.ModelConfig:
+    """A ModelConfig small enough to train in seconds on the toy env; `overrides` its fields."""
+    kw = dict(
+        env_name="toy",
+        obs_dim=2,
+        act_dim=2,
+        horizon=TINY_HORIZON,
+        n_diffusion_steps=10,
+        predict_epsilon=True,
+        clip_denoised=True,
+        include_actions=False,
+        dim=8,
+        dim_mults=(1, 2),
+        condition="returns",
+        use_inverse_dynamics=True,
+        inv_hidden_dim=16,
+    )
+    kw.update(overrides)
+    return model_lib.ModelConfig(**kw)

@@ -98,7 +98,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
     c.eval.log_plans = False  # keep plans of the first plan_episodes episodes (memory).
     c.eval.plan_episodes = 2  # episodes whose plans are kept.
-    c.eval.controller = "auto"  # "auto": PD tracker for Maze2D, else inverse dynamics.
+    # How plans become actions: "" = the model's own (planned actions with include_actions,
+    # else inverse dynamics); "pd" = the Maze2D PD tracker; or "actions" / "inverse_dynamics".
+    c.eval.controller = ""
     c.eval.calibrate = True  # set RDM/RPDM thresholds from fresh-plan KL quantiles.
     c.eval.calibration_seed = 9000  # seed of the calibration starts and plans.
     c.eval.calibration_source = "fresh"  # "fresh" plans or plans "in_use" at every age.

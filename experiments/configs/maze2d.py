@@ -27,4 +27,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.use_inverse_dynamics = False  # the PD tracker executes the plan.
     c.data.max_path_length = 40000  # longest episode kept (Diffuser Maze2D: 40000).
     c.eval.log_plans = True  # keep plans for the maze plot.
+    c.eval.controller = "pd"  # Diffuser's PD tracker of the next planned waypoint.
     return c

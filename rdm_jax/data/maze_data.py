@@ -136,8 +136,8 @@ def _draws(params: maze2d.MazeParams, cfg: MazeDataConfig, keys: _Keys, t: jax.A
 
 
 def _env_config() -> maze2d.MazeConfig:
-    # multi2d: the reset draws a random goal too. No NaN host callback (actions are clipped).
-    return maze2d.MazeConfig(kind="multi2d", check_finite_actions=False)
+    # multi2d: the reset draws a random goal too.
+    return maze2d.MazeConfig(kind="multi2d")
 
 
 def _initial_carry(params: maze2d.MazeParams, keys: _Keys) -> _Carry:
@@ -274,7 +274,7 @@ def generate_maze_dataset(
     """
     num_steps = DEFAULT_STEPS.get(name, 0) if num_steps is None else int(num_steps)
     _check_request(name, num_steps, chunk_size, physics)
-    env = maze2d.make_maze(name, check_finite_actions=False)
+    env = maze2d.make_maze(name)
     if max_segment_steps is None:
         max_segment_steps = env.episode_length
     cfg = MazeDataConfig(action_noise=float(action_noise), max_segment_steps=max_segment_steps)

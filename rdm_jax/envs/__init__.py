@@ -21,7 +21,7 @@ ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS + MANIPULATION_ENVS
 BACKENDS = ("mjx", "native")  # physics engines behind `make` (native: locomotion, CPU)
 
 
-def make(name: str, backend: str = "mjx", **kwargs: Any):
+def make(name: str, backend: str = "mjx", *, check_finite_actions: bool = False, **kwargs: Any):
     """Builds an environment by name.
 
     Args:
@@ -31,10 +31,15 @@ def make(name: str, backend: str = "mjx", **kwargs: Any):
       backend: "mjx" (default: MuJoCo MJX, runs on any JAX device) or, for hopper /
         walker2d, "native" (MuJoCo's C library through a host callback; CPU only, the
         cross-check of MJX's physics; see `envs.native`).
+      check_finite_actions: wrap the env in `wrappers.FiniteActionCheck`, whose `step`
+        raises `ValueError` (under `jit`: a `JaxRuntimeError` with the same message) on an
+        action with a NaN/inf entry. Off by default: it costs a host callback per step
+        under `jit`. Without it the envs check only the action's shape.
       **kwargs: passed to the env constructor (e.g. `physics="gym"|"fast"` for locomotion).
 
     Returns:
-      A `brax.envs.base.Env` with pure `reset(rng)` / `step(state, action)`.
+      A `brax.envs.base.Env` with pure `reset(rng)` / `step(state, action)` (a
+      `FiniteActionCheck` around it if `check_finite_actions`).
 
     Raises:
       ValueError: for an unknown name (the message lists the known ones) or backend.
@@ -50,19 +55,26 @@ def make(name: str, backend: str = "mjx", **kwargs: Any):
         if backend == "native":
             from rdm_jax.envs import native
 
-            return native.make_native_locomotion(base, **kwargs)
-        from rdm_jax.envs import locomotion
+            env = native.make_native_locomotion(base, **kwargs)
+        else:
+            from rdm_jax.envs import locomotion
 
-        return locomotion.make_locomotion(base, **kwargs)
-    if base in MAZE_ENVS:
+            env = locomotion.make_locomotion(base, **kwargs)
+    elif base in MAZE_ENVS:
         from rdm_jax.envs import maze2d
 
-        return maze2d.make_maze(base, **kwargs)
-    if base in MANIPULATION_ENVS:
+        env = maze2d.make_maze(base, **kwargs)
+    elif base in MANIPULATION_ENVS:
         from rdm_jax.envs import manipulation
 
-        return manipulation.make_manipulation(base, **kwargs)
-    raise ValueError(f"Unknown environment {name!r}; expected one of {list(ENV_NAMES)}.")
+        env = manipulation.make_manipulation(base, **kwargs)
+    else:
+        raise ValueError(f"Unknown environment {name!r}; expected one of {list(ENV_NAMES)}.")
+    if check_finite_actions:
+        from rdm_jax.envs import wrappers
+
+        env = wrappers.FiniteActionCheck(env)
+    return env
 
 
 def env_name_from_dataset(name: str) -> str:

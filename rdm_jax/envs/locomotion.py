@@ -148,7 +148,6 @@ class LocomotionEnv(Env):
         name: str,
         physics: str = "gym",
         reset_noise_scale: float = 5e-3,
-        check_finite_actions: bool = True,
     ):
         self.mj_model = load_mj_model(name, physics)
         self.name = name
@@ -157,7 +156,6 @@ class LocomotionEnv(Env):
         self.sys = mjx.put_model(self.mj_model, impl="jax")
         self.dt = float(self.mj_model.opt.timestep) * FRAME_SKIP
         self.reset_noise_scale = float(reset_noise_scale)
-        self.check_finite_actions = bool(check_finite_actions)
         self._qpos0 = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)  # [nq]
         ctrlrange = jnp.asarray(self.mj_model.actuator_ctrlrange, dtype=jnp.float32)  # [nu, 2]
         self._ctrl_low, self._ctrl_high = ctrlrange[:, 0], ctrlrange[:, 1]  # [nu] each
@@ -247,9 +245,9 @@ class LocomotionEnv(Env):
           The next State; `done` is 1.0 when the new physics state is unhealthy.
 
         Raises:
-          ValueError: wrong action shape, or (if `check_finite_actions`) NaN/inf entries.
+          ValueError: wrong action shape (NaN/inf: `wrappers.FiniteActionCheck`).
         """
-        action = check_action(action, self.action_size, self.name, self.check_finite_actions)
+        action = check_action(action, self.action_size, self.name)
         data_before = state.pipeline_state
         ctrl = jnp.clip(action, self._ctrl_low, self._ctrl_high)
         data = self.physics_step(data_before, ctrl)
@@ -279,7 +277,6 @@ def make_locomotion(
     name: str,
     physics: str = "gym",
     reset_noise_scale: float = 5e-3,
-    check_finite_actions: bool = True,
     **kwargs: Any,
 ) -> LocomotionEnv:
     """Builds a gym-faithful MJX locomotion env.
@@ -289,7 +286,6 @@ def make_locomotion(
       physics: "gym" (XML as shipped: RK4, default solver), "gym_lite" (RK4, 8 solver and
         4 line-search iterations) or "fast" (Euler, 8 and 4).
       reset_noise_scale: half-width of the uniform reset noise on qpos and qvel.
-      check_finite_actions: raise on NaN/inf actions (a host callback per step under jit).
       **kwargs: must be empty; present so that an unknown option gets a clear error.
 
     Returns:
@@ -301,6 +297,6 @@ def make_locomotion(
     if kwargs:
         raise ValueError(
             f"{name}: unknown keyword arguments {sorted(kwargs)}; expected physics, "
-            "reset_noise_scale, check_finite_actions."
+            "reset_noise_scale (NaN/inf checks: envs.make(..., check_finite_actions=True))."
         )
-    return LocomotionEnv(name, physics, reset_noise_scale, check_finite_actions)
+    return LocomotionEnv(name, physics, reset_noise_scale)

@@ -267,8 +267,8 @@ def task_step(params: TaskParams, state: State, action: jax.Array) -> State:
     Args:
       params: the task's `TaskParams`.
       state: unbatched State (batch with jax.vmap).
-      action: [ACTION_SIZE], clipped to [-1, 1] (no shape / NaN check: see
-        `ManipulationEnv.step`).
+      action: [ACTION_SIZE], clipped to [-1, 1] (no shape check: see
+        `ManipulationEnv.step`; NaN/inf: `wrappers.FiniteActionCheck`).
 
     Returns:
       The next State: obs [OBS_SIZE], reward [] = progress toward the goal, done [] = 0.
@@ -294,15 +294,14 @@ class ManipulationEnv(Env):
     state.metrics: "success", "joint_angle", "goal_distance" (all []).
 
     Attributes: name, spec (`TaskSpec`), params (`TaskParams`), sys (mjx.Model),
-    mj_model (mujoco.MjModel), episode_length (`EPISODE_LENGTH`), check_finite_actions.
+    mj_model (mujoco.MjModel), episode_length (`EPISODE_LENGTH`).
     """
 
-    def __init__(self, name: str, check_finite_actions: bool = True):
+    def __init__(self, name: str):
         self.name = name
         self.spec = SPECS[name]
         self.params, self.mj_model = make_params(name)
         self.episode_length = EPISODE_LENGTH
-        self.check_finite_actions = bool(check_finite_actions)
 
     @property
     def sys(self) -> mjx.Model:
@@ -346,20 +345,17 @@ class ManipulationEnv(Env):
         """See `task_step`.
 
         Raises:
-          ValueError: wrong action shape, or (if `check_finite_actions`) NaN/inf entries.
+          ValueError: wrong action shape (NaN/inf: `wrappers.FiniteActionCheck`).
         """
-        action = check_action(action, ACTION_SIZE, self.name, self.check_finite_actions)
+        action = check_action(action, ACTION_SIZE, self.name)
         return task_step(self.params, state, action)
 
 
-def make_manipulation(
-    name: str, check_finite_actions: bool = True, **kwargs: Any
-) -> ManipulationEnv:
+def make_manipulation(name: str, **kwargs: Any) -> ManipulationEnv:
     """Builds "open-box", "close-box" or "close-fridge".
 
     Args:
       name: one of `TASK_NAMES`.
-      check_finite_actions: raise on NaN/inf actions (a host callback per step under jit).
       **kwargs: must be empty; present so that an unknown option gets a clear error.
 
     Raises:
@@ -369,9 +365,10 @@ def make_manipulation(
         raise ValueError(f"Unknown manipulation env {name!r}; expected one of {list(SPECS)}.")
     if kwargs:
         raise ValueError(
-            f"{name}: unknown keyword arguments {sorted(kwargs)}; expected check_finite_actions."
+            f"{name}: unknown keyword arguments {sorted(kwargs)}; the manipulation envs take "
+            "none (NaN/inf checks: envs.make(..., check_finite_actions=True))."
         )
-    return ManipulationEnv(name, check_finite_actions)
+    return ManipulationEnv(name)
 
 
 # Disturbances (issue 18): the paper's RLBench runs nudge the object and perturb the grasp.

@@ -158,14 +158,12 @@ class MazeConfig:
     Attributes:
       kind: "maze2d" (fixed goal) or "multi2d" (goal drawn at reset); names errors.
       goal_radius: reward radius around the goal.
-      check_finite_actions: NaN/inf check in `step` (a host callback under jit).
       reset_noise_scale: start = cell + U(-s, s), qvel ~ N(0, s^2).
       goal_noise_scale: multi2d goal = cell + U(-s, s).
     """
 
     kind: str = "maze2d"
     goal_radius: float = 0.5
-    check_finite_actions: bool = True
     reset_noise_scale: float = 0.1
     goal_noise_scale: float = 0.1
 
@@ -258,7 +256,7 @@ def maze_reset(params: MazeParams, cfg: MazeConfig, rng: jax.Array) -> State:
 
 def maze_step(params: MazeParams, cfg: MazeConfig, state: State, action: jax.Array) -> State:
     """One physics step (10 ms) with the clipped action; qvel clipped to ±5 first."""
-    action = check_action(action, 2, cfg.kind, cfg.check_finite_actions)
+    action = check_action(action, 2, cfg.kind)
     data = state.pipeline_state
     data = data.replace(
         qvel=jnp.clip(data.qvel, -MAX_SPEED, MAX_SPEED), ctrl=jnp.clip(action, -1.0, 1.0)
@@ -352,7 +350,6 @@ class MazeEnv(Env):
 def make_maze(
     name: str,
     goal_radius: float = 0.5,
-    check_finite_actions: bool = True,
     reset_noise_scale: float = 0.1,
     goal_noise_scale: float = 0.1,
 ) -> MazeEnv:
@@ -368,7 +365,6 @@ def make_maze(
     config = MazeConfig(
         kind=kind,
         goal_radius=goal_radius,
-        check_finite_actions=check_finite_actions,
         reset_noise_scale=reset_noise_scale,
         goal_noise_scale=goal_noise_scale,
     )

@@ -116,10 +116,9 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         name: str,
         physics: str = "gym",
         reset_noise_scale: float = 5e-3,
-        check_finite_actions: bool = True,
         num_threads: int | None = None,
     ):
-        super().__init__(name, physics, reset_noise_scale, check_finite_actions)
+        super().__init__(name, physics, reset_noise_scale)
         self.num_threads = int(num_threads or os.cpu_count() or 1)
         self._stepper = _NativeStepper(self.mj_model, locomotion.FRAME_SKIP, self.num_threads)
 
@@ -152,7 +151,6 @@ def make_native_locomotion(
     name: str,
     physics: str = "gym",
     reset_noise_scale: float = 5e-3,
-    check_finite_actions: bool = True,
     num_threads: int | None = None,
 ) -> NativeLocomotionEnv:
     """A native-physics hopper / walker2d (see the module doc).
@@ -160,7 +158,7 @@ def make_native_locomotion(
     Args:
       name: "hopper" or "walker2d".
       physics: XML options, a key of `locomotion.PHYSICS` ("gym" = gymnasium's).
-      reset_noise_scale, check_finite_actions: as `locomotion.make_locomotion`.
+      reset_noise_scale: as `locomotion.make_locomotion`.
       num_threads: threads stepping a batch (default: the CPU count).
 
     Raises:
@@ -170,4 +168,4 @@ def make_native_locomotion(
         raise ValueError(
             f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
         )
-    return NativeLocomotionEnv(name, physics, reset_noise_scale, check_finite_actions, num_threads)
+    return NativeLocomotionEnv(name, physics, reset_noise_scale, num_threads)

@@ -1,7 +1,8 @@
-"""Disturbances as brax wrappers: random actions and scheduled/random state interventions.
+"""brax wrappers: a NaN/inf action check, random actions and state interventions.
 
-Both are pure (`reset` / `step`, keys carried in `state.info`) and act on one unbatched env:
-wrap the single env first, then batch (brax `VmapWrapper`, `jax.vmap`).
+`FiniteActionCheck` raises on non-finite actions (the envs check only the action's shape).
+The disturbances are pure (`reset` / `step`, keys carried in `state.info`). All act on one
+unbatched env: wrap the single env first, then batch (brax `VmapWrapper`, `jax.vmap`).
 
 Episode limits: brax's `EpisodeWrapper(env, episode_length, action_repeat=1)` already does
 it (done = 1 once `info["steps"]` reaches the limit, `info["truncation"]` marks time-outs);
@@ -16,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import EpisodeWrapper
 from mujoco import mjx
@@ -24,6 +26,48 @@ from mujoco import mjx
 # gets `rng` unchanged) identical to the unwrapped env's.
 _STOCHASTIC_SALT = 0x5A17
 _INTERVENTION_SALT = 0x1A7E
+
+
+def _raise_if_not_finite(action: np.ndarray, env_name: str) -> None:
+    """Host side of `FiniteActionCheck`: ValueError naming the env and the action."""
+    action = np.asarray(action)
+    if not np.all(np.isfinite(action)):
+        raise ValueError(
+            f"{env_name}: action {np.array2string(action, precision=4)} contains NaN or inf; "
+            "expected finite values in [-1, 1]."
+        )
+
+
+class FiniteActionCheck(Wrapper):
+    """Raises `ValueError` when an action has a NaN or inf entry; otherwise a no-op.
+
+    `step(state, action)` takes the inner env's unbatched state and action [action_size]
+    and returns the inner env's next state unchanged (bit for bit: the action is passed
+    on as given). The check runs before the inner step. Eagerly it raises directly; under
+    `jit` it is a `jax.debug.callback` that raises on the host, surfacing as a
+    `jax.errors.JaxRuntimeError` carrying the same message. Under `vmap` the callback runs
+    once per batch element (each sees its own [action_size] action).
+
+    Cost: one host callback per step under `jit` (a device-to-host sync on an
+    accelerator), and JAX does not put executables with host callbacks in its persistent
+    compilation cache. Use it for debugging and user-facing entry points, not fast
+    rollouts; `rdm_jax.envs.make(..., check_finite_actions=True)` applies it.
+
+    Attributes:
+      env_name: the inner env's `name` (or its class name), used in the message.
+    """
+
+    def __init__(self, env: Env):
+        super().__init__(env)
+        self.env_name = str(getattr(env, "name", type(env.unwrapped).__name__))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        checked = jnp.asarray(action)
+        if isinstance(checked, jax.core.Tracer):
+            jax.debug.callback(_raise_if_not_finite, checked, self.env_name)
+        else:
+            _raise_if_not_finite(np.asarray(checked), self.env_name)
+        return self.env.step(state, action)
 
 
 class StochasticActionWrapper(Wrapper):

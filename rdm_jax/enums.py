@@ -1,0 +1,68 @@
+"""The library's named choices as string enums (method, KL context, condition, controller).
+
+Each member equals its string value (`Method.RDM == "rdm"`), so configs written as plain
+strings (ml_collections, JSON checkpoint metadata, absl flags) keep working: the typed
+configs (`ReplanConfig`, `ModelConfig`) convert them with `parse`, which names the bad value
+and the allowed ones.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import TypeVar
+
+E = TypeVar("E", bound=enum.StrEnum)
+
+
+class Method(enum.StrEnum):
+    """A replanning method (`ReplanConfig.method`; DESIGN.md §3)."""
+
+    RDM = "rdm"  # likelihood-triggered, repairs with future context (the paper's method).
+    DD = "dd"  # Decision Diffuser: fixed scratch / future-repair intervals.
+    DIFFUSER = "diffuser"  # Diffuser: scratch every k steps (0 = open loop).
+    SDM = "sdm"  # state distance between observed and planned state triggers a repair.
+    RPDM = "rpdm"  # likelihood-triggered, repairs with past context.
+
+    @property
+    def uses_likelihood(self) -> bool:
+        """Whether the method computes the plan likelihood L_t to decide."""
+        return self in (Method.RDM, Method.RPDM)
+
+
+class KLContext(enum.StrEnum):
+    """Which plan the likelihood scores (`ReplanConfig.kl_context`)."""
+
+    OBSERVED_PREFIX = "observed_prefix"  # the plan with the executed prefix observed.
+    REMAINING = "remaining"  # the remaining plan re-anchored at the current state.
+
+
+class Condition(enum.StrEnum):
+    """What a plan is conditioned on besides the current state (`ModelConfig.condition`)."""
+
+    NONE = "none"
+    RETURNS = "returns"  # a returns embedding with classifier-free guidance (DD).
+    GOAL = "goal"  # the goal state inpainted at the last position (Diffuser Maze2D).
+
+
+class Architecture(enum.StrEnum):
+    """The denoiser network (`ModelConfig.architecture`)."""
+
+    UNET = "unet"  # Diffuser's temporal U-Net.
+    MLP = "mlp"  # a residual MLP over the flattened plan.
+
+
+class Controller(enum.StrEnum):
+    """How a plan becomes an action (`planner.make_planner(controller=...)`)."""
+
+    INVERSE_DYNAMICS = "inverse_dynamics"  # a(s_t, s_t+1) from the inverse-dynamics model.
+    ACTIONS = "actions"  # the planned action (models with include_actions).
+    PD = "pd"  # Diffuser's Maze2D PD tracker of the next planned waypoint.
+
+
+def parse(cls: type[E], value: str, what: str) -> E:
+    """`cls(value)`, or a ValueError naming `what`, the bad value and the allowed values."""
+    try:
+        return cls(value)
+    except ValueError:
+        allowed = tuple(m.value for m in cls)
+        raise ValueError(f"Unknown {what} {value!r}; expected one of {allowed}.") from None
