@@ -5,7 +5,8 @@
 #   DD=64,16 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES (default 2)
 #   DD=64,16 bash scripts/maze_tables.sh multi medium   # the same table on Multi2D (goal
 #                                                       # resampled per episode, same planner)
-# METHODS overrides the table's methods; RPDM ("rpdm") did not finish 10 Medium episodes in 20 min.
+# METHODS overrides the table's methods (e.g. "('sdm',)" with --name=table_sdm): SDM and RPDM
+# repair on many steps, 3.2 and 5.3 min per Medium episode on one CPU core (session 9).
 # DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
 set -eu
 STAGE=${1:?usage: maze_tables.sh sweep|table|multi medium|large}

@@ -45,10 +45,15 @@ def _controller(meta: dict) -> str | None:
     return name
 
 
+def _missing(v) -> bool:
+    """NaN, or None (the results JSON writes NaN as null)."""
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
 def _differs(old, new, rtol: float) -> bool:
+    if _missing(old) or _missing(new):
+        return not (_missing(old) and _missing(new))
     if isinstance(old, float) and isinstance(new, float):
-        if math.isnan(old) and math.isnan(new):
-            return False
         return not math.isclose(old, new, rel_tol=rtol, abs_tol=0.0) if rtol else old != new
     return old != new
 
