@@ -67,7 +67,7 @@ def run_evaluation(
         batch_size=e.batch_size,
         log_plans=e.log_plans,
         plan_episodes=e.plan_episodes,
-        controller=e.controller or None,
+        controller=from_config.controller(config),
     )
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
     meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)

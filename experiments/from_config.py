@@ -80,6 +80,11 @@ def train_config(config: ml_collections.ConfigDict) -> training.TrainConfig:
     return training.TrainConfig(**_known(training.TrainConfig, _dict(config.train), "train"))
 
 
+def controller(config: ml_collections.ConfigDict) -> str | None:
+    """`config.eval.controller` for `planner.make_planner`: "" (the model's own) becomes None."""
+    return config.eval.controller or None
+
+
 def replan_config(config: ml_collections.ConfigDict, method: str, **overrides) -> rp.ReplanConfig:
     """`ReplanConfig` of `method`: `config.replan`, then `config.methods[method]`, then overrides.
 
@@ -191,7 +196,7 @@ def calibrate(
             eval_env,
             keys,
             episodes=episodes,
-            controller=e.controller or None,
+            controller=controller(config),
             **quantiles,
         )
     else:
@@ -203,7 +208,7 @@ def calibrate(
             obs,
             plan_key,
             goals,
-            controller=e.controller or None,
+            controller=controller(config),
             **quantiles,
         )
     logging.info(

@@ -82,7 +82,7 @@ def run_sweep(
         batch_size=e.batch_size,
         log_plans=s.log_plans,
         plan_episodes=e.plan_episodes,
-        controller=e.controller or None,
+        controller=from_config.controller(config),
     )
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed

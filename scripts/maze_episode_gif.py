@@ -143,7 +143,7 @@ def run_episode_gif(
         batch_size=e.batch_size,
         log_plans=True,
         plan_episodes=1,
-        controller=e.controller or None,
+        controller=from_config.controller(config),
     )
     clock.append(("episode", time.perf_counter()))  # compile + run
     (label,) = result.logs
