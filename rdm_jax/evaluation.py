@@ -208,7 +208,9 @@ def evaluate(
     bar = progress_lib.Progress("evaluate", n * len(settings), "episodes")
     for i, (label, cfg) in enumerate(zip(labels, settings, strict=True)):
         structure = cfg.structure()
-        params = loaded.params.with_knobs(cfg.knobs())
+        # Knobs and normalizers travel traced: one compile per structure, shared by every
+        # checkpoint of one architecture (the compilation cache keys on the program).
+        params = loaded.params.with_knobs(cfg.knobs()).with_normalizers(loaded.normalizers)
         compile_s = 0.0
         if structure not in built:
             planner = planner_lib.make_planner(

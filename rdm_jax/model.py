@@ -136,15 +136,25 @@ class PlannerParams:
       knobs: `replan.ReplanKnobs` or None. When set, the planner takes its thresholds and
         intervals from these traced values instead of its `ReplanConfig`, so settings of one
         structure share one compile. Not trained and never saved in checkpoints.
+      normalizers: `{"observations": ..., "actions": ...}` (normalizer pytrees) or None.
+        When set, the planner normalizes with these traced values instead of the
+        normalizers it was built with, so checkpoints of one architecture share one
+        compiled runner. Not trained and never saved with the parameters (checkpoints store
+        them apart).
     """
 
     denoiser: Any
     inverse_dynamics: Any = struct.field(default_factory=dict)
     knobs: Any = None
+    normalizers: Any = None
 
     def with_knobs(self, knobs: Any) -> PlannerParams:
         """A copy whose planner step reads `knobs` (`ReplanConfig.knobs()`, or None)."""
         return self.replace(knobs=knobs)
+
+    def with_normalizers(self, normalizers: dict[str, Any] | None) -> PlannerParams:
+        """A copy whose planner step normalizes with `normalizers` (traced), or None."""
+        return self.replace(normalizers=normalizers)
 
     @classmethod
     def from_state_dict(cls, d: dict[str, Any]) -> PlannerParams:
@@ -159,7 +169,7 @@ class PlannerParams:
 
 
 def _params_to_state_dict(p: PlannerParams) -> dict[str, Any]:
-    # The checkpoint layout: the two networks only (knobs are settings, not state).
+    # The checkpoint layout: the two networks only (knobs and normalizers are not weights).
     return {
         "denoiser": serialization.to_state_dict(p.denoiser),
         "inverse_dynamics": serialization.to_state_dict(p.inverse_dynamics),

@@ -222,7 +222,9 @@ def make_planner(
 
     Args:
       model: networks + diffusion (`model_lib.build_model`, or hand-set functions).
-      normalizers: {"observations": ..., "actions": ...} fitted on the training data.
+      normalizers: {"observations": ..., "actions": ...} fitted on the training data. A
+        `params.normalizers` passed to `init`/`step` (`PlannerParams.with_normalizers`)
+        takes their place, traced, so one compile serves checkpoints of one architecture.
       config: when/how to replan.
       controller: a `Controller` (or its name); None = the model's own action source
         (`resolve_controller`; Maze2D planners must name theirs).
@@ -241,7 +243,20 @@ def make_planner(
     obs_norm = normalizers["observations"]
     act_norm = normalizers.get("actions")
     if controller != Controller.PD and act_norm is None:
-        raise ValueError("normalizers must include 'actions' for this controller.")
+        raise ValueError(f"normalizers must include 'actions' for controller {controller!r}.")
+
+    def norms(params) -> tuple[Any, Any]:
+        """(observation, action) normalizers: `params.normalizers` when set, else the built."""
+        traced = getattr(params, "normalizers", None)  # hand-set params may be plain dicts
+        if traced is None:
+            return obs_norm, act_norm
+        if controller != Controller.PD and traced.get("actions") is None:
+            raise ValueError(
+                f"params.normalizers has keys {sorted(traced)}; controller {controller!r} "
+                "needs 'actions' too."
+            )
+        return traced["observations"], traced.get("actions")
+
     guided = mc.condition == Condition.RETURNS and config.guidance_w is not None
     w = config.guidance_w if guided else None
     passes = 2 if guided else 1
@@ -291,8 +306,9 @@ def make_planner(
             raise ValueError(f"obs has shape {obs.shape}; expected ({n_obs},) (one env).")
         if mc.condition == Condition.GOAL and goal is None:
             raise ValueError("This planner is goal-conditioned: pass goal [obs_dim].")
-        s = obs_norm.normalize(obs.astype(jnp.float32))  # [obs]
-        g = jnp.zeros_like(s) if goal is None else obs_norm.normalize(goal.astype(jnp.float32))
+        obs_n, _ = norms(params)
+        s = obs_n.normalize(obs.astype(jnp.float32))  # [obs]
+        g = jnp.zeros_like(s) if goal is None else obs_n.normalize(goal.astype(jnp.float32))
         kl_key, plan_key = jax.random.split(jax.random.fold_in(state.key, state.t))
         planned = state.plan[state.index, obs_slice]
         exhausted = state.index >= h - 1
@@ -464,16 +480,17 @@ def make_planner(
 
     def _action(plan: jax.Array, index: jax.Array, obs: jax.Array, params) -> jax.Array:
         nxt = jnp.minimum(index + 1, h - 1)
+        obs_n, act_n = norms(params)
         if controller == Controller.ACTIONS:
-            return act_norm.unnormalize(plan[index, : mc.act_dim])
+            return act_n.unnormalize(plan[index, : mc.act_dim])
         if controller == Controller.INVERSE_DYNAMICS:
             a = model.inv_apply(
                 params.inverse_dynamics, plan[index, obs_slice][None], plan[nxt, obs_slice][None]
             )
-            return act_norm.unnormalize(a[0])
+            return act_n.unnormalize(a[0])
         # PD tracker of the next waypoint (Diffuser's Maze2D controller):
         # a = (wp_xy − s_xy) + (wp_v − s_v), clipped to the action range.
-        wp = obs_norm.unnormalize(plan[nxt, obs_slice])
+        wp = obs_n.unnormalize(plan[nxt, obs_slice])
         a = (wp[:2] - obs[:2]) + (wp[2:4] - obs[2:4])
         return jnp.clip(a, -1.0, 1.0)
 

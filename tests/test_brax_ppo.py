@@ -43,7 +43,8 @@ def test_brax_ppo_trains_on_hopper():
     env = locomotion.make_locomotion("hopper", physics="fast")
     progress = []
     # 4 envs x unroll 5 x (batch 4 x 2 minibatches / 4 envs) = 40 env steps per training
-    # step; 80 timesteps -> 2 training steps, evaluated before and after (num_evals=2).
+    # step; 80 timesteps -> 2 training steps, evaluated once after them (num_evals=1: brax
+    # compiles its evaluation unroll once per evaluation call site, ~46 s each on one core).
     make_policy, params, metrics = ppo.train(
         env,
         num_timesteps=80,
@@ -54,12 +55,12 @@ def test_brax_ppo_trains_on_hopper():
         num_minibatches=2,
         unroll_length=5,
         num_updates_per_batch=1,
-        num_evals=2,
+        num_evals=1,
         normalize_observations=True,
         seed=0,
         progress_fn=lambda step, m: progress.append((step, m)),
     )
-    assert [step for step, _ in progress] == [0, 80]
+    assert [step for step, _ in progress] == [80]
     assert np.isfinite(float(metrics["eval/episode_reward"]))
     leaves = jax.tree.leaves(params)
     assert leaves and all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves)

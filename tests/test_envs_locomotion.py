@@ -1,10 +1,13 @@
 """MJX Hopper / Walker2d: shapes, gym reward and termination, native-MuJoCo parity.
 
-Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step),
-jit(is_healthy) and one jitted `lax.scan` rollout of `ROLLOUT_STEPS` steps. The shared envs
+Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step) and
+jit(is_healthy); rollouts call the compiled step in a Python loop, because every further
+compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Test suite"), and the
+scanned episode loop is covered by the rollout and shipped-planner tests. The shared envs
 have no NaN check (the envs check only shapes; the `FiniteActionCheck` wrapper adds one): a
 host callback in a jitted function keeps JAX's persistent compilation cache from storing it,
-so every run would recompile. The NaN check is tested on its own wrapped env.
+so every run would recompile. The wrapped hopper is checked eagerly here; the check under
+`jit` and `vmap` is tested on the toy env (tests/test_envs_wrappers.py).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from mujoco import mjx
 
 from rdm_jax import envs
 from rdm_jax.envs import locomotion
+from rdm_jax.envs.wrappers import FiniteActionCheck
 
 pytestmark = pytest.mark.slow
 
@@ -51,19 +55,24 @@ class Kit:
         self.reset = jax.jit(self.env.reset)
         self.step = jax.jit(self.env.step)
         self.is_healthy = jax.jit(self.env.is_healthy)
-        self.rollout = jax.jit(make_rollout(self.env))
+
+    def rollout(self, state: State, actions) -> tuple[State, dict[str, np.ndarray]]:
+        return rollout_with(self.step, state, actions)
 
 
-def make_rollout(env):
+def rollout_with(step, state: State, actions) -> tuple[State, dict[str, np.ndarray]]:
     """(state, actions [T, nu]) -> (final state, per-step dict of [T, ...] arrays)."""
-
-    def body(state, action):
-        state = env.step(state, action)
-        data = state.pipeline_state
-        out = {"qpos": data.qpos, "reward": state.reward, "done": state.done, "obs": state.obs}
-        return state, out
-
-    return lambda state, actions: jax.lax.scan(body, state, actions)
+    out = {"qpos": [], "reward": [], "done": [], "obs": []}
+    for action in jnp.asarray(actions):
+        state = step(state, action)
+        for name, x in (
+            ("qpos", state.pipeline_state.qpos),
+            ("reward", state.reward),
+            ("done", state.done),
+            ("obs", state.obs),
+        ):
+            out[name].append(np.asarray(x))
+    return state, {name: np.stack(xs) for name, xs in out.items()}
 
 
 @pytest.fixture(scope="module", params=["hopper", "walker2d"])
@@ -127,10 +136,10 @@ def test_reset_noise_and_determinism(kit):
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a.obs, c.obs)
-    batched = jax.jit(jax.vmap(env.reset))(
-        jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)])
-    )
-    np.testing.assert_allclose(batched.obs, np.stack([a.obs, c.obs]), atol=1e-6)  # vmap == stack
+    if kit.name == "hopper":  # vmap == stack (one env is enough: ~30 s per compile)
+        keys = jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)])
+        batched = jax.jit(jax.vmap(env.reset))(keys)
+        np.testing.assert_allclose(batched.obs, np.stack([a.obs, c.obs]), atol=1e-6)
     dq = np.asarray(a.pipeline_state.qpos) - env.mj_model.qpos0
     dv = np.asarray(a.pipeline_state.qvel)
     assert np.all(np.abs(dq) <= 5e-3 + 1e-7) and np.all(np.abs(dv) <= 5e-3 + 1e-7)
@@ -249,7 +258,7 @@ def test_matches_gymnasium_env(kit):
     assert 0 < terminated.sum() < len(actions)  # The rollout covers both cases.
 
 
-def test_rollout_deterministic_and_matches_step(kit):
+def test_rollout_deterministic_and_action_dependent(kit):
     state = kit.reset(jax.random.PRNGKey(2))
     actions = jnp.asarray(random_actions(kit.env.action_size, seed=1))
     _, out_a = kit.rollout(state, actions)
@@ -261,11 +270,6 @@ def test_rollout_deterministic_and_matches_step(kit):
     other = jnp.asarray(random_actions(kit.env.action_size, seed=2))
     _, out_c = kit.rollout(state, other)
     assert not np.allclose(out_c["obs"][0], out_a["obs"][0], atol=1e-4)
-    s = state
-    for t in range(3):  # scan(step) == repeated jit(step), up to XLA fusion rounding.
-        s = kit.step(s, actions[t])
-        np.testing.assert_allclose(s.obs, out_a["obs"][t], atol=1e-5)
-        assert float(s.reward) == pytest.approx(float(out_a["reward"][t]), abs=1e-4)
 
 
 def test_wrong_action_shape_raises(kit):
@@ -277,16 +281,17 @@ def test_wrong_action_shape_raises(kit):
         kit.step(state, jnp.zeros((2, env.action_size)))
 
 
-def test_nan_action_raises():
-    env = envs.make("hopper", physics="fast", check_finite_actions=True)  # FiniteActionCheck
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+def test_nan_action_raises(kit):
+    env = envs.make(kit.name, check_finite_actions=True)
+    assert isinstance(env, FiniteActionCheck) and isinstance(env.env, locomotion.LocomotionEnv)
+    assert env.env_name == kit.name
+    state = kit.reset(jax.random.PRNGKey(0))
     nan_action = jnp.zeros(env.action_size).at[1].set(jnp.nan)
-    with pytest.raises(ValueError, match=r"hopper: action .*nan.* contains NaN"):
+    with pytest.raises(ValueError, match=rf"{kit.name}: action .*nan.* contains NaN"):
         env.step(state, nan_action)  # Eager: raised before any physics runs.
-    step = jax.jit(env.step)
-    jax.block_until_ready(step(state, jnp.zeros(env.action_size)))  # Finite: no error.
-    with pytest.raises((ValueError, jax.errors.JaxRuntimeError), match=r"hopper: action .*NaN"):
-        jax.block_until_ready(step(state, nan_action))  # Under jit: the host callback raises.
+    inf_action = jnp.zeros(env.action_size).at[0].set(jnp.inf)
+    with pytest.raises(ValueError, match=rf"{kit.name}: action .*inf.* contains NaN or inf"):
+        env.step(state, inf_action)
 
 
 def test_fast_physics_matches_its_native_model():
@@ -295,7 +300,7 @@ def test_fast_physics_matches_its_native_model():
     assert (env.mj_model.opt.iterations, env.mj_model.opt.ls_iterations) == (8, 4)
     state = jax.jit(env.reset)(jax.random.PRNGKey(1))
     actions = random_actions(env.action_size, steps=50)
-    _, out = jax.jit(make_rollout(env))(state, jnp.asarray(actions))
+    _, out = rollout_with(jax.jit(env.step), state, actions)
     qpos0 = np.asarray(state.pipeline_state.qpos, np.float64)
     qvel0 = np.asarray(state.pipeline_state.qvel, np.float64)
     native = native_replay(env.mj_model, qpos0, qvel0, actions.astype(np.float64))

@@ -19,6 +19,7 @@ from rdm_jax import diffusion as diff
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout
+from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
@@ -298,6 +299,28 @@ def test_decide_with_traced_knobs_equals_static_config(method):
     assert len(set(outs)) == len(configs)  # every knob setting decides differently
 
 
+def _one_trace_serves_all(env, shared, variants, params_of, build, tol=0.0):
+    """One runner of `shared` fed `params_of(v)` equals a planner built for v, for each v.
+
+    Runs 2 episodes of 6 steps per variant; the EPISODE_FIELDS must agree to `tol` (0:
+    exactly), and the shared runner must be traced once. Returns (logs, shared runner).
+    """
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    counted, traces = _counting(shared)
+    runner = rollout.make_runner(env, counted, 6)
+    logs, n_traces = [], None
+    for v in variants:
+        got = jax.tree.map(np.asarray, runner(params_of(v), keys))
+        want = jax.tree.map(np.asarray, rollout.make_runner(env, build(v), 6)(P, keys))
+        for field in EPISODE_FIELDS:
+            a, b = getattr(got, field), getattr(want, field)
+            np.testing.assert_allclose(a, b, rtol=tol, atol=tol, equal_nan=True, err_msg=field)
+        n_traces = len(traces) if n_traces is None else n_traces
+        logs.append(got)
+    assert len(traces) == n_traces and runner._cache_size() == 1  # traced once for all
+    return logs, runner
+
+
 def _counting(planner):
     """The planner with a counter of how often its `step` is traced."""
     traces = []
@@ -319,26 +342,33 @@ def _counting(planner):
 )
 def test_structure_planner_with_knobs_equals_planner_of_the_config(method, kw_a, kw_b, delta):
     env = teleport_env(delta)
-    keys = jax.random.split(jax.random.PRNGKey(1), 2)
     cfg_a = make(method, **kw_a).replan_config
     cfg_b = make(method, **kw_b).replan_config
     assert cfg_a.structure() == cfg_b.structure()
     build = lambda cfg: planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
-    shared, traces = _counting(build(cfg_a.structure()))
-    runner = rollout.make_runner(env, shared, 6)
-
-    def check(cfg):
-        with_knobs = jax.tree.map(np.asarray, runner(P.with_knobs(cfg.knobs()), keys))
-        direct = jax.tree.map(np.asarray, rollout.make_runner(env, build(cfg), 6)(P, keys))
-        for field in EPISODE_FIELDS:
-            np.testing.assert_array_equal(getattr(with_knobs, field), getattr(direct, field))
-        return with_knobs
-
-    log_a = check(cfg_a)
-    n_traces = len(traces)
-    log_b = check(cfg_b)
-    assert len(traces) == n_traces and runner._cache_size() == 1  # traced once for both
+    (log_a, log_b), _ = _one_trace_serves_all(
+        env, build(cfg_a.structure()), [cfg_a, cfg_b], lambda c: P.with_knobs(c.knobs()), build
+    )
     assert not np.array_equal(log_a.decision, log_b.decision)  # the knobs mattered
+
+
+def test_traced_normalizers_plan_as_built_in_ones_with_one_trace():
+    # A planner built with IDENTITY but handed other normalizers in its params plans as one
+    # built with those, and two normalizer sets share one trace (one compile per
+    # architecture, not per checkpoint).
+    wide = LimitsNormalizer(mins=-2.0 * jnp.ones(DIM), maxs=3.0 * jnp.ones(DIM))
+    other = {"observations": wide, "actions": wide}
+    env = teleport_env([0.15, 0.0])
+    cfg = make("rdm").replan_config
+    build = lambda norms: planner_lib.make_planner(oracle_model(), norms, cfg, log_plans=True)
+    (log_a, log_b), runner = _one_trace_serves_all(
+        env, build(IDENTITY), [IDENTITY, other], P.with_normalizers, build, tol=1e-6
+    )
+    assert not np.allclose(log_a.action, log_b.action)  # the normalizers mattered
+    with pytest.raises(ValueError, match=r"keys \['observations'\]; .* needs 'actions'"):
+        runner(
+            P.with_normalizers({"observations": wide}), jax.random.split(jax.random.PRNGKey(1), 2)
+        )
 
 
 @pytest.mark.parametrize("context", rp.KL_CONTEXTS)
