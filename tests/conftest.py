@@ -1,12 +1,22 @@
-"""Shared test setup: CPU only, a persistent compilation cache, float32."""
+"""Shared test setup: CPU only, fast-compile XLA flags, a persistent compilation cache."""
 
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # MuJoCo picks its GL backend at first import: off-screen OSMesa on CPU machines.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+# Tests check values, not speed: LLVM's cheapest code generation. The suite is mostly XLA
+# compiles of small programs, which this makes much cheaper (two fresh-clone suites in
+# BUILD_NOTES "Test suite": the end-to-end scripts test 152 vs 250 s, the sharding child 104
+# vs 157 s, the training-loss test 37 vs 68 s); MJX steps then run ~17x slower (104 vs 6 ms
+# per hopper step), so the env tests keep their rollouts short and shared.
+# Set before JAX initializes; subprocesses (the sharding child, the experiment scripts)
+# inherit it, so their compiled programs stay shareable through the persistent cache.
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 
-import jax
+import jax  # noqa: E402
 
 _CACHE = os.environ.get(
     "RDM_JAX_TEST_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")

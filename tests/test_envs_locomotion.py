@@ -3,7 +3,9 @@
 Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step) and
 jit(is_healthy); rollouts call the compiled step in a Python loop, because every further
 compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Test suite"), and the
-scanned episode loop is covered by the rollout and shipped-planner tests. The shared envs
+scanned episode loop is covered by the rollout and shipped-planner tests. The two parity
+tests share one rollout (`Kit.parity`): under the suite's fast-compile XLA flags
+(tests/conftest.py) an MJX step runs ~17x slower. The shared envs
 have no NaN check (the envs check only shapes; the `FiniteActionCheck` wrapper adds one): a
 host callback in a jitted function keeps JAX's persistent compilation cache from storing it,
 so every run would recompile. The wrapped hopper is checked eagerly here; the check under
@@ -12,6 +14,7 @@ so every run would recompile. The wrapped hopper is checked eagerly here; the ch
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import gymnasium
@@ -58,6 +61,13 @@ class Kit:
 
     def rollout(self, state: State, actions) -> tuple[State, dict[str, np.ndarray]]:
         return rollout_with(self.step, state, actions)
+
+    @functools.cached_property
+    def parity(self) -> tuple[State, np.ndarray, dict[str, np.ndarray]]:
+        """(start state, actions [ROLLOUT_STEPS, nu], rollout) shared by the parity tests."""
+        state = self.reset(jax.random.PRNGKey(1))
+        actions = random_actions(self.env.action_size)
+        return state, actions, self.rollout(state, actions)[1]
 
 
 def rollout_with(step, state: State, actions) -> tuple[State, dict[str, np.ndarray]]:
@@ -219,9 +229,7 @@ def test_healthy_ranges(kit, qpos_index, value, qvel_index, qvel_value, healthy)
 
 def test_mjx_matches_native_mujoco(kit):
     env = kit.env
-    state = kit.reset(jax.random.PRNGKey(1))
-    actions = random_actions(env.action_size)
-    _, out = kit.rollout(state, jnp.asarray(actions))
+    state, actions, out = kit.parity
     qpos0 = np.asarray(state.pipeline_state.qpos, np.float64)
     qvel0 = np.asarray(state.pipeline_state.qvel, np.float64)
     native = native_replay(env.mj_model, qpos0, qvel0, actions.astype(np.float64))
@@ -239,9 +247,7 @@ def test_matches_gymnasium_env(kit):
     # measured max errors on this rollout: obs 6.7e-5 / 2.0e-4 (velocities), reward 3.3e-6 /
     # 1.9e-5; the done flags agree at every step (hopper first done at step 25, walker2d 63).
     gym_id = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}[kit.name]
-    state = kit.reset(jax.random.PRNGKey(1))
-    actions = random_actions(kit.env.action_size)
-    _, out = kit.rollout(state, jnp.asarray(actions))
+    state, actions, out = kit.parity
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "Hopper-v4 is out of date" deprecation notice.
         reference = gymnasium.make(gym_id).unwrapped
@@ -260,14 +266,14 @@ def test_matches_gymnasium_env(kit):
 
 def test_rollout_deterministic_and_action_dependent(kit):
     state = kit.reset(jax.random.PRNGKey(2))
-    actions = jnp.asarray(random_actions(kit.env.action_size, seed=1))
+    actions = jnp.asarray(random_actions(kit.env.action_size, steps=20, seed=1))
     _, out_a = kit.rollout(state, actions)
     _, out_b = kit.rollout(state, actions)
     for x, y in zip(jax.tree.leaves(out_a), jax.tree.leaves(out_b), strict=True):
         np.testing.assert_array_equal(x, y)
     # Other actions, another rollout from the first step on (were the actions ignored, the
     # equality above would hold all the same).
-    other = jnp.asarray(random_actions(kit.env.action_size, seed=2))
+    other = jnp.asarray(random_actions(kit.env.action_size, steps=20, seed=2))
     _, out_c = kit.rollout(state, other)
     assert not np.allclose(out_c["obs"][0], out_a["obs"][0], atol=1e-4)
 

@@ -196,11 +196,10 @@ def _child_checks() -> dict:
 
 @pytest.fixture(scope="module")
 def child():
-    import toys
-
-    env = toys.fast_compile_env()  # the child compiles much and computes little
-    env.update(
-        XLA_FLAGS=f"{env['XLA_FLAGS']} --xla_force_host_platform_device_count={N_DEVICES}",
+    flags = os.environ.get("XLA_FLAGS", "")
+    env = dict(
+        os.environ,
+        XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={N_DEVICES}".strip(),
         JAX_PLATFORMS="cpu",
         PYTHONPATH=os.pathsep.join([TESTS_DIR, os.environ.get("PYTHONPATH", "")]),
     )

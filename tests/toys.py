@@ -10,7 +10,6 @@ tiny trainable model (`tiny_model`) by test_training and test_sharding.
 """
 
 import dataclasses
-import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,23 +22,6 @@ from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import LimitsNormalizer, TransitionData
 from rdm_jax.envs import toy
-
-# XLA flags for a subprocess whose work is compiling tiny programs (the 4-device sharding
-# child): LLVM's cheapest code generation (its setup: 114 vs 185 s on one core). Not for
-# the test processes: at this level an MJX hopper step runs ~17x slower (104 vs 6 ms),
-# which costs the rollout tests more than the compiles save; and not for the experiment
-# scripts, whose compiled programs the in-process tests reuse through the persistent
-# cache, which keys on the flags (BUILD_NOTES "Test suite").
-FAST_COMPILE_XLA_FLAGS = (
-    "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-)
-
-
-def fast_compile_env(env: dict[str, str] | None = None) -> dict[str, str]:
-    """A copy of `env` (default `os.environ`) whose XLA_FLAGS add FAST_COMPILE_XLA_FLAGS."""
-    env = dict(os.environ if env is None else env)
-    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
-    return env
 
 
 def line_dataset(
