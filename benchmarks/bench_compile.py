@@ -29,6 +29,15 @@ import jax.numpy as jnp
 from rdm_jax import envs
 
 
+def _aot(fn, *args):
+    """(compiled `jit(fn)` for `args`, trace+lower seconds, compile seconds)."""
+    t0 = time.perf_counter()
+    lowered = jax.jit(fn).lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    return compiled, t1 - t0, time.perf_counter() - t1
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="hopper", help="an envs.make name (default hopper)")
@@ -44,19 +53,10 @@ def main() -> None:
     key = jax.random.PRNGKey(0)
     out = {"env": args.env, "physics": args.physics, "xla_flags": os.environ.get("XLA_FLAGS")}
 
-    t0 = time.perf_counter()
-    lowered = jax.jit(env.reset).lower(key)
-    t1 = time.perf_counter()
-    reset = lowered.compile()
-    out.update(reset_lower_s=t1 - t0, reset_compile_s=time.perf_counter() - t1)
+    reset, out["reset_lower_s"], out["reset_compile_s"] = _aot(env.reset, key)
     state = reset(key)
     action = jnp.full((env.action_size,), 0.1, jnp.float32)
-
-    t0 = time.perf_counter()
-    lowered = jax.jit(env.step).lower(state, action)
-    t1 = time.perf_counter()
-    step = lowered.compile()
-    out.update(step_lower_s=t1 - t0, step_compile_s=time.perf_counter() - t1)
+    step, out["step_lower_s"], out["step_compile_s"] = _aot(env.step, state, action)
     state = jax.block_until_ready(step(state, action))  # warm-up
     times = []
     for _ in range(args.steps):

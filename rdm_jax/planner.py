@@ -247,7 +247,7 @@ def make_planner(
 
     def norms(params) -> tuple[Any, Any]:
         """(observation, action) normalizers: `params.normalizers` when set, else the built."""
-        traced = getattr(params, "normalizers", None)  # hand-set params may be plain dicts
+        traced = _traced_normalizers(params)
         if traced is None:
             return obs_norm, act_norm
         if controller != Controller.PD and traced.get("actions") is None:
@@ -553,13 +553,21 @@ def fresh_plan_kl(
         goal = g if mc.condition == Condition.GOAL else None
         _, state, _ = planner.step(params, planner.init(k), s, goal)
         planned_next = state.plan[state.index, o : o + n]
-        next_obs = planner_obs_unnormalize(planner, planned_next)
+        next_obs = planner_obs_unnormalize(planner, planned_next, params)
         _, _, info = planner.step(params, state, next_obs, goal)
         return info.kl
 
     return jax.jit(lambda a: jax.lax.map(one, a))((obs, goals, keys))
 
 
-def planner_obs_unnormalize(planner: Planner, s: jax.Array) -> jax.Array:
-    """Unnormalizes a planned state [obs_dim] with the planner's observation normalizer."""
-    return planner.obs_normalizer.unnormalize(s)
+def _traced_normalizers(params) -> dict[str, Any] | None:
+    """`params.normalizers` (`PlannerParams.with_normalizers`), or None when unset."""
+    return getattr(params, "normalizers", None)  # hand-set params may be plain dicts
+
+
+def planner_obs_unnormalize(planner: Planner, s: jax.Array, params=None) -> jax.Array:
+    """Unnormalizes a planned state [obs_dim] with the observation normalizer the planner
+    uses for `params`: their traced `normalizers` when set, else the planner's own."""
+    traced = _traced_normalizers(params)
+    norm = planner.obs_normalizer if traced is None else traced["observations"]
+    return norm.unnormalize(s)

@@ -2,7 +2,7 @@
 
 Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step) and
 jit(is_healthy); rollouts call the compiled step in a Python loop, because every further
-compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Test suite"), and the
+compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Session 10"), and the
 scanned episode loop is covered by the rollout and shipped-planner tests. The two parity
 tests share one rollout (`Kit.parity`): under the suite's fast-compile XLA flags
 (tests/conftest.py) an MJX step runs ~17x slower. The shared envs

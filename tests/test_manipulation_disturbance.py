@@ -1,5 +1,6 @@
 """Manipulation disturbances (grasp pull, hinge nudge), success from logs, eval wiring."""
 
+import functools
 import os
 
 import jax
@@ -59,34 +60,28 @@ def test_wrapper_fires_at_its_steps_and_is_deterministic(box, monkeypatch):
     wrapped = m.DisturbanceWrapper(box, "both")
     action = jnp.asarray([0.3, -0.2, -0.5, 1.0])
 
-    def episode(env):
-        """One compile per env (the MJX step compiled once, not dispatched op by op)."""
+    @functools.partial(jax.jit, static_argnums=0)  # one compile per env, not op by op
+    def episode(env, key):
+        def body(state, _):
+            state = env.step(state, action)
+            return state, (state.obs, state.info.get("disturbed", jnp.zeros(())))
 
-        def run(key):
-            def body(state, _):
-                state = env.step(state, action)
-                return state, (state.obs, state.info.get("disturbed", jnp.zeros(())))
+        return jax.lax.scan(body, env.reset(key), None, length=3)[1]
 
-            return jax.lax.scan(body, env.reset(key), None, length=3)[1]
+    def run(env, key):
+        """(obs [3, obs_size], the 3 `disturbed` flags)."""
+        obs, disturbed = episode(env, key)
+        return np.asarray(obs), [float(d) for d in disturbed]
 
-        compiled = jax.jit(run)
-
-        def obs_and_flags(key):
-            obs, disturbed = compiled(key)
-            return np.asarray(obs), [float(d) for d in disturbed]  # [3, obs], 3 flags
-
-        return obs_and_flags
-
-    run_plain, run_wrapped = episode(box), episode(wrapped)
     key = jax.random.PRNGKey(3)
-    (plain, _), (dist, fired) = run_plain(key), run_wrapped(key)
+    (plain, _), (dist, fired) = run(box, key), run(wrapped, key)
     np.testing.assert_array_equal(plain[0], dist[0])  # step 1: nothing fired
     assert fired == [0.0, 1.0, 1.0]
     assert not np.allclose(plain[1], dist[1])  # step 2: the grasp pull
     assert float(dist[1][3]) == pytest.approx(2 * m.MAX_FINGER, abs=1e-6)  # fingers open
     assert float(dist[2][7]) > float(plain[2][7])  # step 3: the lid nudged open
-    np.testing.assert_array_equal(run_wrapped(key)[0], dist)  # same key, same episode
-    other, other_fired = run_wrapped(jax.random.PRNGKey(4))  # another start, same clock
+    np.testing.assert_array_equal(run(wrapped, key)[0], dist)  # same key, same episode
+    other, other_fired = run(wrapped, jax.random.PRNGKey(4))  # another start, same clock
     assert not np.allclose(other[0], dist[0]) and other_fired[1] == 1.0
 
 
