@@ -12,6 +12,7 @@ otherwise (Decision Diffuser, which gets actions from the inverse-dynamics model
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -240,7 +241,23 @@ def build_model(config: ModelConfig) -> DiffusionModel:
 
 
 def init_params(config: ModelConfig, key: jax.Array) -> PlannerParams:
-    """Initial parameters of the denoiser and (if used) the inverse-dynamics model."""
+    """Initial parameters of the denoiser and (if used) the inverse-dynamics model.
+
+    Runs one compiled program per config (built on first use, then reused): flax's eager
+    `init` of a U-Net dispatches each op on its own, about 12 s of small compiles on a CPU
+    core for the README's tiny planner. Callable under `jit` / `eval_shape` as well.
+    """
+    return _compiled_init(config)(key)
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_init(config: ModelConfig):
+    """`jit(_init_params(config, ·))` for one (frozen, hashable) config."""
+    return jax.jit(functools.partial(_init_params, config))
+
+
+def _init_params(config: ModelConfig, key: jax.Array) -> PlannerParams:
+    """`init_params` traced: the networks' flax `init` on zero inputs of the config's shapes."""
     net_key, inv_key = jax.random.split(key)
     net = _denoiser(config)
     x = jnp.zeros((1, config.horizon, config.transition_dim), jnp.float32)

@@ -9,7 +9,6 @@ order depends only on s.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -102,7 +101,7 @@ def init_train_state(
     """Initial TrainState from `PRNGKey(config.seed)` (step 0, EMA = params)."""
     optimizer = optimizer or make_optimizer(config)
     init_key, _ = _root_keys(config.seed)
-    params = jax.jit(functools.partial(model_lib.init_params, model_config))(init_key)
+    params = model_lib.init_params(model_config, init_key)
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,

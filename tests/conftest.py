@@ -5,14 +5,18 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # MuJoCo picks its GL backend at first import: off-screen OSMesa on CPU machines.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
-# Tests check values, not speed: LLVM's cheapest code generation. The suite is mostly XLA
-# compiles of small programs, which this makes much cheaper (two fresh-clone suites in
-# BUILD_NOTES "Test suite": the end-to-end scripts test 152 vs 250 s, the sharding child 104
-# vs 157 s, the training-loss test 37 vs 68 s); MJX steps then run ~17x slower (104 vs 6 ms
-# per hopper step), so the env tests keep their rollouts short and shared.
+# Tests check values, not speed: the cheapest code generation. The suite is mostly XLA
+# compiles of small programs. LLVM at level 0 made them much cheaper (session 10: the
+# end-to-end scripts test 152 vs 250 s, the sharding child 104 vs 157 s); XLA:CPU's
+# legacy (non-MLIR) fusion emitters cut them again by 2-3x and keep MJX fast at level 0
+# (BUILD_NOTES "Session 11": the tiny train step compiles in 6.9 vs 17.0 s, an MJX hopper
+# step in 25 vs 31-47 s and runs at 14 vs 104 ms).
 # Set before JAX initializes; subprocesses (the sharding child, the experiment scripts)
 # inherit it, so their compiled programs stay shareable through the persistent cache.
-_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+_FAST_COMPILE = (
+    "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+    "--xla_cpu_use_fusion_emitters=false"
+)
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
 

@@ -65,7 +65,8 @@ def test_brax_ppo_trains_on_hopper():
     leaves = jax.tree.leaves(params)
     assert leaves and all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves)
     policy = make_policy(params, deterministic=True)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    action, _ = policy(state.obs, jax.random.PRNGKey(1))
+    # Any observation will do (a jitted reset here would compile the physics once more).
+    obs = jnp.linspace(-1.0, 1.0, env.observation_size)
+    action, _ = policy(obs, jax.random.PRNGKey(1))
     assert action.shape == (env.action_size,)
     assert bool(jnp.all(jnp.abs(action) <= 1.0))

@@ -42,15 +42,14 @@ def _max_diff(a, b) -> float:
 def _child_train_checks(mesh) -> dict:
     """Sharded vs unsharded training steps of the tiny model (dim 8, H 8, N 10, batch 8).
 
-    Two optimizers. SGD with learning rate 1 for one step: params_1 = params_0 − g, so
-    it compares the gradients themselves. Adam (the training default) for TRAIN_STEPS:
-    Adam divides by √v, which turns a gradient that is zero up to rounding (the conv
-    biases right before a GroupNorm with one channel per group: the norm subtracts them
-    exactly) into a step of up to ~lr whose sign is the rounding noise's. Those entries
-    cannot agree between two summation orders, so they are reported apart; everything
-    else must agree to TOL.
+    Adam, the training default, with one compiled step per side (sharded, unsharded). The
+    gradients themselves: after one step from zero moments Adam's first moment is
+    mu_1 = (1 − β1) g, so mu_1 / (1 − β1) compares g. Then TRAIN_STEPS steps: Adam divides
+    by √v, which turns a gradient that is zero up to rounding (the conv biases right before
+    a GroupNorm with one channel per group: the norm subtracts them exactly) into a step of
+    up to ~lr whose sign is the rounding noise's. Those entries cannot agree between two
+    summation orders, so they are reported apart; everything else must agree to TOL.
     """
-    import optax
     import toys
 
     from rdm_jax import model as model_lib
@@ -76,11 +75,17 @@ def _child_train_checks(mesh) -> dict:
             history.append(metrics)
         return state, history
 
-    p0 = training.init_train_state(mc, tc).params
-    sgd = optax.sgd(1.0)
-    ref_sgd, ref_sgd_m = run(training.make_train_step(planner, tc, sgd), 1, False)
-    sh_sgd, sh_sgd_m = run(sharding.make_sharded_train_step(planner, tc, mesh, sgd), 1, True)
-    grad = jax.tree.map(lambda a, b: np.asarray(a) - np.asarray(b), p0, ref_sgd.params)
+    ref_step = training.make_train_step(planner, tc)
+    sharded_step = sharding.make_sharded_train_step(planner, tc, mesh)
+    ref_1, ref_1_m = run(ref_step, 1, False)
+    sh_1, sh_1_m = run(sharded_step, 1, True)
+    b1 = 0.9  # optax.adam's default β1 (training.make_optimizer: no clipping by default)
+    assert tc.grad_clip_norm == 0
+
+    def gradient(state):  # opt_state = (ScaleByAdamState(count, mu, nu), EmptyState())
+        return jax.tree.map(lambda m: np.asarray(m, np.float64) / (1 - b1), state.opt_state[0].mu)
+
+    grad, sh_grad = gradient(ref_1), gradient(sh_1)
     noise = jax.tree.map(lambda g: np.abs(g) < 1e-6, grad)  # zero up to rounding
 
     def split_diff(a, b):
@@ -90,8 +95,6 @@ def _child_train_checks(mesh) -> dict:
         on = max(float(np.max(np.where(m, x, 0), initial=0)) for x, m in _pairs(d, noise))
         return off, on
 
-    ref_step = training.make_train_step(planner, tc)
-    sharded_step = sharding.make_sharded_train_step(planner, tc, mesh)
     ref_state, ref_hist = run(ref_step, TRAIN_STEPS, False)
     state, hist = run(sharded_step, TRAIN_STEPS, True)
     again, _ = run(sharded_step, TRAIN_STEPS, True)
@@ -113,8 +116,8 @@ def _child_train_checks(mesh) -> dict:
     except ValueError as e:
         bad_batch_error = str(e)
     return dict(
-        sgd_grad_diff=_max_diff(ref_sgd.params, sh_sgd.params),
-        sgd_metrics_diff=_max_diff(ref_sgd_m, sh_sgd_m),
+        grad_diff=_max_diff(grad, sh_grad),
+        first_metrics_diff=_max_diff(ref_1_m, sh_1_m),
         grad_max=max(float(np.abs(g).max()) for g in jax.tree.leaves(grad)),
         noise_entries=int(sum(m.sum() for m in jax.tree.leaves(noise))),
         total_entries=int(sum(m.size for m in jax.tree.leaves(noise))),
@@ -225,9 +228,9 @@ def test_child_sees_four_devices(child):
 
 
 def test_sharded_gradients_equal_unsharded(child):
-    # SGD(1) for one step: params_1 − params_0 = −g (sharded and unsharded).
-    assert child["sgd_grad_diff"] < TOL, child["sgd_grad_diff"]
-    assert child["sgd_metrics_diff"] < TOL
+    # Adam's first moment after one step, mu_1 / (1 − β1) = g (sharded and unsharded).
+    assert child["grad_diff"] < TOL, child["grad_diff"]
+    assert child["first_metrics_diff"] < TOL
     assert child["grad_max"] > 0.1  # a real gradient, not a trivially zero one
 
 

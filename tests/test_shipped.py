@@ -1,5 +1,6 @@
 """The checkpoints and behavior policies shipped inside the package load and fit their envs."""
 
+import functools
 import os
 
 import jax
@@ -44,7 +45,9 @@ def test_shipped_planner_loads_and_denoises(name):
     x = jax.random.normal(jax.random.PRNGKey(0), (2, mc.horizon, mc.transition_dim))
     t = jnp.full((2,), mc.n_diffusion_steps // 2, jnp.int32)
     cond = jnp.ones((2, 1)) if mc.condition == "returns" else None
-    x0 = diff.model_x0(planner.diffusion, loaded.params.denoiser, x, t, cond)
+    # Jitted: one compile of the network instead of one per op (~2.5 vs ~7 s for a maze net).
+    model_x0 = jax.jit(functools.partial(diff.model_x0, planner.diffusion))
+    x0 = model_x0(loaded.params.denoiser, x, t, cond)
     assert x0.shape == x.shape and np.isfinite(np.asarray(x0)).all()
 
 

@@ -1,6 +1,7 @@
 """Training converges on a toy dataset; checkpoints round-trip and resume exactly."""
 
 import dataclasses
+import functools
 import os
 import shutil
 
@@ -25,6 +26,13 @@ TC_SMALL = training.TrainConfig(batch_size=8, num_steps=6, ema_start=2, ema_deca
 
 
 tiny_model = toys.tiny_model
+
+
+@functools.cache
+def _small_step(mc):
+    """`make_train_step(build_model(mc), TC_SMALL)`, built once per model config: the tests
+    below share one traced and compiled step instead of tracing their own."""
+    return training.make_train_step(model_lib.build_model(mc), TC_SMALL)
 
 
 @pytest.fixture(scope="module")
@@ -104,8 +112,8 @@ def _leaves_equal(a, b):
 
 def test_keep_period_keeps_multiples_besides_the_newest_three(tmp_path, dataset):
     mc = tiny_model()
-    tc = dataclasses.replace(TC_SMALL, keep_period=2)
-    step = training.make_train_step(model_lib.build_model(mc), tc)
+    tc = dataclasses.replace(TC_SMALL, keep_period=2)  # not part of the step
+    step = _small_step(mc)
 
     def save(s):
         norms = {"observations": dataset.obs_normalizer}
@@ -119,8 +127,7 @@ def test_keep_period_keeps_multiples_besides_the_newest_three(tmp_path, dataset)
 def test_exact_resume(tmp_path, dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    planner = model_lib.build_model(mc)
-    step = training.make_train_step(planner, tc)
+    step = _small_step(mc)
     straight, _ = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=100)
 
     def save(s):
@@ -146,7 +153,7 @@ def test_exact_resume(tmp_path, dataset):
 def test_wall_budget_stops_and_saves(dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_model(mc), tc)
+    step = _small_step(mc)
     saved = []
     # Any positive budget has run out by the first log point (step 1 with log_every=1).
     state, history = training.run_training(
@@ -162,7 +169,7 @@ def test_wall_budget_stops_and_saves(dataset):
 def test_summary_fn_writes_the_logged_history_to_tensorboard(dataset, tmp_path):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_model(mc), tc)
+    step = _small_step(mc)
     writer = summaries.make_writer(str(tmp_path))
     fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
     _, history = training.run_training(step, _fresh(mc, tc), dataset, 6, log_every=2, summary_fn=fn)
@@ -182,7 +189,7 @@ def test_summary_fn_writes_the_logged_history_to_tensorboard(dataset, tmp_path):
 def test_same_seed_same_training(dataset):
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_model(mc), tc)
+    step = _small_step(mc)
     a, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
     b, _ = training.run_training(step, _fresh(mc, tc), dataset, 2)
     _leaves_equal(a.params, b.params)
@@ -202,7 +209,7 @@ def saved_workdir(tmp_path_factory, dataset):
     workdir = str(tmp_path_factory.mktemp("ckpt"))
     mc = tiny_model()
     tc = TC_SMALL
-    step = training.make_train_step(model_lib.build_model(mc), tc)
+    step = _small_step(mc)
     state, _ = training.run_training(step, _fresh(mc, tc), dataset, 1)
     ckpt.save_checkpoint(
         workdir,
@@ -313,7 +320,7 @@ def test_steps_per_call_trains_like_single_steps(dataset):
     # change the losses by the batch-to-batch spread, ~10%, not ~1e-4.
     mc = tiny_model()
     planner = model_lib.build_model(mc)
-    single = training.make_train_step(planner, TC_SMALL)
+    single = _small_step(mc)
     a, hist_a = training.run_training(single, _fresh(mc, TC_SMALL), dataset, 6, log_every=1)
     tc3 = training.TrainConfig(**{**TC_SMALL.to_dict(), "steps_per_call": 3})
     multi = training.make_train_step(planner, tc3)
@@ -340,9 +347,11 @@ def test_inv_pairs_subsample_trains_inverse_dynamics(dataset):
     params = _fresh(mc, TC_SMALL).params
     batch = sample_batch(dataset, jax.random.PRNGKey(0), 8)
     key = jax.random.PRNGKey(1)
-    _, full = training.compute_losses(planner, params, key, batch, TC_SMALL)
     sub_tc = training.TrainConfig(**{**TC_SMALL.to_dict(), "inv_pairs": 5})
-    _, sub = training.compute_losses(planner, params, key, batch, sub_tc)
+    # Jitted: one compile per config instead of one per op of the U-Net.
+    losses = jax.jit(functools.partial(training.compute_losses, planner), static_argnums=3)
+    _, full = losses(params, key, batch, TC_SMALL)
+    _, sub = losses(params, key, batch, sub_tc)
     np.testing.assert_allclose(sub["diffusion_loss"], full["diffusion_loss"], rtol=1e-6)
     assert float(sub["inv_loss"]) != float(full["inv_loss"])
     # Reference: the per-pair squared error of a_t from (s_t, s_t+1), averaged over the
