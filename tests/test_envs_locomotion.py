@@ -5,7 +5,8 @@ jit(is_healthy); rollouts call the compiled step in a Python loop, because every
 compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Session 10"), and the
 scanned episode loop is covered by the rollout and shipped-planner tests. The two parity
 tests share one rollout (`Kit.parity`): under the suite's fast-compile XLA flags
-(tests/conftest.py) an MJX step runs ~17x slower. The shared envs
+(tests/conftest.py) an MJX step runs slower than at XLA's defaults (~14 vs ~6-11 ms per
+hopper step, BUILD_NOTES "Session 11"). The shared envs
 have no NaN check (the envs check only shapes; the `FiniteActionCheck` wrapper adds one): a
 host callback in a jitted function keeps JAX's persistent compilation cache from storing it,
 so every run would recompile. The wrapped hopper is checked eagerly here; the check under
