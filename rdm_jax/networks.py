@@ -43,8 +43,16 @@ _DN = ("NWC", "WIO", "NWC")  # lax dimension numbers: channels-last input, [K, C
 
 
 def mish(x: jax.Array) -> jax.Array:
-    """Mish activation, x · tanh(softplus(x)), elementwise."""
-    return x * jnp.tanh(jax.nn.softplus(x))
+    """Mish activation, x · tanh(softplus(x)), elementwise, with one exp.
+
+    tanh(log(1 + eˣ)) = n / (n + 2) with n = eˣ (eˣ + 2), so Mish needs one exp and one
+    division instead of exp, log1p and tanh: 3.8x faster on XLA:CPU, the same function to
+    float32 rounding (BUILD_NOTES.md, session 12). Above x = 20, n / (n + 2) is 1 in float32
+    and eˣ is clamped there, so no inf reaches the value or its gradient.
+    """
+    e = jnp.exp(jnp.minimum(x, 20.0))
+    n = e * (e + 2.0)
+    return jnp.where(x > 20.0, x, x * n / (n + 2.0))
 
 
 def _torch_uniform(fan_in: int):

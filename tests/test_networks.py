@@ -32,6 +32,31 @@ def _transpose_conv_by_definition(x, w, stride, padding):
     return y
 
 
+# ---------------------------------------------------------------- activation
+
+
+def test_mish_is_x_tanh_softplus_with_its_gradient():
+    # The one-exp form against the textbook x·tanh(log1p(eˣ)) in float64, across the
+    # clamp at 20 and out to where eˣ would overflow float32.
+    x = np.concatenate([np.linspace(-60.0, 60.0, 24001), [-1e4, -88.0, 0.0, 19.99, 20.01, 1e4]])
+    x64 = x.astype(np.float64)
+    sp = np.logaddexp(0.0, x64)
+    want = x64 * np.tanh(sp)
+    got = np.asarray(jax.jit(networks.mish)(jnp.asarray(x, jnp.float32)), np.float64)
+    np.testing.assert_allclose(got, want, rtol=2e-6, atol=2e-7)
+    # d/dx = tanh(sp) + x · sech²(sp) · sigmoid(x).
+    sig = 0.5 * (1.0 + np.tanh(0.5 * x64))
+    dwant = np.tanh(sp) + x64 * (1.0 - np.tanh(sp) ** 2) * sig
+    dgot = jax.jit(jax.vmap(jax.grad(networks.mish)))(jnp.asarray(x, jnp.float32))
+    assert np.all(np.isfinite(np.asarray(dgot)))
+    np.testing.assert_allclose(np.asarray(dgot, np.float64), dwant, rtol=1e-5, atol=1e-6)
+    # bfloat16 stays finite and close.
+    xb = jnp.asarray(x, jnp.bfloat16)
+    gb = np.asarray(networks.mish(xb), np.float64)
+    assert networks.mish(xb).dtype == jnp.bfloat16
+    np.testing.assert_allclose(gb, want, rtol=2e-2, atol=2e-2)
+
+
 # ---------------------------------------------------------------- convolutions
 
 

@@ -315,9 +315,10 @@ def test_model_config_errors():
 def test_steps_per_call_trains_like_single_steps(dataset):
     # One call of K scanned steps draws the batches and noise of steps s..s+K-1 from
     # fold_in(root, step) like K single calls, so 2 calls of 3 steps see the same losses as
-    # 6 calls of 1 step. (Parameters agree only to ~lr: Adam's first updates are ±lr for
-    # near-zero gradients, whose sign float reassociation can flip.) Wrong batch keys would
-    # change the losses by the batch-to-batch spread, ~10%, not ~1e-4.
+    # 6 calls of 1 step. Wrong batch keys would change the losses by the batch-to-batch
+    # spread, ~10%, not ~1e-4. Parameters agree only up to Adam's sign flips: its first
+    # updates are ±lr for near-zero gradients, whose sign float reassociation can flip, so
+    # a few parameters differ by up to 2 lr per step (7.6 lr seen), the rest by ~1e-4 lr.
     mc = tiny_model()
     planner = model_lib.build_model(mc)
     single = _small_step(mc)
@@ -331,8 +332,11 @@ def test_steps_per_call_trains_like_single_steps(dataset):
     for i, h in enumerate(hist):
         want = np.mean([x["loss"] for x in hist_a[3 * i : 3 * i + 3]])
         np.testing.assert_allclose(h["loss"], want, rtol=2e-3)
-    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=6 * TC_SMALL.learning_rate)
+    lr = TC_SMALL.learning_rate
+    pairs = zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True)
+    diff = np.concatenate([np.abs(np.asarray(x) - np.asarray(y)).ravel() for x, y in pairs])
+    assert diff.max() <= 2 * 6 * lr  # 0.4 % of them beyond 0.1 lr when measured
+    assert np.mean(diff > 0.1 * lr) < 0.02, np.mean(diff > 0.1 * lr)
     with pytest.raises(ValueError, match="steps_per_call=3 does not divide log_every=2"):
         training.run_training(multi, b, dataset, 12, log_every=2, steps_per_call=3)
     with pytest.raises(ValueError, match="steps_per_call=0"):
