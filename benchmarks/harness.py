@@ -11,6 +11,9 @@ between measurements) and writes its own JSON into `--out`:
   memory       the same at two episode lengths with --ignore_done (every step plans),
                one process each: peak RSS growth.
   runners      bench_runners.py at --runner_batch: scheduler vs lax.map vs vmap.
+  reference    reference_torch.py per configuration and batch, run with --torch_python: the
+               same planner in PyTorch (one call per guidance pass, as the reference code),
+               timed in the same session; the tables' reference column then reads these.
 
 Then every JSON in `--out` is loaded (rows of one configuration and batch from several
 files are merged, newer fields win) and `summary.json` (rows + hardware / versions) and
@@ -35,7 +38,7 @@ from absl import app, flags
 from harness_tables import build_table, load_rows
 from planner_configs import CONFIGS
 
-PIECES = ("planner", "train", "closed_loop", "memory", "runners")
+PIECES = ("planner", "train", "closed_loop", "memory", "runners", "reference")
 DEFAULT_CONFIGS = ("diffuser_hopper", "dd_hopper", "rdm_locomotion")
 MEASURES = ("forward", "kl", "repair", "plan")
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -120,8 +123,12 @@ def plan_commands(
     memory_steps: list[int],
     runner_batch: int,
     runner_steps: int,
+    torch_python: str = "python",
 ) -> list[tuple[str, str, list[str]]]:
-    """The subprocesses to run: [(piece, json file name, argv after the python binary)].
+    """The subprocesses to run: [(piece, json file name, argv)].
+
+    argv starts with the interpreter (`sys.executable`, or `torch_python` for the
+    reference piece) and the script.
 
     Identical runs (e.g. the closed-loop episode and a memory episode of the same length)
     share one JSON name and are listed once.
@@ -138,11 +145,20 @@ def plan_commands(
                     argv = [script("bench_planner.py"), f"--config={c}", f"--batch={b}"]
                     argv += [f"--repeats={repeats}", f"--skip_plan_above={skip_plan_above}"]
                     argv += [f"--measure={m}" for m in measure]
+                    jobs.append((piece, name, [sys.executable, *argv]))
+        elif piece == "reference":
+            for c in configs:
+                for b in batches:
+                    name = f"reference_{c}_b{b}{'_' + tag if tag else ''}.json"
+                    argv = [torch_python, script("reference_torch.py"), f"--config={c}"]
+                    argv += [f"--batch={b}", f"--repeats={repeats}"]
+                    argv += [f"--skip_plan_above={skip_plan_above}"]
+                    argv += [f"--measure={m}" for m in measure]
                     jobs.append((piece, name, argv))
         elif piece == "train":
             for c in configs:
                 argv = [script("bench_training.py"), f"--config={c}", f"--steps={train_steps}"]
-                jobs.append((piece, f"train_{c}.json", argv))
+                jobs.append((piece, f"train_{c}.json", [sys.executable, *argv]))
         elif piece in ("closed_loop", "memory"):
             # Memory episodes never end on a fall (--ignore_done): all T steps plan.
             lengths = [closed_loop_steps] if piece == "closed_loop" else memory_steps
@@ -150,11 +166,12 @@ def plan_commands(
             for t in lengths:
                 argv = [script("bench_runners.py"), *source, "--batch=1", f"--steps={t}", *full]
                 name = f"runners_map_b1_T{t}{'_full' if full else ''}.json"
-                jobs.append((piece, name, [*argv, "--runners=map"]))
+                jobs.append((piece, name, [sys.executable, *argv, "--runners=map"]))
         elif piece == "runners":
             argv = [script("bench_runners.py"), *source, f"--batch={runner_batch}"]
             argv += [f"--steps={runner_steps}", "--runners=scheduler,map,vmap"]
-            jobs.append((piece, f"runners_b{runner_batch}_T{runner_steps}.json", argv))
+            name = f"runners_b{runner_batch}_T{runner_steps}.json"
+            jobs.append((piece, name, [sys.executable, *argv]))
     seen, unique = set(), []
     for job in jobs:
         if job[1] not in seen:
@@ -167,10 +184,12 @@ def run_job(out: str, piece: str, name: str, argv: list[str], timeout_s: float |
     """Runs one benchmark subprocess (log in <out>/logs/); returns its run record."""
     path = os.path.join(out, name)
     log = os.path.join(out, "logs", name.replace(".json", ".log"))
-    cmd = [sys.executable, *argv, f"--json={path}"]
+    cmd = [*argv, f"--json={path}"]
     if os.path.exists(path):  # A failed run must not leave an older JSON in the tables.
         os.remove(path)
-    print(f"[{piece}] {' '.join(os.path.relpath(a, REPO) if a == argv[0] else a for a in argv)}")
+    print(
+        f"[{piece}] {' '.join(os.path.relpath(a, REPO) if a == argv[1] else a for a in argv[1:])}"
+    )
     record = dict(piece=piece, json=name, command=cmd[1:], loadavg_before=list(os.getloadavg()))
     t0 = time.perf_counter()
     with open(log, "w") as f:
@@ -235,6 +254,9 @@ def define_flags() -> None:
     flags.DEFINE_integer("runner_batch", 64, "Episodes in flight for the runners piece.")
     flags.DEFINE_integer("runner_steps", 100, "Env steps per episode for the runners piece.")
     flags.DEFINE_float("timeout_s", None, "Kill a benchmark subprocess after this long.")
+    flags.DEFINE_string(
+        "torch_python", "python", "Interpreter with torch + numpy for the reference piece."
+    )
     flags.DEFINE_bool("table_only", False, "Only rebuild summary.json + TABLE.md from --out.")
 
 
@@ -279,6 +301,7 @@ def main(argv):
             memory_steps=memory_steps,
             runner_batch=f.runner_batch,
             runner_steps=f.runner_steps,
+            torch_python=f.torch_python,
         )
         old = _read_json(os.path.join(out, "summary.json"), {}).get("runs", [])
         new = [run_job(out, *job, f.timeout_s) for job in jobs]

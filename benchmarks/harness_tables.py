@@ -45,13 +45,17 @@ DASH = "—"
 
 
 def row_kind(row: dict) -> str | None:
-    """ "runners" | "train" | "planner" from the row's fields; None if none fits."""
+    """ "runners" | "train" | "reference" | "planner" from the row's fields; None if none fits.
+
+    "reference" rows are planner rows of the PyTorch reference (`impl: "torch"`,
+    `reference_torch.py`).
+    """
     if "runner" in row:
         return "runners"
     if "train_steps_per_s" in row:
         return "train"
     if "config" in row and "batch" in row:
-        return "planner"
+        return "reference" if row.get("impl") == "torch" else "planner"
     return None
 
 
@@ -68,10 +72,11 @@ def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
     """Merged rows by kind from [(file name, loaded JSON)] in file order (later wins).
 
     Returns:
-      {"planner": [...], "train": [...], "runners": [...]}, each sorted by its key; every
-      merged row lists its files under "sources".
+      {"planner": [...], "train": [...], "runners": [...], "reference": [...]}, each sorted
+      by its key; every merged row lists its files under "sources".
     """
-    merged: dict[str, dict[tuple, dict]] = {"planner": {}, "train": {}, "runners": {}}
+    merged: dict[str, dict[tuple, dict]] = {k: {} for k in ("planner", "train", "runners")}
+    merged["reference"] = {}
     for name, data in files:
         for row in data.get("rows", []):
             kind = row_kind(row)
@@ -113,14 +118,27 @@ def _in_plan_ms(row: dict):
     return 1e3 * row["plan_s"] / (row["plan_steps"] * passes)
 
 
-def planner_table(config: str, rows: list[dict], reference: dict = REFERENCE) -> list[str]:
+def measured_reference(rows: list[dict]) -> dict:
+    """{config: {batch: row}} of measured reference rows (`load_rows(...)["reference"]`)."""
+    out: dict = {}
+    for r in rows:
+        out.setdefault(r["config"], {})[r["batch"]] = r
+    return out
+
+
+def planner_table(
+    config: str, rows: list[dict], reference: dict = REFERENCE, measured: dict | None = None
+) -> list[str]:
     """Markdown lines: one line per (batch, measurement) with ours, ref. and speed-up.
 
     Args:
       rows: planner rows of `config` (one per batch).
-      reference: {config: {batch: {field: value}}}.
+      reference: {config: {batch: {field: value}}}, the recorded reference numbers.
+      measured: {config: {batch: row}} of reference rows timed alongside ours
+        (`measured_reference`); where a batch has one, it replaces `reference` there.
     """
-    ref = reference.get(config, {})
+    ref = dict(reference.get(config, {}))
+    ref.update((measured or {}).get(config, {}))
     by_batch = {r["batch"]: r for r in rows}
     lines = [
         f"#### {config}",
@@ -131,6 +149,8 @@ def planner_table(config: str, rows: list[dict], reference: dict = REFERENCE) ->
     for b in sorted(set(by_batch) | set(ref)):
         row, rref = by_batch.get(b, {}), ref.get(b, {})
         values = {**row, "in_plan_ms_per_forward": _in_plan_ms(row)}
+        if rref.get("impl") == "torch":
+            rref = {**rref, "in_plan_ms_per_forward": _in_plan_ms(rref)}
         for field, label, compile_field in PLANNER_FIELDS:
             ours, theirs = values.get(field), rref.get(field)
             if ours is None and theirs is None:
@@ -140,7 +160,7 @@ def planner_table(config: str, rows: list[dict], reference: dict = REFERENCE) ->
                 plan_steps=row.get("plan_steps", spec.get("model", {}).get("n_diffusion_steps")),
                 repair_steps=row.get("repair_steps", spec.get("repair_steps")),
             )
-            note = REFERENCE_NOTES.get((config, b, field))
+            note = None if rref.get("impl") else REFERENCE_NOTES.get((config, b, field))
             ref_text = fmt(theirs) + (f" ({note})" if note else "")
             lines.append(
                 f"| {label} | {b} | {fmt(ours)} | {fmt(row.get(compile_field))} | "
@@ -227,8 +247,8 @@ def runners_table(rows: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-def env_lines(env: dict) -> list[str]:
-    """Hardware and versions, one bullet line each."""
+def env_lines(env: dict, measured: list[dict] = ()) -> list[str]:
+    """Hardware and versions, one bullet line each; `measured`: reference rows timed here."""
     v = env.get("versions", {})
     versions = ", ".join(f"{k} {v[k]}" for k in v) or f"jax {env.get('jax', DASH)}"
     load = ", ".join(f"{x:.2f}" for x in env.get("loadavg", [])) or DASH
@@ -238,9 +258,23 @@ def env_lines(env: dict) -> list[str]:
         f"- CPU: {env.get('cpu_model', DASH)}, {env.get('cpu_count', DASH)} cores; load "
         f"average at start (1, 5, 15 min) {load}.",
         f"- Versions: {versions}; Python {env.get('python', DASH)}.",
-        f"- Reference: {REFERENCE_SOURCE}. Speed-up = reference time / our time.",
+        f"- Reference: {_reference_source(measured)}. Speed-up = reference time / our time.",
         "",
     ]
+
+
+def _reference_source(measured: list[dict]) -> str:
+    """Where the reference column comes from: measured torch rows, else the recorded ones."""
+    if not measured:
+        return REFERENCE_SOURCE
+    versions = sorted(
+        {f"torch {r.get('torch', DASH)}, {r.get('threads', DASH)} threads" for r in measured}
+    )
+    return (
+        "`benchmarks/reference_torch.py` (the same planner in PyTorch, one call per guidance "
+        f"pass), timed on this machine alongside ours ({'; '.join(versions)}); rows it did "
+        f"not time: {REFERENCE_SOURCE}"
+    )
 
 
 def runs_table(runs: list[dict]) -> list[str]:
@@ -258,12 +292,15 @@ def runs_table(runs: list[dict]) -> list[str]:
 
 def build_table(rows: dict[str, list[dict]], env: dict, runs: list[dict] = ()) -> str:
     """The TABLE.md text for merged `rows` (from `load_rows`), `env` and the run records."""
-    lines = ["# Benchmarks", "", *env_lines(env)]
+    reference = rows.get("reference", [])
+    lines = ["# Benchmarks", "", *env_lines(env, reference)]
     planner = rows.get("planner", [])
     if planner:
         lines += ["### Planner (median after warm-up; compile is AOT, apart)", ""]
+        measured = measured_reference(reference)
         for config in dict.fromkeys(r["config"] for r in planner):
-            lines += planner_table(config, [r for r in planner if r["config"] == config])
+            mine = [r for r in planner if r["config"] == config]
+            lines += planner_table(config, mine, measured=measured)
     if rows.get("train"):
         lines += [
             "### Training (full step: loss, grad, Adam, EMA)",

@@ -84,6 +84,40 @@ def test_planner_table_ratios_and_missing_values():
     assert "#### diffuser_hopper" in full and "#### rdm_locomotion" in full
 
 
+def test_measured_reference_rows_replace_the_recorded_ones():
+    ours = _planner_row(
+        "rdm_locomotion", 1, ms_per_forward=20.0, step_ms=40.0, plan_s=10.0, plan_steps=200
+    )
+    # The torch planner, timed alongside: forward 25 ms, a guided step 50 ms (two calls),
+    # plan 15 s -> in-plan 15 s / (200 × 2) = 37.5 ms per forward.
+    torch_row = dict(
+        config="rdm_locomotion",
+        batch=1,
+        impl="torch",
+        torch="9.1",
+        threads=2,
+        ms_per_forward=25.0,
+        step_ms=50.0,
+        plan_s=15.0,
+        plan_steps=200,
+        kl_ms=80.0,
+    )
+    rows = ht.load_rows([("p.json", {"rows": [ours]}), ("r.json", {"rows": [torch_row]})])
+    assert len(rows["planner"]) == 1 and len(rows["reference"]) == 1
+    table = ht.build_table(rows, env={})
+    # 25 / 20 = 1.25 (not the recorded 30 ms); 15 / 10 = 1.50; in-plan 37.5 / 25 = 1.50.
+    assert _line(table, "ms per denoiser forward", "1").endswith("| 25.0 | 1.25× |")
+    assert _line(table, "s per plan from scratch (N = 200)", "1").endswith("| 15.0 | 1.50× |")
+    assert _line(table, "ms per forward inside a plan", "1").endswith("| 37.5 | 1.50× |")
+    # The measured KL row carries no "one forward at batch 3" note. A measured batch
+    # replaces the recorded one whole: the recorded 2.6 s repair is gone with it.
+    assert _line(table, "ms per likelihood check (|I| = 3)", "1").endswith("| 80.0 | — |")
+    assert "s per 40-step repair" not in table
+    assert "reference_torch.py" in table and "torch 9.1, 2 threads" in table
+    # Without measured rows the recorded source is named.
+    assert ht.REFERENCE_SOURCE in ht.build_table({"planner": [ours]}, env={})
+
+
 def test_merge_later_file_wins_and_sources_listed():
     a = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=100.0, kl_ms=900.0)]}
     b = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=90.0, plan_s=50.0)]}
@@ -192,6 +226,27 @@ def test_plan_commands_dedupes_and_passes_flags():
     assert "--batch=64" in argv and "--skip_plan_above=1" in argv and "--repeats=3" in argv
     assert "--measure=forward" in argv and "--measure=plan" in argv
     assert "--checkpoint=ckpt" in jobs[2][2] and "--runners=map" in jobs[2][2]
+    assert all(argv[0] == sys.executable for _, _, argv in jobs)
+    # The reference piece runs reference_torch.py with the torch interpreter.
+    (job,) = harness.plan_commands(
+        ["reference"],
+        ["dd_hopper"],
+        [64],
+        repeats=2,
+        measure=["forward", "kl", "repair"],
+        skip_plan_above=1,
+        train_steps=5,
+        checkpoint="",
+        closed_loop_steps=10,
+        memory_steps=[10],
+        runner_batch=4,
+        runner_steps=5,
+        torch_python="/opt/torch/bin/python",
+    )
+    piece, name, argv = job
+    assert (piece, name) == ("reference", "reference_dd_hopper_b64_fkr.json")
+    assert argv[0] == "/opt/torch/bin/python" and argv[1].endswith("reference_torch.py")
+    assert "--batch=64" in argv and "--repeats=2" in argv and "--measure=kl" in argv
 
 
 def test_bench_training_tiny():

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Issue 20: our planner and the PyTorch reference planner (benchmarks/reference_torch.py),
+# timed one after the other on this machine, into one harness folder.
+#   bash scripts/cpu_side_by_side.sh [out]     # default results/benchmarks/cpu_side_by_side
+# TORCH_PYTHON: an interpreter with torch and numpy; by default .venv-torch/, created here
+# (pip install torch numpy) if missing. Run it on an otherwise idle machine: every row pair
+# (ours, then the reference, per configuration and batch) is only comparable within a run.
+# Takes ~30 min on the 2-core CPU.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out="${1:-results/benchmarks/cpu_side_by_side}"
+tp="${TORCH_PYTHON:-.venv-torch/bin/python}"
+mkdir -p "$out/logs"
+if [ ! -x "$tp" ]; then
+  python3 -m venv .venv-torch
+  .venv-torch/bin/pip install -q torch numpy
+  tp=.venv-torch/bin/python
+fi
+python benchmarks/reference_parity.py --torch_python="$tp" \
+  --configs=diffuser_hopper,dd_hopper,rdm_locomotion | tee "$out/parity.txt"
+h=(python benchmarks/harness.py --out="$out" --torch_python="$tp")
+for piece in planner reference; do  # Diffuser: plans at batch 64 too (0.7 s each).
+  "${h[@]}" --pieces=$piece --configs=diffuser_hopper --batches=1,64 --skip_plan_above=64
+done
+for c in rdm_locomotion dd_hopper; do
+  for piece in planner reference; do
+    "${h[@]}" --pieces=$piece --configs=$c --batches=1 --repeats=3
+  done
+  for piece in planner reference; do  # No 200-step plans at batch 64 (minutes each).
+    "${h[@]}" --pieces=$piece --configs=$c --batches=64 --repeats=2 --measure=forward,kl,repair
+  done
+done
