@@ -55,6 +55,12 @@ _STEPS = flags.DEFINE_integer("steps", 20, "Env steps per episode (T).")
 _SLOTS = flags.DEFINE_integer(
     "slots", None, "Scheduler slots S (episodes in flight, refilled); default all --batch."
 )
+_ENV_SLOTS = flags.DEFINE_integer(
+    "env_slots", None, "Scheduler env slots P (env steps per tick); default all S."
+)
+_MIN_ROWS = flags.DEFINE_integer(
+    "min_rows", None, "Scheduler: narrowest network call in the tail (S/2, S/4, ...); default S."
+)
 _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
 _PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
 _EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
@@ -132,10 +138,13 @@ def _calibrated(env, model, norms, params, base: rp.ReplanConfig, quantiles):
     return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
 
 
-def time_runner(name, env, planner, params, keys, steps, slots=None):
-    """AOT-compiles one runner, then times one run of it; returns a result row."""
+def time_runner(name, env, planner, params, keys, steps, slots=None, **scheduler_kw):
+    """AOT-compiles one runner, then times one run of it; returns a result row.
+
+    scheduler_kw: `env_slots` / `min_rows` of `scheduler.make_scheduler`.
+    """
     if name == "scheduler":
-        fn = scheduler.make_scheduler(env, planner, steps, slots=slots)
+        fn = scheduler.make_scheduler(env, planner, steps, slots=slots, **scheduler_kw)
     else:
         fn = rollout.make_runner(env, planner, steps, mode=name)
     t0 = time.perf_counter()
@@ -190,9 +199,11 @@ def main(argv):
     keys = jax.random.split(jax.random.PRNGKey(0), _BATCH.value)
     rows = []
     for name in _RUNNERS.value:
-        row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value)
+        kw = dict(env_slots=_ENV_SLOTS.value, min_rows=_MIN_ROWS.value)
+        row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value, **kw)
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
+        row.update(kw if name == "scheduler" else dict(env_slots=None, min_rows=None))
         row.update(ignore_done=_IGNORE_DONE.value)
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -63,7 +63,17 @@ def _key(kind: str, row: dict) -> tuple:
     if kind == "runners":
         return tuple(
             row.get(k)
-            for k in ("net", "batch", "steps", "physics", "runner", "slots", "ignore_done")
+            for k in (
+                "net",
+                "batch",
+                "steps",
+                "physics",
+                "runner",
+                "slots",
+                "ignore_done",
+                "env_slots",
+                "min_rows",
+            )
         )
     return (row["config"], row["batch"])
 
@@ -238,7 +248,9 @@ def runners_table(rows: list[dict]) -> list[str]:
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
-        name = r["runner"] + (f" (S = {r['slots']})" if r.get("slots") else "")
+        labels = (("slots", "S"), ("env_slots", "P"), ("min_rows", "min rows"))
+        opts = [f"{label} = {r[k]}" for k, label in labels if r.get(k)]
+        name = r["runner"] + (f" ({', '.join(opts)})" if opts else "")
         lines.append(
             f"| {name} | {fmt(r.get('wall_s'))} | {fmt(r.get('env_steps_per_s'))} | "
             f"{_executed(r)} | {speedup(vmap.get('wall_s'), r.get('wall_s'))} | "

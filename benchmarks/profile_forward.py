@@ -23,21 +23,22 @@ os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_xprof_traceme=true"
 ).strip()
 
-import collections  # noqa: E402
-import glob  # noqa: E402
-import gzip  # noqa: E402
-import json  # noqa: E402
-import re  # noqa: E402
-import shutil  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
+import collections
+import glob
+import gzip
+import itertools
+import json
+import re
+import shutil
+import tempfile
+import time
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-from absl import app, flags  # noqa: E402
-from planner_configs import CONFIGS  # noqa: E402
+import jax
+import jax.numpy as jnp
+from absl import app, flags
+from planner_configs import CONFIGS
 
-from rdm_jax import model as model_lib  # noqa: E402
+from rdm_jax import model as model_lib
 
 _CONFIG = flags.DEFINE_enum("config", "diffuser_hopper", list(CONFIGS), "Planner config.")
 _BATCH = flags.DEFINE_integer("batch", 1, "Network rows (a guided step of B plans is 2B).")
@@ -105,7 +106,7 @@ def profile(config: str, batch: int, repeats: int) -> tuple[dict, str]:
     per_thunk = collections.defaultdict(float)
     for evs in by_thread.values():
         evs.sort(key=lambda e: e["ts"])
-        for a, b in zip(evs, evs[1:], strict=False):
+        for a, b in itertools.pairwise(evs):
             gap = b["ts"] - a["ts"]
             # A gap longer than the thunk itself plus 1 ms spans two calls: use its duration.
             per_thunk[a["name"]] += (gap if gap < a.get("dur", 0) + 1e3 else a["dur"]) / 1e3

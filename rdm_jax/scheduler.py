@@ -8,7 +8,9 @@ unit of its own work:
 * `KL`: one level j of its likelihood check (|I| ticks per check);
 * `DENOISE`: one reverse step of the plan update it decided on (n ticks per update);
 * `IDLE`: nothing to compute this tick (a non-likelihood method keeping its plan); its
-  row is wasted.
+  row is wasted;
+* `ACT`: its step is decided but no env slot was free this tick (see `env_slots`); it
+  acts on a later tick with the step it stored, its row wasted meanwhile.
 
 When an episode's check ends in "keep", or its update finishes, it acts and steps its env
 in the same tick, observes, and sets up its next work; the step is written straight into
@@ -25,8 +27,18 @@ until the queue is empty and only the last wave's tail is wasted. The refill (en
 planner init, observe, first decision) runs under a batch-level `lax.cond` on "some slot
 is free and the queue is not empty", inside the same jitted `while_loop`.
 
-Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = S every tick.
-Both are reported (× passes for guidance).
+Env slots. MJX physics does not get cheaper per env with the batch on a CPU, and the
+physics of all S envs would run on every tick in which any episode acts (vmap computes
+every row), although an RDM episode acts once per |I| + n ticks. With `env_slots = P < S`,
+each tick steps at most P acting episodes, gathered into a P-row physics call (round robin
+over slots, so none waits forever); the others wait in `ACT`.
+
+Narrow ticks. The last wave's tail, and ticks where episodes wait, need fewer than S rows;
+with `min_rows`, such a tick gathers the needed rows to the front and runs the network on
+S/2, S/4, ... of them (the narrowest that holds them; one compiled network call per width).
+
+Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = the rows the
+network ran (S a tick, fewer in narrowed ticks). Both are reported (× passes for guidance).
 """
 
 from __future__ import annotations
@@ -42,7 +54,7 @@ from rdm_jax import replan as rp
 from rdm_jax import rollout
 from rdm_jax.enums import Condition
 
-KL, DENOISE, IDLE = 0, 1, 2
+KL, DENOISE, IDLE, ACT = 0, 1, 2, 3
 
 
 class Slot(NamedTuple):
@@ -53,7 +65,7 @@ class Slot(NamedTuple):
     ob: planner_lib.Observed
     episode: jax.Array  # int32 index of the episode (into keys and the output log)
     alive: jax.Array  # bool
-    phase: jax.Array  # int32 KL / DENOISE / IDLE
+    phase: jax.Array  # int32 KL / DENOISE / IDLE / ACT
     kl_j: jax.Array  # int32 next likelihood level
     kl_acc: jax.Array  # float32 sum of level KLs
     kl: jax.Array  # float32 L_t of the current step
@@ -63,6 +75,7 @@ class Slot(NamedTuple):
     inpaint: diff.Inpaint
     loop_key: jax.Array
     new_index: jax.Array  # int32 plan index once the update is done
+    pending: Any  # (action, PlannerState, StepInfo) of a decided step waiting in ACT
 
 
 class ScheduleStats(NamedTuple):
@@ -71,7 +84,7 @@ class ScheduleStats(NamedTuple):
     Attributes:
       ticks: batched network calls made.
       rows_needed: rows that did useful work (× passes = per-sample forwards).
-      rows_executed: ticks × S (× passes).
+      rows_executed: rows the network ran (× passes): S a tick, fewer in narrowed ticks.
       episodes_started: episodes that got a slot (N unless the tick bound was hit).
     """
 
@@ -89,19 +102,35 @@ class _Carry(NamedTuple):
     next_episode: jax.Array  # int32 first episode not started yet
     ticks: jax.Array  # int32
     needed: jax.Array  # int32 useful rows so far
+    executed: jax.Array  # int32 rows the network ran so far
 
 
 def make_scheduler(
-    env, planner: planner_lib.Planner, episode_length: int, goal_fn=None, slots=None
+    env,
+    planner: planner_lib.Planner,
+    episode_length: int,
+    goal_fn=None,
+    slots=None,
+    env_slots=None,
+    min_rows=None,
 ):
     """Returns a jitted `run(params, keys [N]) -> (EpisodeLog [N, T, ...], ScheduleStats)`.
 
     Episode keys are used exactly as `rollout.make_episode_fn` uses them; `params` may carry
     `knobs` (`PlannerParams.knobs`) as in `planner.step`. `slots` = S episodes in
     flight (None or >= N: all N at once); with S < N, ended episodes' slots are refilled.
+    `env_slots` = P: at most P episodes step their env per tick, in one P-row physics call
+    (None or >= S: all S rows, on ticks where any episode acts). `min_rows`: on ticks where
+    few episodes need a row (the last wave's tail, episodes waiting in ACT or IDLE), the
+    network runs on the narrowest of S, S/2, S/4, ... >= min_rows that holds them (one
+    compiled network call per width); None: always S rows.
     """
     if slots is not None and slots < 1:
         raise ValueError(f"slots must be >= 1 or None; got {slots}.")
+    if env_slots is not None and env_slots < 1:
+        raise ValueError(f"env_slots must be >= 1 or None; got {env_slots}.")
+    if min_rows is not None and min_rows < 1:
+        raise ValueError(f"min_rows must be >= 1 or None; got {min_rows}.")
     core = planner.core
     config = planner.replan_config
     mc = planner.model.config
@@ -146,6 +175,10 @@ def make_scheduler(
         env_state = env.reset(env_key)
         pstate = planner.init(plan_key)
         ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))
+        nan = jnp.float32(jnp.nan)
+        shapes = jax.eval_shape(
+            core.finish, params, pstate, ob, nan, jnp.int32(0), ob.plan, pstate.index
+        )
         fields = dict(
             env_state=env_state,
             pstate=pstate,
@@ -154,21 +187,22 @@ def make_scheduler(
             alive=jnp.ones((), bool),
             kl_j=jnp.int32(0),
             kl_acc=jnp.float32(0),
+            pending=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
         )
         return Slot(**after_observe(params, fields, pstate, ob))
 
-    def think(params, slot: Slot):
-        """One unit of work: build the row, run the network, consume, maybe act."""
-        # 1. This episode's row: a likelihood level or a reverse step.
+    def row(slot: Slot):
+        """This episode's network row: a likelihood level or a reverse step ([1, H, D], [1])."""
         j = jnp.minimum(slot.kl_j, n_levels - 1)
         xk, tk = core.kl_input(slot.ob, j) if n_levels else (slot.x, jnp.zeros((1,), jnp.int32))
         t_den = jnp.maximum(slot.remaining - 1, 0)
         in_kl = slot.phase == KL
-        row_x = jnp.where(in_kl, xk, slot.x)
-        row_t = jnp.where(in_kl, tk, t_den[None])
-        # 2. The network (batched over episodes by the outer vmap).
-        x0_hat = core.model_x0(params, row_x, row_t)
-        # 3. Consume.
+        return jnp.where(in_kl, xk, slot.x), jnp.where(in_kl, tk, t_den[None])
+
+    def think(params, slot: Slot, row_x, row_t, x0_hat):
+        """Consumes the network's τ⁰ estimate x0_hat [1, H, D] of the row; maybe acts."""
+        t_den = jnp.maximum(slot.remaining - 1, 0)
+        in_kl = slot.phase == KL
         level_kl = core.kl_value(slot.ob, row_x, row_t, x0_hat)[0]
         kl_acc = slot.kl_acc + jnp.where(in_kl, level_kl, 0.0)
         kl_j = slot.kl_j + in_kl.astype(jnp.int32)
@@ -194,11 +228,15 @@ def make_scheduler(
         use_new = den_done
         plan_now = jnp.where(use_new, fields["x"][0], slot.ob.plan)
         index_now = jnp.where(use_new, fields["new_index"], slot.pstate.index)
-        action, pstate, info = core.finish(
+        done = core.finish(
             params, slot.pstate, slot.ob, fields["kl"], fields["decision"], plan_now, index_now
         )
+        # A step stored while waiting for an env slot acts now, as it was decided.
+        in_act = slot.phase == ACT
+        done = jax.tree.map(lambda a, b: jnp.where(in_act, a, b), slot.pending, done)
+        act = act | (slot.alive & in_act)
         needed = slot.alive & (in_kl | in_den)
-        return fields, act, action, pstate, info, needed
+        return fields, act, *done, needed
 
     def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
         """Observes after an acted step and sets up the next work; returns (Slot, log entry)."""
@@ -218,11 +256,59 @@ def make_scheduler(
         s = n if slots is None else min(slots, n)
         # List scheduling: while episodes wait, all S rows work, so the last episode starts
         # by tick (N - 1) · per_episode / S and ends at most per_episode ticks later.
-        max_ticks = per_episode + (0 if s == n else (n - 1) * per_episode // s)
+        # An episode that waits for an env slot is served within S ticks (round robin).
+        per_ep = per_episode + (t_max * s if env_slots is not None and env_slots < s else 0)
+        max_ticks = per_ep + (0 if s == n else (n - 1) * per_ep // s)
         init_all = jax.vmap(init_slot, in_axes=(None, 0, 0))
-        think_all = jax.vmap(think, in_axes=(None, 0))
+        rows_all = jax.vmap(row)
+        think_all = jax.vmap(think, in_axes=(None, 0, 0, 0, 0))
         settle_all = jax.vmap(settle, in_axes=(None,) + (0,) * 7)
         step_all = jax.vmap(env.step)
+        p = s if env_slots is None else min(env_slots, s)
+        # Network widths: S, S/2, S/4, ... down to min_rows (one compiled call each).
+        widths = [s]
+        while min_rows is not None and widths[-1] // 2 >= max(min_rows, 1):
+            widths.append(widths[-1] // 2)
+
+        def network(x, t, need):
+            """τ⁰ estimates [S, H, D] of the rows x [S, H, D], t [S]; and the width run.
+
+            Only rows with `need` matter: the narrowest width that holds them all runs, on
+            those rows gathered to the front (the others get zeros).
+            """
+            if len(widths) == 1:
+                return core.model_x0(params, x, t), jnp.int32(s)
+            order = jnp.argsort(~need)  # needed rows first, in slot order
+            count = need.sum()
+
+            def narrow(w):
+                idx = order[:w]
+                out = core.model_x0(params, x[idx], t[idx])
+                return jnp.zeros_like(x).at[idx].set(out)
+
+            branches = [lambda: core.model_x0(params, x, t)]
+            branches += [lambda w=w: narrow(w) for w in widths[1:]]
+            level = sum((count <= w).astype(jnp.int32) for w in widths[1:])
+            return jax.lax.switch(level, branches), jnp.asarray(widths)[level]
+
+        def step_envs(env_state, action, act, ticks):
+            """(acted [S], env states): the acting episodes' envs step, at most P of them."""
+            if p == s:  # Envs step only on ticks where some episode acts (batch-level cond).
+                return act, jax.lax.cond(
+                    jnp.any(act), lambda: step_all(env_state, action), lambda: env_state
+                )
+            # Round robin: acting slots from (ticks mod S) on come first, the rest after.
+            rank = (jnp.arange(s) - ticks) % s
+            idx = jnp.argsort(jnp.where(act, rank, s + rank))[:p]  # [P]
+            take = act[idx]
+            acted = jnp.zeros_like(act).at[idx].set(take)
+
+            def stepped():
+                new = step_all(jax.tree.map(lambda a: a[idx], env_state), action[idx])
+                put = lambda a, b: a.at[idx].set(jnp.where(_rows(take, b), b, a[idx]))
+                return jax.tree.map(put, env_state, new)
+
+            return acted, jax.lax.cond(jnp.any(act), stepped, lambda: env_state)
 
         def refill(slots, next_episode):
             """Free slots (in slot order) take the next episodes of the queue."""
@@ -237,10 +323,23 @@ def make_scheduler(
             return jnp.any(c.slots.alive) & (c.ticks < max_ticks)
 
         def body(c: _Carry):
-            fields, act, action, pstate, info, needed = think_all(params, c.slots)
-            # Envs step only on ticks where some episode acts (a batch-level cond).
-            env_state = jax.lax.cond(
-                jnp.any(act), lambda: step_all(c.slots.env_state, action), lambda: c.slots.env_state
+            row_x, row_t = rows_all(c.slots)  # [S, 1, H, D], [S, 1]
+            busy = c.slots.alive & ((c.slots.phase == KL) | (c.slots.phase == DENOISE))
+            x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy)
+            fields, want, action, pstate, info, needed = think_all(
+                params, c.slots, row_x, row_t, x0_hat[:, None]
+            )
+            act, env_state = step_envs(c.slots.env_state, action, want, c.ticks)
+            # Episodes that got no env slot keep their decided step and wait in ACT.
+            wait = want & ~act
+            fields = dict(
+                fields,
+                phase=jnp.where(wait, ACT, fields["phase"]).astype(jnp.int32),
+                pending=jax.tree.map(
+                    lambda new, old: jnp.where(_rows(wait, new), new, old),
+                    (action, pstate, info),
+                    fields["pending"],
+                ),
             )
             slots, entry = settle_all(params, c.slots, fields, act, action, pstate, info, env_state)
             # Acted steps go to (episode, t); other rows get index N and are dropped.
@@ -258,22 +357,26 @@ def make_scheduler(
                     next_episode,
                 )
             needed = c.needed + needed.sum(dtype=jnp.int32)
-            return _Carry(slots, log, next_episode, c.ticks + 1, needed)
+            executed = c.executed + width
+            return _Carry(slots, log, next_episode, c.ticks + 1, needed, executed)
 
         first = init_all(params, keys[:s], jnp.arange(s, dtype=jnp.int32))
         log = _empty_log(env, planner, params, keys[0], t_max, goal_fn, n)
-        c = jax.lax.while_loop(
-            cond, body, _Carry(first, log, jnp.int32(s), jnp.int32(0), jnp.int32(0))
-        )
+        c = jax.lax.while_loop(cond, body, _Carry(first, log, jnp.int32(s), *(jnp.int32(0),) * 3))
         stats = ScheduleStats(
             ticks=c.ticks,
             rows_needed=c.needed * passes,
-            rows_executed=c.ticks * s * passes,
+            rows_executed=c.executed * passes,
             episodes_started=c.next_episode,
         )
         return c.log, stats
 
     return jax.jit(run)
+
+
+def _rows(mask, a):
+    """`mask` [S] reshaped to broadcast against `a` [S, ...]."""
+    return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
 def _select_by(decision, kinds, values):

@@ -21,10 +21,11 @@ N_EPISODES = 5
 SHIFTED = InterventionWrapper(toys.POINT, random=(0.3, "shift", 0.2))
 
 
-def _compare(method, knobs=False, slots=(None,), env=SHIFTED, **kw):
+def _compare(method, knobs=False, slots=(None,), env=SHIFTED, env_slots=None, min_rows=None, **kw):
     """Scheduler (for each S in `slots`) vs map runner on N_EPISODES episodes; with `knobs`,
     the scheduler's planner is built from the config's structure and gets the thresholds /
-    intervals as traced `params.knobs`. Returns the map log and {S: ScheduleStats}."""
+    intervals as traced `params.knobs`; `env_slots` and `min_rows` go to the scheduler.
+    Returns the map log and {S: ScheduleStats}."""
     planner = toys.make(method, **kw)
     keys = jax.random.split(jax.random.PRNGKey(5), N_EPISODES)
     by_map = jax.tree.map(
@@ -40,7 +41,9 @@ def _compare(method, knobs=False, slots=(None,), env=SHIFTED, **kw):
         params = toys.P.with_knobs(cfg.knobs())
     all_stats = {}
     for s in slots:
-        run = scheduler.make_scheduler(env, sched_planner, T, slots=s)
+        run = scheduler.make_scheduler(
+            env, sched_planner, T, slots=s, env_slots=env_slots, min_rows=min_rows
+        )
         log, stats = jax.tree.map(np.asarray, run(params, keys))
         np.testing.assert_array_equal(log.alive, by_map.alive, err_msg=f"slots={s}")
         alive = by_map.alive
@@ -52,7 +55,10 @@ def _compare(method, knobs=False, slots=(None,), env=SHIFTED, **kw):
             np.testing.assert_array_equal(a, b, err_msg=f"{field} slots={s}")
         in_flight = N_EPISODES if s is None else min(s, N_EPISODES)
         assert int(stats.rows_needed) == int(needed)
-        assert int(stats.rows_executed) == int(stats.ticks) * in_flight
+        if min_rows is None:
+            assert int(stats.rows_executed) == int(stats.ticks) * in_flight
+        else:  # narrowed ticks run fewer rows
+            assert int(stats.rows_executed) <= int(stats.ticks) * in_flight
         assert int(stats.rows_executed) >= int(stats.rows_needed)
         assert int(stats.episodes_started) == N_EPISODES
         all_stats[s] = stats
@@ -80,6 +86,36 @@ def test_scheduler_matches_map_runner_rdm():
 def test_scheduler_matches_map_runner_dd_and_rpdm():
     _compare("dd", slots=(2,), scratch_interval=4, future_interval=2)
     _compare("rpdm", slots=(3,))
+
+
+def test_scheduler_with_fewer_env_slots_runs_the_same_episodes():
+    # One or two env steps per tick: episodes that decided their step wait in ACT (their
+    # row idle) for a free env slot, then act with the step they stored. DD keeps its plan
+    # without a check (IDLE) on most steps, so several episodes want to act in one tick.
+    _, full = _compare("dd", slots=(None, 3), scratch_interval=4, future_interval=2)
+    _, one = _compare("dd", slots=(None, 3), env_slots=1, scratch_interval=4, future_interval=2)
+    for s in (None, 3):
+        assert int(one[s].ticks) > int(full[s].ticks)  # waiting happened
+        assert int(one[s].rows_needed) == int(full[s].rows_needed)
+    _compare("rdm", slots=(None, 2), env_slots=1, periodic_scratch=False)
+    with pytest.raises(ValueError, match="env_slots"):
+        scheduler.make_scheduler(SHIFTED, toys.make("rdm"), T, env_slots=0)
+
+
+def test_scheduler_narrow_ticks_run_the_same_episodes_on_fewer_rows():
+    # Episodes end at different steps (a tight bound, as in the first test), so the tail
+    # of each run needs fewer rows than the slots: min_rows 1 lets those ticks run 4, 2 or
+    # 1 of the 5 rows (N = 5 in flight), or 1 of 2 with 2 slots.
+    env = InterventionWrapper(toy.PointEnv(dim=toys.DIM, bound=0.45), random=(0.3, "shift", 0.2))
+    _, full = _compare("rdm", slots=(None, 2), env=env, periodic_scratch=False)
+    _, narrow = _compare(
+        "rdm", slots=(None, 2), env=env, min_rows=1, env_slots=2, periodic_scratch=False
+    )
+    for s in (None, 2):
+        assert int(narrow[s].rows_needed) == int(full[s].rows_needed)
+        assert int(narrow[s].rows_executed) < int(full[s].rows_executed)
+    with pytest.raises(ValueError, match="min_rows"):
+        scheduler.make_scheduler(SHIFTED, toys.make("rdm"), T, min_rows=0)
 
 
 def test_scheduler_reads_traced_knobs():
