@@ -190,7 +190,9 @@ def run_job(out: str, piece: str, name: str, argv: list[str], timeout_s: float |
     print(
         f"[{piece}] {' '.join(os.path.relpath(a, REPO) if a == argv[1] else a for a in argv[1:])}"
     )
-    record = dict(piece=piece, json=name, command=cmd[1:], loadavg_before=list(os.getloadavg()))
+    rel = lambda a: a.replace(REPO + os.sep, "")  # results record repository paths
+    record = dict(piece=piece, json=name, command=[rel(a) for a in cmd[1:]])
+    record["loadavg_before"] = list(os.getloadavg())
     t0 = time.perf_counter()
     with open(log, "w") as f:
         try:
