@@ -201,10 +201,10 @@ def _executed(r: dict) -> str:
 
 
 def closed_loop_table(rows: list[dict]) -> list[str]:
-    """Markdown lines of batch-1 episodes: env steps/s of one episode, planning included."""
+    """Markdown lines of batch-1 episodes: decisions (env steps) per second, planning included."""
     lines = [
-        "| net | runner | T | env steps | wall s | env steps/s | forwards executed / needed "
-        "| peak RSS MB | GPU peak MB |",
+        "| net | runner | T | env steps | wall s | decisions/s (env steps/s) "
+        "| forwards executed / needed | peak RSS MB | GPU peak MB |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
@@ -243,8 +243,8 @@ def runners_table(rows: list[dict]) -> list[str]:
     """Markdown lines for one (net, batch, steps) group: the runners side by side."""
     vmap = next((r for r in rows if r["runner"] == "vmap"), {})
     lines = [
-        "| runner | wall s | env steps/s | forwards executed / needed | speed-up vs vmap "
-        "| peak RSS MB | GPU peak MB |",
+        "| runner | wall s | decisions/s (env steps/s) | forwards executed / needed "
+        "| speed-up vs vmap | peak RSS MB | GPU peak MB |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:

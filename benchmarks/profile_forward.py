@@ -7,9 +7,10 @@ runs, named by the HLO metadata (`op_name`): convolutions and matmuls, group nor
 bias / residual adds (fusions rooted there also hold the norm's scale and the Mish of the
 block), the embedding MLPs, pads / slices / concatenations.
 
-A thunk's time is the gap from its start to the next thunk's start on the same thread, so
-work that a thunk hands to the intra-op thread pool (Eigen convolutions) is charged to it
-and the shares add up to the wall time of a call.
+A thunk's time is its trace event's duration. Thunks that hand their work to the intra-op
+thread pool (the Eigen convolutions of the 60M-parameter nets) return before it is done, so
+there the attributed time falls short of the wall time; both are printed. For the Diffuser
+net at batch 64 they agree within ~10 %.
 
   python benchmarks/profile_forward.py --config=diffuser_hopper --batch=64 \
       --hlo_out=/tmp/diffuser_b64.hlo.txt
@@ -26,7 +27,6 @@ os.environ["XLA_FLAGS"] = (
 import collections
 import glob
 import gzip
-import itertools
 import json
 import re
 import shutil
@@ -99,18 +99,10 @@ def profile(config: str, batch: int, repeats: int) -> tuple[dict, str]:
     shutil.rmtree(trace_dir, ignore_errors=True)
     events = events["traceEvents"] if isinstance(events, dict) else events
     thunks = [e for e in events if e.get("ph") == "X" and not e["name"].startswith(_RUNTIME)]
-    by_thread = collections.defaultdict(list)
-    for e in thunks:
-        by_thread[e.get("tid")].append(e)
     ops = dict(re.findall(r"%([\w.\-]+) = [^\n]*?op_name=\"([^\"]*)\"", hlo))
     per_thunk = collections.defaultdict(float)
-    for evs in by_thread.values():
-        evs.sort(key=lambda e: e["ts"])
-        for a, b in itertools.pairwise(evs):
-            gap = b["ts"] - a["ts"]
-            # A gap longer than the thunk itself plus 1 ms spans two calls: use its duration.
-            per_thunk[a["name"]] += (gap if gap < a.get("dur", 0) + 1e3 else a["dur"]) / 1e3
-        per_thunk[evs[-1]["name"]] += evs[-1].get("dur", 0) / 1e3
+    for e in thunks:
+        per_thunk[e["name"]] += e.get("dur", 0) / 1e3
     kinds = collections.defaultdict(float)
     for name, ms in per_thunk.items():
         kinds[layer_kind(ops.get(name.split(":")[0].strip(), name))] += ms / repeats
