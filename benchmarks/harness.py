@@ -138,21 +138,15 @@ def plan_commands(
     tag = "".join(m[0] for m in measure) if sorted(measure) != sorted(MEASURES) else ""
     jobs = []
     for piece in pieces:
-        if piece == "planner":
+        if piece in ("planner", "reference"):  # Same flags: ours, or the torch planner.
+            python, bench = (sys.executable, "bench_planner.py")
+            if piece == "reference":
+                python, bench = (torch_python, "reference_torch.py")
             for c in configs:
                 for b in batches:
-                    name = f"planner_{c}_b{b}{'_' + tag if tag else ''}.json"
-                    argv = [script("bench_planner.py"), f"--config={c}", f"--batch={b}"]
+                    name = f"{piece}_{c}_b{b}{'_' + tag if tag else ''}.json"
+                    argv = [python, script(bench), f"--config={c}", f"--batch={b}"]
                     argv += [f"--repeats={repeats}", f"--skip_plan_above={skip_plan_above}"]
-                    argv += [f"--measure={m}" for m in measure]
-                    jobs.append((piece, name, [sys.executable, *argv]))
-        elif piece == "reference":
-            for c in configs:
-                for b in batches:
-                    name = f"reference_{c}_b{b}{'_' + tag if tag else ''}.json"
-                    argv = [torch_python, script("reference_torch.py"), f"--config={c}"]
-                    argv += [f"--batch={b}", f"--repeats={repeats}"]
-                    argv += [f"--skip_plan_above={skip_plan_above}"]
                     argv += [f"--measure={m}" for m in measure]
                     jobs.append((piece, name, argv))
         elif piece == "train":
@@ -187,10 +181,8 @@ def run_job(out: str, piece: str, name: str, argv: list[str], timeout_s: float |
     cmd = [*argv, f"--json={path}"]
     if os.path.exists(path):  # A failed run must not leave an older JSON in the tables.
         os.remove(path)
-    print(
-        f"[{piece}] {' '.join(os.path.relpath(a, REPO) if a == argv[1] else a for a in argv[1:])}"
-    )
     rel = lambda a: a.replace(REPO + os.sep, "")  # results record repository paths
+    print(f"[{piece}] {' '.join(rel(a) for a in argv[1:])}")
     record = dict(piece=piece, json=name, command=[rel(a) for a in cmd[1:]])
     record["loadavg_before"] = list(os.getloadavg())
     t0 = time.perf_counter()

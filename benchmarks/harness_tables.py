@@ -85,8 +85,8 @@ def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
       {"planner": [...], "train": [...], "runners": [...], "reference": [...]}, each sorted
       by its key; every merged row lists its files under "sources".
     """
-    merged: dict[str, dict[tuple, dict]] = {k: {} for k in ("planner", "train", "runners")}
-    merged["reference"] = {}
+    kinds = ("planner", "train", "runners", "reference")
+    merged: dict[str, dict[tuple, dict]] = {k: {} for k in kinds}
     for name, data in files:
         for row in data.get("rows", []):
             kind = row_kind(row)

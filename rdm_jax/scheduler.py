@@ -235,8 +235,7 @@ def make_scheduler(
         in_act = slot.phase == ACT
         done = jax.tree.map(lambda a, b: jnp.where(in_act, a, b), slot.pending, done)
         act = act | (slot.alive & in_act)
-        needed = slot.alive & (in_kl | in_den)
-        return fields, act, *done, needed
+        return fields, act, *done
 
     def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
         """Observes after an acted step and sets up the next work; returns (Slot, log entry)."""
@@ -326,7 +325,7 @@ def make_scheduler(
             row_x, row_t = rows_all(c.slots)  # [S, 1, H, D], [S, 1]
             busy = c.slots.alive & ((c.slots.phase == KL) | (c.slots.phase == DENOISE))
             x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy)
-            fields, want, action, pstate, info, needed = think_all(
+            fields, want, action, pstate, info = think_all(
                 params, c.slots, row_x, row_t, x0_hat[:, None]
             )
             act, env_state = step_envs(c.slots.env_state, action, want, c.ticks)
@@ -356,7 +355,7 @@ def make_scheduler(
                     slots,
                     next_episode,
                 )
-            needed = c.needed + needed.sum(dtype=jnp.int32)
+            needed = c.needed + busy.sum(dtype=jnp.int32)  # rows that did useful work
             executed = c.executed + width
             return _Carry(slots, log, next_episode, c.ticks + 1, needed, executed)
 
