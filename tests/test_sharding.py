@@ -25,6 +25,17 @@ N_DEVICES = 4
 TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
 TRAIN_STEPS = 3
 TOL = 1e-5
+GRAD_RTOL = 1e-4  # gradient entries, relative to the largest one (test below)
+
+
+def _rel_metrics_diff(a, b) -> float:
+    """Largest |a[k] − b[k]| / |a[k]| over the metrics dicts (or lists of them) a and b."""
+    a, b = (x if isinstance(x, list) else [x] for x in (a, b))
+    return max(
+        abs(float(x[k]) - float(y[k])) / max(abs(float(x[k])), 1e-6)
+        for x, y in zip(a, b, strict=True)
+        for k in x
+    )
 
 
 def _max_diff(a, b) -> float:
@@ -103,11 +114,7 @@ def _child_train_checks(mesh) -> dict:
     _, moved_metrics = sharded_step(sharding.replicate(moved, mesh), ds)
     params_off, params_on = split_diff(ref_state.params, state.params)
     ema_off, ema_on = split_diff(ref_state.ema_params, state.ema_params)
-    rel_metrics = max(
-        abs(float(a[k]) - float(b[k])) / max(abs(float(a[k])), 1e-6)
-        for a, b in zip(ref_hist, hist, strict=True)
-        for k in a
-    )
+    rel_metrics = _rel_metrics_diff(ref_hist, hist)
     hlo = sharded_step.lower(sharding.replicate(ref_state, mesh), ds).compile().as_text()
     leaf = jax.tree.leaves(state.params)[0]
     try:
@@ -117,7 +124,7 @@ def _child_train_checks(mesh) -> dict:
         bad_batch_error = str(e)
     return dict(
         grad_diff=_max_diff(grad, sh_grad),
-        first_metrics_diff=_max_diff(ref_1_m, sh_1_m),
+        first_metrics_rel_diff=_rel_metrics_diff(ref_1_m, sh_1_m),
         grad_max=max(float(np.abs(g).max()) for g in jax.tree.leaves(grad)),
         noise_entries=int(sum(m.sum() for m in jax.tree.leaves(noise))),
         total_entries=int(sum(m.size for m in jax.tree.leaves(noise))),
@@ -229,8 +236,12 @@ def test_child_sees_four_devices(child):
 
 def test_sharded_gradients_equal_unsharded(child):
     # Adam's first moment after one step, mu_1 / (1 − β1) = g (sharded and unsharded).
-    assert child["grad_diff"] < TOL, child["grad_diff"]
-    assert child["first_metrics_diff"] < TOL
+    # Relative to the largest gradient entry: the two sides sum the batch in different
+    # orders (4 shards of 2 vs 8 rows), and float32 reassociation through the conv backward
+    # moved entries by up to 1.2e-5 = 8e-6 × grad_max on an AMD EPYC (AVX2) host, against
+    # < 1e-5 on the Xeon (AVX-512) before. A wrong mean (one shard, wrong count) is O(g).
+    assert child["grad_diff"] < GRAD_RTOL * child["grad_max"], child
+    assert child["first_metrics_rel_diff"] < TOL, child["first_metrics_rel_diff"]
     assert child["grad_max"] > 0.1  # a real gradient, not a trivially zero one
 
 
