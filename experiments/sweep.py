@@ -7,7 +7,8 @@ The grid is `config.sweep`: RDM / RPDM points as (future, scratch) quantile pair
 calibration KL (one calibration, `config.eval.calibration_*`, serves every point; fresh
 plans or plans in use, `config.eval.calibration_source`), each RDM pair at every N_f of
 `config.sweep.rdm_n_future` (empty: `config.replan.n_future`) and periodic-scratch setting
-of `config.sweep.rdm_periodic_scratch` (the ablation; empty: the config's), DD
+of `config.sweep.rdm_periodic_scratch` (the ablation; empty: the config's) and
+`escalate_within` of `config.sweep.rdm_escalate_within` (empty: the config's), DD
 (scratch, future) intervals, Diffuser scratch intervals and SDM distance thresholds. Every
 point runs all seeds × episodes in batched calls; points of one method share one compiled
 runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
@@ -65,6 +66,7 @@ def run_sweep(
         sdm_thresholds=tuple(s.sdm_thresholds),
         rdm_n_future=tuple(s.get("rdm_n_future", ())),
         rdm_periodic_scratch=tuple(s.get("rdm_periodic_scratch", ())),
+        rdm_escalate_within=tuple(s.get("rdm_escalate_within", ())),
     )
     logging.info(
         "Sweep of %d settings × %d seeds × %d episodes.",

@@ -62,6 +62,7 @@ KNOB_FIELDS = types.MappingProxyType(
         "future_interval": 0,
         "distance_threshold": 0.0,
         "periodic_scratch": False,
+        "escalate_within": 0,
     }
 )
 
@@ -87,6 +88,8 @@ class ReplanKnobs:
       scratch_interval, future_interval: [] int32, DD/Diffuser intervals (0 = off).
       distance_threshold: [] float32, SDM state-error threshold.
       periodic_scratch: [] bool, replan from scratch once the horizon is used up.
+      escalate_within: [] int32, RDM/RPDM: a repair asked for within this many steps of
+        the last plan update becomes a plan from scratch (0 = off).
     """
 
     future_threshold: jax.Array
@@ -95,6 +98,7 @@ class ReplanKnobs:
     future_interval: jax.Array
     distance_threshold: jax.Array
     periodic_scratch: jax.Array
+    escalate_within: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +124,11 @@ class ReplanConfig:
     # method's default: on for the likelihood methods (rdm, rpdm, as in the paper), off for
     # the baselines (their intervals say when they replan). A traced knob.
     periodic_scratch: bool | None = None
+    # RDM / RPDM: when the likelihood asks for a repair within this many env steps of the
+    # last plan update (the last repair or plan did not hold), replan from scratch instead.
+    # 0 = off: Algorithm 1's rule alone. Not in the paper (BUILD_NOTES.md, session 13). A
+    # traced knob.
+    escalate_within: int = 0
     # Which plan the likelihood scores (KL_CONTEXTS): "observed_prefix" = the whole plan with
     # the executed prefix overwritten by the observed states; "remaining" = the remaining
     # plan re-anchored at the current state (shifted as for a future-context repair).
@@ -164,7 +173,7 @@ class ReplanConfig:
                     f"[{MIN_KL_STEP}, N]: step 1 has posterior variance β̃_1 = 0, so its KL "
                     "is ~1e20 whatever the plan."
                 )
-        for name in ("scratch_interval", "future_interval", "past_context"):
+        for name in ("scratch_interval", "future_interval", "past_context", "escalate_within"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}.")
         if self.temperature < 0 or self.renoise_scale < 0:
@@ -182,6 +191,7 @@ class ReplanConfig:
             future_interval=np.int32(self.future_interval),
             distance_threshold=np.float32(self.distance_threshold),
             periodic_scratch=np.bool_(self.periodic),
+            escalate_within=np.int32(self.escalate_within),
         )
 
     def structure(self) -> ReplanConfig:
@@ -269,11 +279,17 @@ def decide(
 
 
 def _likelihood_trigger(repair: Decision):
-    """RDM / RPDM: scratch above the scratch threshold, else `repair` above the future one."""
+    """RDM / RPDM: scratch above the scratch threshold, else `repair` above the future one.
+
+    With `escalate_within` = e > 0, a repair due at most e steps after the last plan update
+    (since_replan <= e: that repair or plan did not hold) is a plan from scratch instead.
+    """
 
     def trigger(k, kl, distance, since_scratch, since_replan):
         d = jnp.where(kl > k.scratch_threshold, int(Decision.SCRATCH), int(Decision.KEEP))
-        return jnp.where((kl > k.future_threshold) & (d == Decision.KEEP), int(repair), d)
+        d = jnp.where((kl > k.future_threshold) & (d == Decision.KEEP), int(repair), d)
+        again = (d == int(repair)) & (since_replan <= k.escalate_within)
+        return jnp.where(again, int(Decision.SCRATCH), d)
 
     return trigger
 

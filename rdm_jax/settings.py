@@ -91,6 +91,7 @@ def sweep_settings(
     sdm_thresholds: Sequence[float] = (),
     rdm_n_future: Sequence[int] = (),
     rdm_periodic_scratch: Sequence[bool] = (),
+    rdm_escalate_within: Sequence[int] = (),
 ) -> list[rp.ReplanConfig]:
     """The grid of a diffusion-budget sweep, one ReplanConfig per point.
 
@@ -106,6 +107,8 @@ def sweep_settings(
       rdm_periodic_scratch: periodic-scratch settings of the RDM points (the ablation of
         Algorithm 1's (t+1) mod H = 0; each threshold pair × N_f × setting; empty = the
         base's).
+      rdm_escalate_within: `escalate_within` values of the RDM points (each threshold pair
+        × N_f × periodic setting × value; empty = the base's).
 
     Returns:
       ReplanConfigs, all of them (`setting_labels` names them distinctly).
@@ -116,9 +119,11 @@ def sweep_settings(
     """
     n_futures = [dict(n_future=int(n)) for n in rdm_n_future] or [{}]
     periodic = [dict(periodic_scratch=bool(p)) for p in rdm_periodic_scratch] or [{}]
+    escalate = [dict(escalate_within=int(e)) for e in rdm_escalate_within] or [{}]
     grid = [
         *(
-            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf, **ps)
+            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf, **ps, **es)
+            for es in escalate
             for ps in periodic
             for nf in n_futures
             for f, s in rdm_thresholds

@@ -100,6 +100,26 @@ def test_periodic_scratch_when_the_horizon_is_used_up():
     assert not make("dd").replan_config.periodic  # baselines: their intervals decide
 
 
+def test_escalate_within_turns_a_quick_second_repair_into_a_scratch_plan():
+    # Teleports at steps 3 and 5: the first asks for a repair 3 steps after the scratch plan
+    # of step 0, the second 2 steps after that repair (since_replan = 2).
+    second = 5
+    schedule = tuple(
+        (t, "teleport", tuple(float(v) for v in X_STAR[t] + 0.3)) for t in (TELEPORT_AT, second)
+    )
+    env = InterventionWrapper(POINT, schedule=schedule)
+    f, s = rp.Decision.FUTURE, rp.Decision.SCRATCH
+    for within, want in ((0, f), (1, f), (2, s)):
+        log = run_episode(make("rdm", escalate_within=within), env, 7)
+        assert log.decision[TELEPORT_AT] == f, within  # 3 steps after the first plan
+        assert log.decision[second] == want, within
+        cfg = make("rdm").replan_config
+        cost = cfg.n_scratch if want == s else cfg.n_future
+        assert log.forwards[second] == cost + len(KL_STEPS), within  # the check, then the plan
+    with pytest.raises(ValueError, match="escalate_within must be >= 0; got -1"):
+        rp.ReplanConfig(method="rdm", escalate_within=-1)
+
+
 def test_dd_interval_rule_replans_exactly_every_k():
     log = run_episode(make("dd", scratch_interval=4, future_interval=2), POINT, 7)
     s, f, k = rp.Decision.SCRATCH, rp.Decision.FUTURE, rp.Decision.KEEP
@@ -252,6 +272,8 @@ KNOB_GRID = {  # per method: configs that differ only in knobs (interval 0 = off
 }
 for _method, _grid in KNOB_GRID.items():  # periodic scratch flipped from the default (a knob)
     _grid.append(dict(_grid[1], periodic_scratch=_method not in ("rdm", "rpdm")))
+for _method in ("rdm", "rpdm"):  # a repair within 2 steps of the last update escalates
+    KNOB_GRID[_method].append(dict(KNOB_GRID[_method][1], escalate_within=2))
 EPISODE_FIELDS = ("obs", "action", "decision", "kl", "distance", "forwards", "plan")
 
 

@@ -68,6 +68,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.replan.distance_threshold = 0.1  # SDM: normalized state error that triggers a repair.
     # Scratch once H-1 steps since the last scratch plan (None: on for rdm/rpdm only).
     c.replan.periodic_scratch = ml_collections.config_dict.placeholder(bool)
+    # RDM / RPDM: a repair due within this many steps of the last plan update replans from
+    # scratch instead (0: off, the paper's rule).
+    c.replan.escalate_within = 0
     c.replan.kl_context = "observed_prefix"  # KL scores: "observed_prefix" or "remaining".
     c.replan.past_shift = False  # RPDM: False = paper (executed states fixed in place).
     c.replan.past_context = 8  # RPDM with past_shift: executed states kept (window).
@@ -118,6 +121,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.sweep.rdm_quantiles = ((0.5, 0.9), (0.8, 0.95), (0.9, 0.99), (0.97, 0.999))
     c.sweep.rdm_n_future = ()  # N_f of every RDM point (() = c.replan.n_future).
     c.sweep.rdm_periodic_scratch = ()  # periodic scratch of every RDM point (ablation).
+    c.sweep.rdm_escalate_within = ()  # escalate_within of every RDM point (() = the config's).
     c.sweep.rpdm_quantiles = ()  # RPDM points, as rdm_quantiles.
     c.sweep.dd_intervals = ((32, 8), (64, 16), (128, 32))  # DD (scratch, future) intervals.
     c.sweep.diffuser_intervals = (0, 32, 64)  # Diffuser scratch intervals (0 = open loop).
