@@ -39,7 +39,6 @@ CONV_IMPLS = ("auto", "im2col", "lax")
 UPSAMPLE_IMPLS = ("phase", "dilate", "lax")
 DEFAULT_CONV_IMPL = "auto"
 DEFAULT_UPSAMPLE_IMPL = "phase"
-_SUM_FIRST_MAX_CHANNELS = 64  # group_norm: widest input whose statistics sum over L first.
 _DN = ("NWC", "WIO", "NWC")  # lax dimension numbers: channels-last input, [K, Cin, Cout] kernel.
 
 
@@ -54,55 +53,6 @@ def mish(x: jax.Array) -> jax.Array:
     e = jnp.exp(jnp.minimum(x, 20.0))
     n = e * (e + 2.0)
     return jnp.where(x > 20.0, x, x * n / (n + 2.0))
-
-
-def group_norm(
-    x: jax.Array, scale: jax.Array, bias: jax.Array, groups: int, eps: float = 1e-5
-) -> jax.Array:
-    """GroupNorm over (length, channels of a group), affine per channel. x: [B, L, C] -> same.
-
-    The same function as `flax.linen.GroupNorm` (E[x²] − E[x]² variance, clipped at 0).
-    For C <= 64 the statistics sum over the length axis first, to [B, C], then over each
-    group's channels: on XLA:CPU that is up to 2x faster than flax's one reduce over the
-    non-adjacent axes (L, C/G) of [B, L, G, C/G] for the narrow levels of a batch, and no
-    faster for wide ones, which keep flax's reduce (BUILD_NOTES.md, session 13).
-    scale, bias: [C].
-    """
-    b, length, c = x.shape
-    size = c // groups
-    if c <= _SUM_FIRST_MAX_CHANNELS:
-        s1 = x.sum(1).reshape(b, groups, size).sum(-1)  # [B, G]
-        s2 = (x * x).sum(1).reshape(b, groups, size).sum(-1)
-    else:
-        xg = x.reshape(b, length, groups, size)
-        s1, s2 = xg.sum((1, 3)), (xg * xg).sum((1, 3))  # [B, G]
-    n = length * size
-    mean = s1 / n
-    var = jnp.maximum(s2 / n - mean * mean, 0.0)
-    a = jnp.repeat(lax.rsqrt(var + eps), size, axis=-1) * scale  # [B, C]
-    shift = bias - jnp.repeat(mean, size, axis=-1) * a
-    return x * a[:, None, :] + shift[:, None, :]
-
-
-class GroupNorm(nn.Module):
-    """`group_norm` with learned scale (ones) and bias (zeros): flax GroupNorm's parameters.
-
-    [B, L, C] -> [B, L, C]; C must be a multiple of num_groups.
-    """
-
-    num_groups: int = 8
-    epsilon: float = 1e-5
-    dtype: Any = jnp.float32
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        c = x.shape[-1]
-        if c % self.num_groups:
-            raise ValueError(f"{c} channels are not a multiple of num_groups={self.num_groups}.")
-        scale = self.param("scale", nn.initializers.ones, (c,), jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32)
-        y = group_norm(x.astype(jnp.float32), scale, bias, self.num_groups, self.epsilon)
-        return y.astype(self.dtype)
 
 
 def _torch_uniform(fan_in: int):
@@ -332,7 +282,7 @@ class Conv1dBlock(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         x = Conv1d(self.features, self.kernel_size, impl=self.impl, dtype=self.dtype)(x)
-        x = GroupNorm(num_groups=8, epsilon=1e-5, dtype=self.dtype)(x)
+        x = nn.GroupNorm(num_groups=8, epsilon=1e-5, dtype=self.dtype)(x)
         return mish(x)
 
 

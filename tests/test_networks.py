@@ -57,31 +57,6 @@ def test_mish_is_x_tanh_softplus_with_its_gradient():
     np.testing.assert_allclose(gb, want, rtol=2e-2, atol=2e-2)
 
 
-@pytest.mark.parametrize("shape", [(3, 7, 16), (2, 4, 64), (1, 3, 8), (2, 5, 128)])  # both paths
-def test_group_norm_matches_its_definition_and_flax(shape):
-    # Against float64 NumPy by definition (per sample, per group of C/8 channels over all L),
-    # and against flax's GroupNorm with the same parameters: the shipped checkpoints were
-    # trained with flax's.
-    x = 3.0 * _normal(0, shape) + 1.5
-    scale, bias = _normal(1, shape[-1:]), _normal(2, shape[-1:])
-    xg = x.astype(np.float64).reshape(shape[0], shape[1], 8, shape[2] // 8)
-    mean = xg.mean(axis=(1, 3), keepdims=True)
-    var = xg.var(axis=(1, 3), keepdims=True)
-    want = ((xg - mean) / np.sqrt(var + 1e-5)).reshape(shape) * scale + bias
-    mod = networks.GroupNorm(num_groups=8)
-    params = mod.init(jax.random.PRNGKey(0), x)
-    np.testing.assert_array_equal(params["params"]["scale"], np.ones(shape[-1]))
-    np.testing.assert_array_equal(params["params"]["bias"], np.zeros(shape[-1]))
-    got = jax.jit(networks.group_norm, static_argnums=3)(x, scale, bias, 8)
-    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-4)
-    theirs = nn.GroupNorm(num_groups=8, epsilon=1e-5).apply(
-        {"params": {"scale": scale, "bias": bias}}, x
-    )
-    np.testing.assert_allclose(np.asarray(got), np.asarray(theirs), rtol=1e-5, atol=1e-5)
-    with pytest.raises(ValueError, match="12 channels are not a multiple of num_groups=8"):
-        mod.init(jax.random.PRNGKey(0), np.zeros((1, 2, 12), np.float32))
-
-
 # ---------------------------------------------------------------- convolutions
 
 
