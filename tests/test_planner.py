@@ -109,11 +109,11 @@ def test_escalate_within_turns_a_quick_second_repair_into_a_scratch_plan():
     )
     env = InterventionWrapper(POINT, schedule=schedule)
     f, s = rp.Decision.FUTURE, rp.Decision.SCRATCH
+    cfg = make("rdm").replan_config
     for within, want in ((0, f), (1, f), (2, s)):
         log = run_episode(make("rdm", escalate_within=within), env, 7)
         assert log.decision[TELEPORT_AT] == f, within  # 3 steps after the first plan
         assert log.decision[second] == want, within
-        cfg = make("rdm").replan_config
         cost = cfg.n_scratch if want == s else cfg.n_future
         assert log.forwards[second] == cost + len(KL_STEPS), within  # the check, then the plan
     with pytest.raises(ValueError, match="escalate_within must be >= 0; got -1"):

@@ -29,8 +29,7 @@ GRAD_RTOL = 1e-4  # gradient entries, relative to the largest one (test below)
 
 
 def _rel_metrics_diff(a, b) -> float:
-    """Largest |a[k] − b[k]| / |a[k]| over the metrics dicts (or lists of them) a and b."""
-    a, b = (x if isinstance(x, list) else [x] for x in (a, b))
+    """Largest |a[k] − b[k]| / |a[k]| over two training histories (lists of metrics dicts)."""
     return max(
         abs(float(x[k]) - float(y[k])) / max(abs(float(x[k])), 1e-6)
         for x, y in zip(a, b, strict=True)
