@@ -1,0 +1,88 @@
+"""scripts/pool_tables.py: pieces of one table pooled by recorded setting, not by label."""
+
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+
+import pytest
+
+from rdm_jax import records
+from rdm_jax import replan as rp
+
+_ROOT = os.path.join(os.path.dirname(__file__), "..")
+_SPEC = importlib.util.spec_from_file_location(
+    "pool_tables", os.path.join(_ROOT, "scripts", "pool_tables.py")
+)
+pt = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(pt)
+
+RDM = rp.ReplanConfig(method="rdm", future_threshold=0.02, scratch_threshold=0.05)
+RDM_ESC = dataclasses.replace(RDM, escalate_within=4)  # the same short label as RDM
+DD = rp.ReplanConfig(method="dd", scratch_interval=32, future_interval=8)
+
+
+def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze"):
+    """Writes an evaluate-like folder: {label: config} settings, one record per episode."""
+    os.makedirs(path)
+    recs = [
+        {
+            "setting": label,
+            "method": str(cfg.method),
+            "seed": s,
+            "episode": e,
+            **{m: score(label, s, e) for m in records.SUMMARY_METRICS},
+            "success": None,  # a maze: JSON null for NaN
+        }
+        for label, cfg in settings.items()
+        for s in seeds
+        for e in episodes
+    ]
+    meta = dict(
+        checkpoint=checkpoint,
+        env_name="maze2d-large",
+        episode_length=800,
+        settings={k: dataclasses.asdict(v) for k, v in settings.items()},
+    )
+    for name, obj in (("episodes", recs), ("summary", []), ("meta", meta)):
+        with open(os.path.join(path, f"{name}.json"), "w") as f:
+            json.dump(obj, f)
+    return str(path)
+
+
+def _score(label, seed, episode):
+    return 10.0 * seed + episode + (0.5 if "esc" in label else 0.0)
+
+
+def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
+    a = _piece(tmp_path / "a", {"rdm-f0.02-s0.05": RDM, "dd-s32-f8": DD}, [1, 2], [0, 1], _score)
+    # Another run gave its escalating RDM the same short label as a's RDM.
+    b = _piece(tmp_path / "b", {"rdm-f0.02-s0.05": RDM_ESC}, [1, 2], [0, 1], lambda *_: 7.0)
+    c = _piece(tmp_path / "c", {"rdm-f0.02-s0.05": RDM}, [3], [0, 1], _score)
+    episodes, rows = pt.pool([a, b, c])
+    by = {r["setting"]: r for r in rows}
+    assert set(by) == {
+        "rdm-f0.02-s0.05-escalate_within=0",
+        "rdm-f0.02-s0.05-escalate_within=4",
+        "dd-s32-f8",
+    }
+    rdm = by["rdm-f0.02-s0.05-escalate_within=0"]
+    assert (rdm["n_seeds"], rdm["n_episodes"]) == (3, 6)  # a's seeds 1, 2 and c's seed 3
+    per_seed = [10.0 * s + 0.5 for s in (1, 2, 3)]  # mean of episodes 0 and 1
+    assert rdm["normalized_score_mean"] == pytest.approx(sum(per_seed) / 3)
+    assert by["rdm-f0.02-s0.05-escalate_within=4"]["normalized_score_mean"] == 7.0
+    assert by["dd-s32-f8"]["n_seeds"] == 2
+    assert all(math.isnan(e["success"]) for e in episodes)
+
+
+def test_pool_rejects_repeated_episodes_and_other_checkpoints(tmp_path):
+    a = _piece(tmp_path / "a", {"dd-s32-f8": DD}, [1], [0, 1], _score)
+    again = _piece(tmp_path / "again", {"dd": DD}, [1], [1], _score)
+    with pytest.raises(ValueError, match=r"\('dd-s32-f8', 1, 1\) is in both"):
+        pt.pool([a, again])
+    other = _piece(tmp_path / "other", {"dd-s32-f8": DD}, [2], [0], _score, checkpoint="ck/x")
+    with pytest.raises(ValueError, match="ck/x"):
+        pt.pool([a, other])
+    with pytest.raises(ValueError, match="No results folders"):
+        pt.pool([])
