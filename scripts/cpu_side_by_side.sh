@@ -5,7 +5,7 @@
 # TORCH_PYTHON: an interpreter with torch and numpy; by default .venv-torch/, created here
 # (pip install torch numpy) if missing. Run it on an otherwise idle machine: every row pair
 # (ours, then the reference, per configuration and batch) is only comparable within a run.
-# Takes ~30 min on the 2-core CPU.
+# Takes ~30 min on the 2-core CPU (PLANS64=0 skips the 60M nets' batch-64 plans, ~15 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-results/benchmarks/cpu_side_by_side}"
@@ -26,7 +26,13 @@ for c in rdm_locomotion dd_hopper; do
   for piece in planner reference; do
     "${h[@]}" --pieces=$piece --configs=$c --batches=1 --repeats=3
   done
-  for piece in planner reference; do  # No 200-step plans at batch 64 (minutes each).
+  for piece in planner reference; do
     "${h[@]}" --pieces=$piece --configs=$c --batches=64 --repeats=2 --measure=forward,kl,repair
   done
+  if [ "${PLANS64:-1}" = 1 ]; then  # 200-step plans at batch 64: minutes each, one run.
+    for piece in planner reference; do
+      "${h[@]}" --pieces=$piece --configs=$c --batches=64 --repeats=1 --measure=plan \
+        --skip_plan_above=64
+    done
+  fi
 done
