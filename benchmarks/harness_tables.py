@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from planner_configs import CONFIGS
+from planner_configs import CONFIGS, reference_config
 
 # PyTorch reference code, torch CPU with 2 threads, this 2-core machine type, median of 5
 # (issue 8). {config: {batch: {row field: value}}}; units are those of the row field.
@@ -147,8 +147,9 @@ def planner_table(
       measured: {config: {batch: row}} of reference rows timed alongside ours
         (`measured_reference`); where a batch has one, it replaces `reference` there.
     """
-    ref = dict(reference.get(config, {}))
-    ref.update((measured or {}).get(config, {}))
+    base = reference_config(config)  # bf16 variants: the float32 reference of their base
+    ref = dict(reference.get(base, {}))
+    ref.update((measured or {}).get(base, {}))
     by_batch = {r["batch"]: r for r in rows}
     lines = [
         f"#### {config}",
@@ -170,7 +171,7 @@ def planner_table(
                 plan_steps=row.get("plan_steps", spec.get("model", {}).get("n_diffusion_steps")),
                 repair_steps=row.get("repair_steps", spec.get("repair_steps")),
             )
-            note = None if rref.get("impl") else REFERENCE_NOTES.get((config, b, field))
+            note = None if rref.get("impl") else REFERENCE_NOTES.get((base, b, field))
             ref_text = fmt(theirs) + (f" ({note})" if note else "")
             lines.append(
                 f"| {label} | {b} | {fmt(ours)} | {fmt(row.get(compile_field))} | "

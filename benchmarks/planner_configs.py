@@ -1,7 +1,8 @@
 """Planner configurations and run metadata shared by the benchmark scripts (no absl flags).
 
 bench_planner.py, bench_training.py and harness.py time these; each entry is a
-`ModelConfig` dict plus the repair length N_f and the guidance weight w (None: unguided).
+`ModelConfig` dict plus the repair length N_f and the guidance weight w (None: unguided),
+and for variants of another entry its name under "reference".
 """
 
 CONFIGS = {
@@ -52,6 +53,16 @@ def _with_model(base: str, **model) -> dict:
 CONFIGS["rdm_locomotion"] = _with_model("dd_hopper", horizon=64)
 # The shipped locomotion planners (experiments/configs/locomotion.py): the same at dim 32.
 CONFIGS["rdm_shipped"] = _with_model("rdm_locomotion", dim=32)
+# The three harness configurations with bf16 conv operands and f32 sums
+# (`ModelConfig.matmul_dtype`); timed against the float32 reference of their base
+# (`reference_config`), which is what a user would otherwise run.
+for _base in ("diffuser_hopper", "dd_hopper", "rdm_locomotion"):
+    CONFIGS[f"{_base}_bf16"] = {**_with_model(_base, matmul_dtype="bfloat16"), "reference": _base}
+
+
+def reference_config(config: str) -> str:
+    """The configuration whose reference (PyTorch, float32) rows `config` is compared with."""
+    return CONFIGS.get(config, {}).get("reference", config)
 
 
 def device_info() -> dict:

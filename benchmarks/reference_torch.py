@@ -197,6 +197,11 @@ class Planner:
 
     def __init__(self, spec: dict):
         m = spec["model"]
+        if m.get("matmul_dtype", "float32") != "float32":
+            raise ValueError(
+                f"The reference runs in float32; matmul_dtype {m['matmul_dtype']!r} variants "
+                f"are compared with the reference of {spec.get('reference')!r}."
+            )
         self.obs_dim = m["obs_dim"]
         self.act_dim = m["act_dim"] if m.get("include_actions", True) else 0
         self.horizon, self.n_steps = m["horizon"], m["n_diffusion_steps"]

@@ -130,6 +130,9 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
       (Checkpoint, evaluation.EvalEnv).
     """
     loaded = ckpt.load_checkpoint(checkpoint)
+    if config.eval.get("matmul_dtype"):  # A run-time choice: the weights stay as saved.
+        mc = dataclasses.replace(loaded.config, matmul_dtype=config.eval.matmul_dtype)
+        loaded = loaded._replace(config=mc)
     mc = loaded.config
     env_name = config.eval.env_name or mc.env_name
     if not config.eval.env_name and config.env_name and config.env_name != mc.env_name:

@@ -24,6 +24,8 @@ from rdm_jax import networks
 from rdm_jax.enums import Architecture, Condition, parse
 
 CONDITIONS = tuple(c.value for c in Condition)
+# ModelConfig.matmul_dtype -> the networks' matmul_dtype (None: convs in float32).
+MATMUL_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}
 ARCHITECTURES = tuple(a.value for a in Architecture)
 
 
@@ -64,6 +66,10 @@ class ModelConfig:
     architecture: Architecture = Architecture.UNET
     mlp_width: int = 512  # hidden width of the MLP denoiser's residual blocks.
     mlp_depth: int = 3  # residual blocks of the MLP denoiser.
+    # Operand precision of the U-Net's convolutions: "float32", or "bfloat16" (operands
+    # rounded to bf16, sums in f32; everything else stays f32). A run-time choice, not part
+    # of the weights: a float32-trained checkpoint samples with either (BUILD_NOTES.md).
+    matmul_dtype: str = "float32"
 
     def __post_init__(self):
         object.__setattr__(self, "dim_mults", tuple(int(m) for m in self.dim_mults))
@@ -79,8 +85,17 @@ class ModelConfig:
                 "A states-only planner (include_actions=False) needs use_inverse_dynamics=True "
                 "to produce actions."
             )
+        if self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(
+                f"matmul_dtype {self.matmul_dtype!r}; expected one of {sorted(MATMUL_DTYPES)}."
+            )
         if self.architecture == Architecture.UNET:
             networks.check_horizon(self.horizon, self.dim_mults)
+        elif self.matmul_dtype != "float32":
+            raise ValueError(
+                f"matmul_dtype {self.matmul_dtype!r} applies to the U-Net's convolutions; the "
+                f"{self.architecture.value!r} denoiser expects 'float32'."
+            )
 
     @property
     def transition_dim(self) -> int:
@@ -221,6 +236,7 @@ def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.Trajector
         dim=config.dim,
         dim_mults=config.dim_mults,
         cond_dim=config.cond_dim,
+        matmul_dtype=MATMUL_DTYPES[config.matmul_dtype],
     )
 
 

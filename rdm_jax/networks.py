@@ -15,12 +15,15 @@ Convolutions come in interchangeable implementations with the same parameters:
   `lax.conv_general_dilated` (what `nn.ConvTranspose` does).
 
 All paths of a layer share one parameter layout, so the choice is an execution detail: a model
-trained with one path runs with another. Defaults ("auto", "phase") were chosen from
-`benchmarks/bench_networks.py` on the 2-core CPU for sampling (forwards); for training on CPU,
-`conv_impl="im2col"` measured faster because the backward of `lax` convs is slow there
-(BUILD_NOTES.md has the numbers). Parameter
-initialisation mirrors PyTorch's defaults (uniform ±1/√fan_in for weights and biases), as in
-the reference implementation.
+trained with one path runs with another. `matmul_dtype=jnp.bfloat16` (U-Net and its conv
+layers) rounds each conv's operands to bfloat16 and accumulates in float32, so only the
+convolutions change precision (norms, Mish, embeddings and outputs stay in `dtype`); on CPUs
+with AVX512_BF16 that makes batched forwards ~1.45x faster (BUILD_NOTES.md, session 14).
+Defaults ("auto", "phase") were chosen from `benchmarks/bench_networks.py` on the 2-core
+CPU for sampling (forwards); for training on CPU, `conv_impl="im2col"` measured faster
+because the backward of `lax` convs is slow there (BUILD_NOTES.md has the numbers).
+Parameter initialisation mirrors PyTorch's defaults (uniform ±1/√fan_in for weights and
+biases), as in the reference implementation.
 """
 
 from __future__ import annotations
@@ -105,20 +108,52 @@ def _windows(x: jax.Array, offsets: Sequence[int], length: int, stride: int) -> 
     return cols[0] if len(cols) == 1 else jnp.concatenate(cols, axis=-1)
 
 
-def conv1d(x: jax.Array, kernel: jax.Array, stride: int, padding: int, impl: str) -> jax.Array:
+def _matmul(a: jax.Array, b: jax.Array, matmul_dtype: Any = None) -> jax.Array:
+    """a [..., K] @ b [K, N]; with `matmul_dtype`, operands in that dtype and a float32 sum."""
+    if matmul_dtype is None:
+        return a @ b
+    dims = (((a.ndim - 1,), (0,)), ((), ()))
+    return lax.dot_general(
+        a.astype(matmul_dtype), b.astype(matmul_dtype), dims, preferred_element_type=jnp.float32
+    )
+
+
+def conv1d(
+    x: jax.Array,
+    kernel: jax.Array,
+    stride: int,
+    padding: int,
+    impl: str,
+    matmul_dtype: Any = None,
+) -> jax.Array:
     """Cross-correlation with symmetric zero padding. x: [B, L, C], kernel: [K, C, O].
 
     Returns [B, (L + 2·padding − K) // stride + 1, O], identical to `nn.Conv` / torch Conv1d.
+    With `matmul_dtype` (e.g. bfloat16) the operands are rounded to it and the products
+    accumulate in float32; "auto" then takes im2col (XLA:CPU's fast bf16 path is its dot).
     """
     k, c, o = kernel.shape
     if impl == "auto":  # XLA:CPU's conv is slow when the input is shorter than the kernel.
-        impl = "lax" if k > 1 and x.shape[1] >= k else "im2col"
+        impl = "lax" if k > 1 and x.shape[1] >= k and matmul_dtype is None else "im2col"
     if impl == "lax":
         pads = [(padding, padding)]
-        return lax.conv_general_dilated(x, kernel, (stride,), pads, dimension_numbers=_DN)
+        if matmul_dtype is None:
+            return lax.conv_general_dilated(x, kernel, (stride,), pads, dimension_numbers=_DN)
+        out = lax.conv_general_dilated(
+            x.astype(matmul_dtype),
+            kernel.astype(matmul_dtype),
+            (stride,),
+            pads,
+            dimension_numbers=_DN,
+            preferred_element_type=jnp.float32,
+        )
+        return out.astype(x.dtype)
     out_len = (x.shape[1] + 2 * padding - k) // stride + 1
+    out_dtype = x.dtype
+    if matmul_dtype is not None:  # Round before the windows: they copy x K times.
+        x, kernel = x.astype(matmul_dtype), kernel.astype(matmul_dtype)
     patches = _windows(x, [j - padding for j in range(k)], out_len, stride)  # [B, L', K*C]
-    return patches @ kernel.reshape(k * c, o)
+    return _matmul(patches, kernel.reshape(k * c, o), matmul_dtype).astype(out_dtype)
 
 
 def _phase_taps(k: int, stride: int, padding: int) -> list[list[tuple[int, int]]]:
@@ -135,11 +170,17 @@ def _phase_taps(k: int, stride: int, padding: int) -> list[list[tuple[int, int]]
 
 
 def conv_transpose1d(
-    x: jax.Array, kernel: jax.Array, stride: int, padding: int, impl: str
+    x: jax.Array,
+    kernel: jax.Array,
+    stride: int,
+    padding: int,
+    impl: str,
+    matmul_dtype: Any = None,
 ) -> jax.Array:
     """Transposed conv with PyTorch ConvTranspose1d semantics: y[i·s − p + k] += x[i] @ W[k].
 
-    x: [B, L, C], kernel: [K, C, O] -> [B, (L − 1)·s − 2p + K, O].
+    x: [B, L, C], kernel: [K, C, O] -> [B, (L − 1)·s − 2p + K, O]. `matmul_dtype` as in
+    `conv1d`, on every path.
     """
     k, c, o = kernel.shape
     batch, length, _ = x.shape
@@ -148,30 +189,43 @@ def conv_transpose1d(
         # Equivalent direct conv: dilate x by s, pad K−1−p each side, flipped kernel.
         flipped, pad = kernel[::-1], k - 1 - padding
         if impl == "lax":
-            return lax.conv_general_dilated(
-                x, flipped, (1,), [(pad, pad)], lhs_dilation=(stride,), dimension_numbers=_DN
+            md = x.dtype if matmul_dtype is None else matmul_dtype
+            out = lax.conv_general_dilated(
+                x.astype(md),
+                flipped.astype(md),
+                (1,),
+                [(pad, pad)],
+                lhs_dilation=(stride,),
+                dimension_numbers=_DN,
+                preferred_element_type=None if matmul_dtype is None else jnp.float32,
             )
+            return out.astype(x.dtype)
         dilated = jnp.zeros((batch, (length - 1) * stride + 1, c), x.dtype)
         dilated = dilated.at[:, ::stride].set(x)
-        return conv1d(dilated, flipped, 1, pad, "im2col")
+        return conv1d(dilated, flipped, 1, pad, "im2col", matmul_dtype)
     # Phases: one matmul per kernel tap on a shifted view of x, no zero-inserted or fused
     # weights (each tap's weights are read once, which is what batch-1 sampling is bound by).
     phases = _phase_taps(k, stride, padding)
     n_out = -(-out_len // stride)  # ceil: output positions per phase
     offsets = [d for taps in phases for d, _ in taps]
     left, right = max(0, -min(offsets)), max(0, n_out + max(offsets) - length)
+    out_dtype = x.dtype
+    if matmul_dtype is not None:
+        x, kernel = x.astype(matmul_dtype), kernel.astype(matmul_dtype)
     xp = jnp.pad(x, ((0, 0), (left, right), (0, 0)))
     ys = [
         sum(
-            lax.slice_in_dim(xp, d + left, d + left + n_out, axis=1) @ kernel[tap]
+            _matmul(
+                lax.slice_in_dim(xp, d + left, d + left + n_out, axis=1), kernel[tap], matmul_dtype
+            )
             for d, tap in taps
         )
         if taps
-        else jnp.zeros((batch, n_out, o), x.dtype)
+        else jnp.zeros((batch, n_out, o), jnp.float32 if matmul_dtype else x.dtype)
         for taps in phases  # Static structure, unrolled at trace time.
     ]  # s x [B, n_out, O]
     y = jnp.stack(ys, axis=2).reshape(batch, n_out * stride, o)
-    return y[:, :out_len]
+    return y[:, :out_len].astype(out_dtype)
 
 
 class Conv1d(nn.Module):
@@ -186,6 +240,7 @@ class Conv1d(nn.Module):
     padding: int | None = None
     impl: str = DEFAULT_CONV_IMPL
     dtype: Any = jnp.float32
+    matmul_dtype: Any = None  # None: the conv in `dtype`; bfloat16: bf16 operands, f32 sums.
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -197,7 +252,7 @@ class Conv1d(nn.Module):
         bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
         pad = self.kernel_size // 2 if self.padding is None else self.padding
         x, kernel, bias = (a.astype(self.dtype) for a in (x, kernel, bias))
-        return conv1d(x, kernel, self.stride, pad, self.impl) + bias
+        return conv1d(x, kernel, self.stride, pad, self.impl, self.matmul_dtype) + bias
 
 
 class ConvTranspose1d(nn.Module):
@@ -212,6 +267,7 @@ class ConvTranspose1d(nn.Module):
     padding: int = 1
     impl: str = DEFAULT_UPSAMPLE_IMPL
     dtype: Any = jnp.float32
+    matmul_dtype: Any = None  # as Conv1d.matmul_dtype
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -224,7 +280,8 @@ class ConvTranspose1d(nn.Module):
         kernel = self.param("kernel", _torch_uniform(fan_in), shape)
         bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
         x, kernel, bias = (a.astype(self.dtype) for a in (x, kernel, bias))
-        return conv_transpose1d(x, kernel, self.stride, self.padding, self.impl) + bias
+        y = conv_transpose1d(x, kernel, self.stride, self.padding, self.impl, self.matmul_dtype)
+        return y + bias
 
 
 def _dense(features: int, fan_in: int, dtype: Any, name: str | None = None) -> nn.Dense:
@@ -278,10 +335,12 @@ class Conv1dBlock(nn.Module):
     kernel_size: int = 5
     impl: str = DEFAULT_CONV_IMPL
     dtype: Any = jnp.float32
+    matmul_dtype: Any = None  # as Conv1d.matmul_dtype
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        x = Conv1d(self.features, self.kernel_size, impl=self.impl, dtype=self.dtype)(x)
+        conv = dict(impl=self.impl, dtype=self.dtype, matmul_dtype=self.matmul_dtype)
+        x = Conv1d(self.features, self.kernel_size, **conv)(x)
         x = nn.GroupNorm(num_groups=8, epsilon=1e-5, dtype=self.dtype)(x)
         return mish(x)
 
@@ -296,15 +355,17 @@ class ResidualTemporalBlock(nn.Module):
     kernel_size: int = 5
     impl: str = DEFAULT_CONV_IMPL
     dtype: Any = jnp.float32
+    matmul_dtype: Any = None  # as Conv1d.matmul_dtype
 
     @nn.compact
     def __call__(self, x: jax.Array, emb: jax.Array) -> jax.Array:
-        cfg = dict(kernel_size=self.kernel_size, impl=self.impl, dtype=self.dtype)
+        conv = dict(impl=self.impl, dtype=self.dtype, matmul_dtype=self.matmul_dtype)
+        cfg = dict(kernel_size=self.kernel_size, **conv)
         h = Conv1dBlock(self.features, **cfg)(x)
         h = h + _dense(self.features, emb.shape[-1], self.dtype)(mish(emb))[:, None, :]
         h = Conv1dBlock(self.features, **cfg)(h)
         if x.shape[-1] != self.features:
-            x = Conv1d(self.features, 1, impl=self.impl, dtype=self.dtype, name="residual")(x)
+            x = Conv1d(self.features, 1, **conv, name="residual")(x)
         return h + x.astype(h.dtype)
 
 
@@ -318,7 +379,8 @@ class TemporalUnet(nn.Module):
     blocks; each up level concatenates the skip, two blocks, a transposed conv (K 4, s 2).
     As in the reference, the first level's skip is not used. Output head Conv1dBlock(dim) ->
     1x1 conv to transition_dim. Returns x0 or ε (the caller decides the meaning).
-    conv_impl / upsample_impl pick the execution path only (same params, same outputs).
+    conv_impl / upsample_impl pick the execution path only (same params, same outputs);
+    matmul_dtype=bfloat16 rounds the convs' operands (same params, outputs within ~1e-3).
     """
 
     horizon: int
@@ -330,6 +392,7 @@ class TemporalUnet(nn.Module):
     dtype: Any = jnp.float32
     conv_impl: str = DEFAULT_CONV_IMPL
     upsample_impl: str = DEFAULT_UPSAMPLE_IMPL
+    matmul_dtype: Any = None  # None: convs in `dtype`; bfloat16: bf16 operands, f32 sums.
 
     def _check_config(self) -> None:
         if not self.dim_mults or any(m <= 0 for m in self.dim_mults):
@@ -363,7 +426,9 @@ class TemporalUnet(nn.Module):
         dim, dt = self.dim, self.dtype
         emb = _embedding(t, cond, cond_mask, dim, self.cond_dim, dt)
 
-        block = dict(kernel_size=self.kernel_size, impl=self.conv_impl, dtype=dt)
+        md = self.matmul_dtype
+        block = dict(kernel_size=self.kernel_size, impl=self.conv_impl, dtype=dt, matmul_dtype=md)
+        conv = dict(impl=self.conv_impl, dtype=dt, matmul_dtype=md)
         chans = [dim * m for m in self.dim_mults]
         last = len(chans) - 1
         h = x.astype(dt)  # [B, H, D]
@@ -373,17 +438,19 @@ class TemporalUnet(nn.Module):
             h = ResidualTemporalBlock(ch, **block, name=f"down_{i}_1")(h, emb)
             skips.append(h)  # [B, H / 2**i, ch]
             if i < last:
-                h = Conv1d(ch, 3, 2, 1, impl=self.conv_impl, dtype=dt, name=f"down_{i}_pool")(h)
+                h = Conv1d(ch, 3, 2, 1, **conv, name=f"down_{i}_pool")(h)
         h = ResidualTemporalBlock(chans[-1], **block, name="mid_0")(h, emb)
         h = ResidualTemporalBlock(chans[-1], **block, name="mid_1")(h, emb)
         for i in range(last, 0, -1):
             h = jnp.concatenate([h, skips[i]], axis=-1)  # [B, H / 2**i, 2·chans[i]]
             h = ResidualTemporalBlock(chans[i - 1], **block, name=f"up_{i}_0")(h, emb)
             h = ResidualTemporalBlock(chans[i - 1], **block, name=f"up_{i}_1")(h, emb)
-            up = ConvTranspose1d(chans[i - 1], impl=self.upsample_impl, dtype=dt, name=f"up_{i}_up")
+            up = ConvTranspose1d(
+                chans[i - 1], impl=self.upsample_impl, dtype=dt, matmul_dtype=md, name=f"up_{i}_up"
+            )
             h = up(h)  # [B, H / 2**(i-1), chans[i-1]]
         h = Conv1dBlock(dim, **block, name="final_block")(h)
-        out = Conv1d(self.transition_dim, 1, impl=self.conv_impl, dtype=dt, name="final_conv")(h)
+        out = Conv1d(self.transition_dim, 1, **conv, name="final_conv")(h)
         return out.astype(x.dtype)  # [B, H, D]
 
 

@@ -118,6 +118,25 @@ def test_measured_reference_rows_replace_the_recorded_ones():
     assert ht.REFERENCE_SOURCE in ht.build_table({"planner": [ours]}, env={})
 
 
+def test_bf16_variants_are_compared_with_their_base_configs_reference():
+    import planner_configs
+
+    assert planner_configs.reference_config("rdm_locomotion_bf16") == "rdm_locomotion"
+    assert planner_configs.reference_config("rdm_locomotion") == "rdm_locomotion"
+    spec = planner_configs.CONFIGS["dd_hopper_bf16"]
+    assert spec["model"] == {
+        **planner_configs.CONFIGS["dd_hopper"]["model"],
+        "matmul_dtype": "bfloat16",
+    }
+    model_lib.ModelConfig(**spec["model"])  # a valid config
+    mine = _planner_row("rdm_locomotion_bf16", 64, plan_s=100.0, plan_steps=200)
+    torch_row = dict(config="rdm_locomotion", batch=64, impl="torch", plan_s=230.0)
+    rows = ht.load_rows([("p.json", {"rows": [mine]}), ("r.json", {"rows": [torch_row]})])
+    table = ht.build_table(rows, env={})
+    assert "#### rdm_locomotion_bf16" in table
+    assert _line(table, "s per plan from scratch (N = 200)", "64").endswith("| 230 | 2.30× |")
+
+
 def test_merge_later_file_wins_and_sources_listed():
     a = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=100.0, kl_ms=900.0)]}
     b = {"rows": [_planner_row("dd_hopper", 64, ms_per_forward=90.0, plan_s=50.0)]}

@@ -425,3 +425,45 @@ def test_inverse_dynamics_shapes_params_and_errors():
 def test_param_count_sums_leaves():
     tree = {"a": jnp.zeros((2, 3)), "b": [jnp.zeros((4,)), jnp.zeros(())]}
     assert param_count(tree) == 2 * 3 + 4 + 1
+
+
+# ------------------------------------------------------- bf16 conv operands (matmul_dtype)
+
+
+def _bf16_rounded(a):
+    return jnp.asarray(a, jnp.bfloat16).astype(jnp.float32)
+
+
+def test_bf16_matmul_convs_are_f32_convs_of_rounded_operands():
+    # Every path rounds x and the kernel to bf16 and sums in f32: the f32 conv of the
+    # rounded operands, up to f32 summation order, and not the unrounded conv.
+    x, w = _normal(7, (2, 8, 16)), _normal(8, (5, 16, 12))
+    exact = networks.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, "im2col")
+    rounded = networks.conv1d(_bf16_rounded(x), _bf16_rounded(w), 1, 2, "im2col")
+    for impl in networks.CONV_IMPLS:
+        got = networks.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, impl, jnp.bfloat16)
+        assert got.dtype == jnp.float32, impl
+        np.testing.assert_allclose(got, rounded, rtol=1e-5, atol=1e-5, err_msg=impl)
+        assert float(jnp.max(jnp.abs(got - exact))) > 1e-3, impl  # the rounding happened
+    wt = _normal(9, (4, 16, 12))
+    exact_t = _transpose_conv_by_definition(x, wt, 2, 1)
+    rounded_t = _transpose_conv_by_definition(
+        np.asarray(_bf16_rounded(x)), np.asarray(_bf16_rounded(wt)), 2, 1
+    )
+    for impl in networks.UPSAMPLE_IMPLS:
+        got = networks.conv_transpose1d(jnp.asarray(x), jnp.asarray(wt), 2, 1, impl, jnp.bfloat16)
+        assert got.dtype == jnp.float32, impl
+        np.testing.assert_allclose(got, rounded_t, rtol=1e-5, atol=1e-5, err_msg=impl)
+        assert float(np.max(np.abs(np.asarray(got) - exact_t))) > 1e-3, impl
+
+
+def test_bf16_matmul_unet_is_close_to_float32_with_the_same_params(tiny):
+    _, params, apply, x, t, cond = tiny
+    mixed = TemporalUnet(**TINY, matmul_dtype=jnp.bfloat16)
+    got = jax.jit(mixed.apply)(params, x, t, cond)
+    again = jax.jit(mixed.apply)(params, x, t, cond)
+    expected = apply(params, x, t, cond)
+    assert got.dtype == jnp.float32
+    np.testing.assert_array_equal(got, again)  # deterministic
+    err = float(jnp.max(jnp.abs(got - expected)))
+    assert 0 < err < 0.05 * float(jnp.max(jnp.abs(expected))), err

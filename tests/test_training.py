@@ -14,7 +14,7 @@ import toys
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
-from rdm_jax import summaries, training
+from rdm_jax import networks, summaries, training
 from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
@@ -304,12 +304,43 @@ def test_model_config_errors():
         tiny_model(use_inverse_dynamics=False)
     with pytest.raises(ValueError, match="Unknown ModelConfig keys"):
         model_lib.ModelConfig.from_dict({**tiny_model().to_dict(), "bogus": 1})
+    with pytest.raises(ValueError, match=r"matmul_dtype 'float16'; expected one of"):
+        tiny_model(matmul_dtype="float16")
+    with pytest.raises(ValueError, match=r"'mlp' denoiser expects 'float32'"):
+        tiny_model(architecture="mlp", matmul_dtype="bfloat16")
     mc = tiny_model()
     with pytest.raises(ValueError, match="obs_dim"):
         model_lib.check_env_dims(mc, obs_dim=11, act_dim=2)
     with pytest.raises(ValueError, match="act_dim"):
         model_lib.check_env_dims(mc, obs_dim=2, act_dim=3)
     model_lib.check_env_dims(mc, obs_dim=2, act_dim=2)
+
+
+def test_bf16_matmul_model_samples_with_float32_params():
+    # A run-time choice: the same params, the bf16-operand convs (test_networks checks their
+    # arithmetic and closeness; BUILD_NOTES.md the trained nets'), and a config that
+    # round-trips (checkpoints save it).
+    mc = tiny_model()
+    mixed = dataclasses.replace(mc, matmul_dtype="bfloat16")
+    assert model_lib.ModelConfig.from_dict(mixed.to_dict()) == mixed
+    params = model_lib.init_params(mc, jax.random.PRNGKey(0)).denoiser
+    assert jax.tree.structure(params) == jax.tree.structure(
+        model_lib.init_params(mixed, jax.random.PRNGKey(0)).denoiser
+    )
+    x = jax.random.normal(jax.random.PRNGKey(1), (3, mc.horizon, mc.transition_dim))
+    t = jnp.array([0, 4, 9], jnp.int32)
+    f32 = model_lib.build_model(mc).diffusion.apply_fn(params, x, t)
+    bf16 = model_lib.build_model(mixed).diffusion.apply_fn(params, x, t)
+    unet = networks.TemporalUnet(
+        horizon=mc.horizon,
+        transition_dim=mc.transition_dim,
+        dim=mc.dim,
+        dim_mults=mc.dim_mults,
+        cond_dim=mc.cond_dim,
+        matmul_dtype=jnp.bfloat16,
+    )
+    np.testing.assert_array_equal(bf16, unet.apply(params, x, t))  # wired to the convs
+    assert bf16.dtype == jnp.float32 and float(jnp.max(jnp.abs(bf16 - f32))) > 0
 
 
 def test_steps_per_call_trains_like_single_steps(dataset):

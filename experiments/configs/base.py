@@ -99,6 +99,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
     c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; or "vmap".
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
+    # Precision of the planner's U-Net convolutions at evaluation: "" = the checkpoint's
+    # (float32 for every shipped one), or "float32" / "bfloat16" (model.ModelConfig).
+    c.eval.matmul_dtype = ""
     c.eval.log_plans = False  # keep plans of the first plan_episodes episodes (memory).
     c.eval.plan_episodes = 2  # episodes whose plans are kept.
     # How plans become actions: "" = the model's own (planned actions with include_actions,
