@@ -300,6 +300,7 @@ def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str
         "disturbance": config.eval.get("disturbance", "none"),
         "seeds": list(seeds),
         "episodes_per_seed": config.eval.episodes_per_seed,
+        "first_episode": config.eval.get("first_episode", 0),
         "mode": config.eval.mode,
         "calibration": calibration_meta(config, cal),
         "config": config.to_dict(),

@@ -91,8 +91,13 @@ def make_eval_env(
     return EvalEnv(env=env, name=name, episode_length=int(length), goal_fn=goal_fn)
 
 
-def episode_keys(seeds: Sequence[int], episodes_per_seed: int) -> tuple[jax.Array, np.ndarray]:
+def episode_keys(
+    seeds: Sequence[int], episodes_per_seed: int, first_episode: int = 0
+) -> tuple[jax.Array, np.ndarray]:
     """Keys fold_in(PRNGKey(seed), episode) for every pair, seed-major.
+
+    Episodes are first_episode, ..., first_episode + episodes_per_seed − 1 of each seed, so a
+    long table can run in pieces (episodes 0–1, then 2–3, ...) whose keys are the whole's.
 
     Returns:
       (keys [S*E, 2] uint32, pairs [S*E, 2] int (seed, episode)).
@@ -103,7 +108,10 @@ def episode_keys(seeds: Sequence[int], episodes_per_seed: int) -> tuple[jax.Arra
         raise ValueError(f"seeds {list(seeds)} contain duplicates; expected distinct seeds.")
     if episodes_per_seed < 1:
         raise ValueError(f"episodes_per_seed must be >= 1; got {episodes_per_seed}.")
-    pairs = np.array([(s, e) for s in seeds for e in range(episodes_per_seed)], np.int64)
+    if first_episode < 0:
+        raise ValueError(f"first_episode must be >= 0; got {first_episode}.")
+    episodes = range(first_episode, first_episode + episodes_per_seed)
+    pairs = np.array([(s, e) for s in seeds for e in episodes], np.int64)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(int(s)), int(e)) for s, e in pairs])
     return keys, pairs
 
@@ -166,6 +174,7 @@ def evaluate(
     plan_episodes: int = 2,
     controller: str | None = None,
     model: model_lib.DiffusionModel | None = None,
+    first_episode: int = 0,
 ) -> EvalResult:
     """Runs every setting on the same (seed, episode) keys, one compile per structure.
 
@@ -180,6 +189,7 @@ def evaluate(
       settings: distinct ReplanConfigs (labels from `setting_labels`).
       eval_env: from `make_eval_env`.
       seeds, episodes_per_seed: episode keys are fold_in(PRNGKey(seed), episode).
+      first_episode: the first episode index of every seed (`episode_keys`).
       mode: "map" (exact branch skipping) or "vmap" (lock-step; all branches execute).
       batch_size: episodes per compiled call (0: all). Progress is logged per call.
       log_plans: keep the plans of the first `plan_episodes` episodes in the logs, in
@@ -196,7 +206,7 @@ def evaluate(
     mc = loaded.config
     env = eval_env.env
     model_lib.check_env_dims(mc, env.observation_size, env.action_size)
-    keys, pairs = episode_keys(seeds, episodes_per_seed)
+    keys, pairs = episode_keys(seeds, episodes_per_seed, first_episode)
     n = len(pairs)
     batch = batch_size if 0 < batch_size < n else n
     padded = rollout.pad_keys(keys, batch)

@@ -42,6 +42,17 @@ def result():
     return evaluation.evaluate(LOADED, SETTINGS, ENV, SEEDS, 2, model=MODEL, log_plans=True)
 
 
+def test_episode_keys_of_a_later_piece_are_the_wholes():
+    whole, whole_pairs = evaluation.episode_keys((7, 2), 5)
+    piece, pairs = evaluation.episode_keys((7, 2), 2, first_episode=3)
+    np.testing.assert_array_equal(pairs, [[7, 3], [7, 4], [2, 3], [2, 4]])
+    rows = [3, 4, 8, 9]  # seed-major: seed 7's episodes 3, 4, then seed 2's
+    np.testing.assert_array_equal(whole_pairs[rows], pairs)
+    np.testing.assert_array_equal(np.asarray(whole)[rows], np.asarray(piece))
+    with pytest.raises(ValueError, match="first_episode must be >= 0; got -1"):
+        evaluation.episode_keys((1,), 2, first_episode=-1)
+
+
 def test_episode_keys_are_fold_in_of_seed_and_episode():
     keys, pairs = evaluation.episode_keys((7, 2), 3)
     np.testing.assert_array_equal(pairs, [[7, 0], [7, 1], [7, 2], [2, 0], [2, 1], [2, 2]])

@@ -94,6 +94,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.methods = ("rdm", "dd", "diffuser")  # methods to compare.
     c.eval.seeds = (100, 101, 102, 103, 104)  # evaluation seeds (disjoint from calibration).
     c.eval.episodes_per_seed = 4  # episodes per seed; keys fold_in(PRNGKey(seed), episode).
+    c.eval.first_episode = 0  # first episode index per seed (a table in pieces: 0, 2, 4, ...).
     c.eval.episode_length = 0  # T; 0 = the env's length (Maze2D 300/600/800, else 1000).
     c.eval.epsilon = 0.0  # random-action probability (paper locomotion: 0.03).
     c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
