@@ -69,8 +69,11 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
                     "(setting, seed, episode) in one piece only."
                 )
             seen[key] = folder
-            # JSON holds NaN as null (e.g. the success rate of a maze episode).
-            rec = {k: math.nan if v is None else v for k, v in rec.items()}
+            # JSON holds NaN as null (e.g. the success rate of a maze episode); records
+            # written before a summary metric existed get NaN for it.
+            rec = {m: math.nan for m in records.SUMMARY_METRICS} | {
+                k: math.nan if v is None else v for k, v in rec.items()
+            }
             episodes.append({**rec, "setting": label})
     return episodes, records.summarize(episodes)
 

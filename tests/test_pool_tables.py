@@ -23,8 +23,9 @@ RDM_ESC = dataclasses.replace(RDM, escalate_within=4)  # the same short label as
 DD = rp.ReplanConfig(method="dd", scratch_interval=32, future_interval=8)
 
 
-def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze"):
-    """Writes an evaluate-like folder: {label: config} settings, one record per episode."""
+def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=()):
+    """Writes an evaluate-like folder: {label: config} settings, one record per episode
+    (without the metrics in `drop`, as records written before those metrics existed)."""
     os.makedirs(path)
     recs = [
         {
@@ -32,7 +33,7 @@ def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze"):
             "method": str(cfg.method),
             "seed": s,
             "episode": e,
-            **{m: score(label, s, e) for m in records.SUMMARY_METRICS},
+            **{m: score(label, s, e) for m in records.SUMMARY_METRICS if m not in drop},
             "success": None,  # a maze: JSON null for NaN
         }
         for label, cfg in settings.items()
@@ -59,7 +60,7 @@ def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
     a = _piece(tmp_path / "a", {"rdm-f0.02-s0.05": RDM, "dd-s32-f8": DD}, [1, 2], [0, 1], _score)
     # Another run gave its escalating RDM the same short label as a's RDM.
     b = _piece(tmp_path / "b", {"rdm-f0.02-s0.05": RDM_ESC}, [1, 2], [0, 1], lambda *_: 7.0)
-    c = _piece(tmp_path / "c", {"rdm-f0.02-s0.05": RDM}, [3], [0, 1], _score)
+    c = _piece(tmp_path / "c", {"dd-s32-f8": DD}, [3], [0, 1], _score, drop=("kl_forwards",))
     episodes, rows = pt.pool([a, b, c])
     by = {r["setting"]: r for r in rows}
     assert set(by) == {
@@ -67,12 +68,13 @@ def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
         "rdm-f0.02-s0.05-escalate_within=4",
         "dd-s32-f8",
     }
-    rdm = by["rdm-f0.02-s0.05-escalate_within=0"]
-    assert (rdm["n_seeds"], rdm["n_episodes"]) == (3, 6)  # a's seeds 1, 2 and c's seed 3
+    dd = by["dd-s32-f8"]
+    assert (dd["n_seeds"], dd["n_episodes"]) == (3, 6)  # a's seeds 1, 2 and c's seed 3
     per_seed = [10.0 * s + 0.5 for s in (1, 2, 3)]  # mean of episodes 0 and 1
-    assert rdm["normalized_score_mean"] == pytest.approx(sum(per_seed) / 3)
+    assert dd["normalized_score_mean"] == pytest.approx(sum(per_seed) / 3)
+    assert math.isnan(dd["kl_forwards_mean"])  # c's records predate the metric
     assert by["rdm-f0.02-s0.05-escalate_within=4"]["normalized_score_mean"] == 7.0
-    assert by["dd-s32-f8"]["n_seeds"] == 2
+    assert by["rdm-f0.02-s0.05-escalate_within=0"]["n_seeds"] == 2
     assert all(math.isnan(e["success"]) for e in episodes)
 
 
