@@ -118,6 +118,25 @@ def _matmul(a: jax.Array, b: jax.Array, matmul_dtype: Any = None) -> jax.Array:
     )
 
 
+def _lax_conv(x, kernel, stride: int, pads, matmul_dtype: Any = None, lhs_dilation=None):
+    """`lax.conv_general_dilated`, channels-last; with `matmul_dtype`, operands in that dtype
+    and a float32 sum (returned in x's dtype)."""
+    if matmul_dtype is None:
+        return lax.conv_general_dilated(
+            x, kernel, (stride,), pads, lhs_dilation=lhs_dilation, dimension_numbers=_DN
+        )
+    out = lax.conv_general_dilated(
+        x.astype(matmul_dtype),
+        kernel.astype(matmul_dtype),
+        (stride,),
+        pads,
+        lhs_dilation=lhs_dilation,
+        dimension_numbers=_DN,
+        preferred_element_type=jnp.float32,
+    )
+    return out.astype(x.dtype)
+
+
 def conv1d(
     x: jax.Array,
     kernel: jax.Array,
@@ -136,18 +155,7 @@ def conv1d(
     if impl == "auto":  # XLA:CPU's conv is slow when the input is shorter than the kernel.
         impl = "lax" if k > 1 and x.shape[1] >= k and matmul_dtype is None else "im2col"
     if impl == "lax":
-        pads = [(padding, padding)]
-        if matmul_dtype is None:
-            return lax.conv_general_dilated(x, kernel, (stride,), pads, dimension_numbers=_DN)
-        out = lax.conv_general_dilated(
-            x.astype(matmul_dtype),
-            kernel.astype(matmul_dtype),
-            (stride,),
-            pads,
-            dimension_numbers=_DN,
-            preferred_element_type=jnp.float32,
-        )
-        return out.astype(x.dtype)
+        return _lax_conv(x, kernel, stride, [(padding, padding)], matmul_dtype)
     out_len = (x.shape[1] + 2 * padding - k) // stride + 1
     out_dtype = x.dtype
     if matmul_dtype is not None:  # Round before the windows: they copy x K times.
@@ -189,17 +197,7 @@ def conv_transpose1d(
         # Equivalent direct conv: dilate x by s, pad K−1−p each side, flipped kernel.
         flipped, pad = kernel[::-1], k - 1 - padding
         if impl == "lax":
-            md = x.dtype if matmul_dtype is None else matmul_dtype
-            out = lax.conv_general_dilated(
-                x.astype(md),
-                flipped.astype(md),
-                (1,),
-                [(pad, pad)],
-                lhs_dilation=(stride,),
-                dimension_numbers=_DN,
-                preferred_element_type=None if matmul_dtype is None else jnp.float32,
-            )
-            return out.astype(x.dtype)
+            return _lax_conv(x, flipped, 1, [(pad, pad)], matmul_dtype, lhs_dilation=(stride,))
         dilated = jnp.zeros((batch, (length - 1) * stride + 1, c), x.dtype)
         dilated = dilated.at[:, ::stride].set(x)
         return conv1d(dilated, flipped, 1, pad, "im2col", matmul_dtype)
@@ -221,7 +219,7 @@ def conv_transpose1d(
             for d, tap in taps
         )
         if taps
-        else jnp.zeros((batch, n_out, o), jnp.float32 if matmul_dtype else x.dtype)
+        else jnp.zeros((batch, n_out, o), out_dtype)
         for taps in phases  # Static structure, unrolled at trace time.
     ]  # s x [B, n_out, O]
     y = jnp.stack(ys, axis=2).reshape(batch, n_out * stride, o)
