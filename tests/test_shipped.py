@@ -1,5 +1,6 @@
 """The checkpoints and behavior policies shipped inside the package load and fit their envs."""
 
+import dataclasses
 import functools
 import os
 
@@ -100,3 +101,23 @@ def test_shipped_locomotion_planner_stays_upright(name):
     assert rec["finite"], rec
     # Healthy reward is 1 per step; forward motion adds to it.
     assert rec["return"] > 150.0, rec
+
+
+def test_eval_precision_is_a_run_time_choice_with_the_same_weights():
+    # --config.eval.matmul_dtype swaps the conv precision of a loaded checkpoint, not its
+    # weights; "" keeps the checkpoint's (float32 for every shipped one).
+    from experiments import from_config
+    from experiments.configs import maze2d
+
+    path = os.path.join(_ROOT, "checkpoints", "maze2d-umaze")
+    cfg = maze2d.get_config()
+    cfg.env_name = "maze2d-umaze"
+    kept, _ = from_config.load_for_eval(cfg, path)
+    cfg.eval.matmul_dtype = "bfloat16"
+    mixed, _ = from_config.load_for_eval(cfg, path)
+    assert (kept.config.matmul_dtype, mixed.config.matmul_dtype) == ("float32", "bfloat16")
+    assert kept.config == dataclasses.replace(mixed.config, matmul_dtype="float32")
+    jax.tree.map(np.testing.assert_array_equal, kept.params, mixed.params)
+    cfg.eval.matmul_dtype = "float16"
+    with pytest.raises(ValueError, match="matmul_dtype 'float16'; expected one of"):
+        from_config.load_for_eval(cfg, path)
