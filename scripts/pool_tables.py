@@ -13,6 +13,7 @@ prints the table.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -21,17 +22,41 @@ from absl import app, flags
 from rdm_jax import records, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
+from rdm_jax.enums import Method
 
 _OUT = flags.DEFINE_string("out", None, "Folder of the pooled table.", required=True)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace a pooled table in --out.")
 
 
+_LIKELIHOOD_FIELDS = (
+    "future_threshold",
+    "scratch_threshold",
+    "kl_steps",
+    "kl_context",
+    "escalate_within",
+)
+
+
+def _used(cfg: rp.ReplanConfig) -> rp.ReplanConfig:
+    """`cfg` with the fields its method never reads set to their defaults.
+
+    Evaluate calls set thresholds for every method, so a DD setting of one piece can carry
+    RDM's thresholds and another's the defaults; they are the same DD setting.
+    """
+    unused = [] if cfg.uses_likelihood else list(_LIKELIHOOD_FIELDS)
+    if cfg.method != Method.SDM:
+        unused.append("distance_threshold")
+    default = rp.ReplanConfig(method=cfg.method)
+    return dataclasses.replace(cfg, **{f: getattr(default, f) for f in unused})
+
+
 def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
     """(episode records, summary rows) of the pieces `folders`, pooled.
 
-    Settings are matched by their recorded `ReplanConfig` (meta.json), not by label: two
-    pieces may give one label to different settings (a label leaves out knobs such as
-    `escalate_within`), and those are relabelled apart with `settings.setting_labels`.
+    Settings are matched by their recorded `ReplanConfig` (meta.json; the fields their
+    method reads, `_used`), not by label: two pieces may give one label to different
+    settings (a label leaves out knobs such as `escalate_within`), and those are relabelled
+    apart with `settings.setting_labels`.
 
     Raises:
       ValueError: no folders, a (setting, seed, episode) in two pieces, or pieces whose
@@ -52,7 +77,7 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
         where = where or (here, folder)
         index = {}
         for label, d in meta["settings"].items():
-            cfg = rp.ReplanConfig(**d)
+            cfg = _used(rp.ReplanConfig(**d))
             if cfg not in configs:
                 configs.append(cfg)
             index[label] = configs.index(cfg)

@@ -61,7 +61,10 @@ def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
     # Another run gave its escalating RDM the same short label as a's RDM.
     b = _piece(tmp_path / "b", {"rdm-f0.02-s0.05": RDM_ESC}, [1, 2], [0, 1], lambda *_: 7.0)
     c = _piece(tmp_path / "c", {"dd-s32-f8": DD}, [3], [0, 1], _score, drop=("kl_forwards",))
-    episodes, rows = pt.pool([a, b, c])
+    # DD with RDM's thresholds set (evaluate sets them for every method): the same DD setting.
+    dd_t = dataclasses.replace(DD, future_threshold=0.01, scratch_threshold=0.02)
+    d = _piece(tmp_path / "d", {"dd-s32-f8": dd_t}, [4], [0, 1], _score)
+    episodes, rows = pt.pool([a, b, c, d])
     by = {r["setting"]: r for r in rows}
     assert set(by) == {
         "rdm-f0.02-s0.05-escalate_within=0",
@@ -69,9 +72,9 @@ def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
         "dd-s32-f8",
     }
     dd = by["dd-s32-f8"]
-    assert (dd["n_seeds"], dd["n_episodes"]) == (3, 6)  # a's seeds 1, 2 and c's seed 3
-    per_seed = [10.0 * s + 0.5 for s in (1, 2, 3)]  # mean of episodes 0 and 1
-    assert dd["normalized_score_mean"] == pytest.approx(sum(per_seed) / 3)
+    assert (dd["n_seeds"], dd["n_episodes"]) == (4, 8)  # a's seeds 1, 2, c's 3 and d's 4
+    per_seed = [10.0 * s + 0.5 for s in (1, 2, 3, 4)]  # mean of episodes 0 and 1
+    assert dd["normalized_score_mean"] == pytest.approx(sum(per_seed) / 4)
     assert math.isnan(dd["kl_forwards_mean"])  # c's records predate the metric
     assert by["rdm-f0.02-s0.05-escalate_within=4"]["normalized_score_mean"] == 7.0
     assert by["rdm-f0.02-s0.05-escalate_within=0"]["n_seeds"] == 2
