@@ -63,11 +63,12 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
     w = 1.2 if cond is not None else None
     n_f = repair_steps or max(2, n // 5)
     x = jax.random.normal(k_x, (b, h, dim))
-    out = {}
-    for prec, m in models.items():
+    ts = (1, n // 2, n - 1)
+    res, ref_plan = {}, None
+    for prec, m in models.items():  # float32 first: its plan is the one repaired and scored
         dif = m.diffusion
         fwd = jax.jit(lambda x, t, d=dif: diff.model_x0(d, params, x, t, cond, w))
-        x0s = [fwd(x, jnp.full((b,), t, jnp.int32)) for t in (1, n // 2, n - 1)]
+        x0s = [fwd(x, jnp.full((b,), t, jnp.int32)) for t in ts]
         plan = jax.jit(
             lambda k, d=dif: (
                 diff.sample_from_scratch(
@@ -82,33 +83,14 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
                 ).x0
             )
         )(k_plan)
-        out[prec] = dict(x0=x0s, plan=plan, dif=dif)
-    ref_plan = out["float32"]["plan"]
-    report = dict(
-        checkpoint=checkpoint,
-        horizon=h,
-        n_diffusion_steps=n,
-        repair_steps=n_f,
-        plans=b,
-        condition=str(mc.condition),
-        forward={
-            f"t={t}": _stats(a, c)
-            for t, a, c in zip(
-                (1, n // 2, n - 1), out["float32"]["x0"], out["bfloat16"]["x0"], strict=True
-            )
-        },
-        plan_from_scratch=_stats(ref_plan, out["bfloat16"]["plan"]),
-    )
-    reps, kls = {}, {}
-    for prec, o in out.items():
-        dif = o["dif"]
-        reps[prec] = jax.jit(
-            lambda k, d=dif: (
+        ref_plan = plan if ref_plan is None else ref_plan
+        rep = jax.jit(
+            lambda k, d=dif, p0=ref_plan: (
                 diff.sample_from_trajectory(
                     d,
                     params,
                     k,
-                    ref_plan,
+                    p0,
                     n_f,
                     cond=cond,
                     inpaint=inpaint,
@@ -117,30 +99,32 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
                 ).x0
             )
         )(k_rep)
-        kls[prec] = np.asarray(
-            jax.jit(
-                lambda k, d=dif: (
-                    diff.plan_kl(
-                        d,
-                        params,
-                        k,
-                        ref_plan,
-                        (5, 10, 15),
-                        cond=cond,
-                        inpaint=inpaint,
-                        guidance_w=w,
-                    ).mean
-                )
-            )(k_kl),
-            np.float64,
-        )
-    report["repair"] = _stats(reps["float32"], reps["bfloat16"])
-    dkl = np.abs(kls["bfloat16"] - kls["float32"])
-    report["kl"] = dict(
-        float32=kls["float32"].tolist(),
-        bfloat16=kls["bfloat16"].tolist(),
-        max_abs_diff=float(dkl.max()),
-        max_rel_diff=float((dkl / np.maximum(np.abs(kls["float32"]), 1e-12)).max()),
+        kl = jax.jit(
+            lambda k, d=dif, p0=ref_plan: (
+                diff.plan_kl(
+                    d, params, k, p0, (5, 10, 15), cond=cond, inpaint=inpaint, guidance_w=w
+                ).mean
+            )
+        )(k_kl)
+        res[prec] = dict(x0=x0s, plan=plan, repair=rep, kl=np.asarray(kl, np.float64))
+    f32, bf16 = res["float32"], res["bfloat16"]
+    dkl = np.abs(bf16["kl"] - f32["kl"])
+    report = dict(
+        checkpoint=checkpoint,
+        horizon=h,
+        n_diffusion_steps=n,
+        repair_steps=n_f,
+        plans=b,
+        condition=str(mc.condition),
+        forward={f"t={t}": _stats(a, c) for t, a, c in zip(ts, f32["x0"], bf16["x0"], strict=True)},
+        plan_from_scratch=_stats(f32["plan"], bf16["plan"]),
+        repair=_stats(f32["repair"], bf16["repair"]),
+        kl=dict(
+            float32=f32["kl"].tolist(),
+            bfloat16=bf16["kl"].tolist(),
+            max_abs_diff=float(dkl.max()),
+            max_rel_diff=float((dkl / np.maximum(np.abs(f32["kl"]), 1e-12)).max()),
+        ),
     )
     return report
 
