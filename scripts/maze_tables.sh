@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Maze2D Medium / Large (issue 17): budget sweep on the tuning seeds, then the table on the
-# evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
+# Maze2D U-Maze / Medium / Large (issue 17): budget sweep on the tuning seeds, then the table
+# on the evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
 #   bash scripts/maze_tables.sh sweep medium   # tuning seeds 200-204 x 1
 #   DD=64,16 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES (default 2)
 #   DD=64,16 bash scripts/maze_tables.sh multi medium   # the same table on Multi2D (goal
@@ -9,13 +9,14 @@
 # repair on many steps, 3.2 and 5.3 min per Medium episode on one CPU core (session 9).
 # DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
 set -eu
-STAGE=${1:?usage: maze_tables.sh sweep|table|multi medium|large}
+STAGE=${1:?usage: maze_tables.sh sweep|table|multi umaze|medium|large}
 MAZE=${2:?}
 shift 2 # the rest passes through to experiments.evaluate / sweep
 case "$MAZE" in
+  umaze) H=128 ;;
   medium) H=256 ;;
   large) H=384 ;;
-  *) echo "unknown maze $MAZE; expected medium or large" >&2; exit 2 ;;
+  *) echo "unknown maze $MAZE; expected umaze, medium or large" >&2; exit 2 ;;
 esac
 q=$((H / 4)); e=$((H / 16)); h2=$((H / 2)); e2=$((H / 8))
 cfg=(--config=experiments/configs/maze2d.py --config.env_name="maze2d-$MAZE"
