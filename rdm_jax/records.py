@@ -148,7 +148,8 @@ def episode_records(
     return records
 
 
-def _mean_se(x: np.ndarray) -> tuple[float, float]:
+def mean_se(x: np.ndarray) -> tuple[float, float]:
+    """(mean, standard error) of x [n] (SE NaN for n < 2)."""
     x = np.asarray(x, np.float64)
     if len(x) < 2:
         return float(x.mean()), math.nan
@@ -179,7 +180,7 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         }
         for m in SUMMARY_METRICS:
             per_seed = [np.mean([r[m] for r in recs if r["seed"] == s]) for s in seeds]
-            row[f"{m}_mean"], row[f"{m}_se"] = _mean_se(np.array(per_seed))
+            row[f"{m}_mean"], row[f"{m}_se"] = mean_se(np.array(per_seed))
         rows.append(row)
     return rows
 

@@ -17,6 +17,7 @@ import dataclasses
 import math
 import os
 
+import numpy as np
 from absl import app, flags
 
 from rdm_jax import records, results_io
@@ -26,6 +27,13 @@ from rdm_jax.enums import Method
 
 _OUT = flags.DEFINE_string("out", None, "Folder of the pooled table.", required=True)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace a pooled table in --out.")
+_PAIRED = flags.DEFINE_list(
+    "paired",
+    [],
+    "Pairs A:B of methods or setting labels (e.g. rdm:dd) whose per-episode differences "
+    "A - B over the episodes both ran are written to paired.json and printed (a method "
+    "must have one setting).",
+)
 
 
 _LIKELIHOOD_FIELDS = (
@@ -103,6 +111,51 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
     return episodes, records.summarize(episodes)
 
 
+def paired_difference(episodes: list[dict], a: str, b: str, metric: str = "normalized_score"):
+    """Per-episode `metric` of `a` minus `b` (each a method or a setting label), over the
+    episodes both ran.
+
+    Episodes are matched by (seed, episode). Differences are averaged per seed first, so
+    the SE is over seeds, as in `records.summarize`.
+
+    Returns:
+      dict(a, b, setting_a, setting_b, metric, n_seeds, n_episodes, mean, se); se is NaN
+      for one seed.
+
+    Raises:
+      ValueError: a method with no setting or with several, or no episode in common.
+    """
+    by = {}
+    for m in (a, b):
+        labels = sorted({r["setting"] for r in episodes if m in (r["method"], r["setting"])})
+        if len(labels) != 1:
+            raise ValueError(
+                f"Method or setting {m!r} has settings {labels} in the pooled episodes; "
+                "expected exactly one for a paired difference (name a setting label)."
+            )
+        by[m] = (
+            labels[0],
+            {(r["seed"], r["episode"]): r[metric] for r in episodes if r["setting"] == labels[0]},
+        )
+    common = sorted(set(by[a][1]) & set(by[b][1]))
+    if not common:
+        raise ValueError(f"Methods {a!r} and {b!r} share no (seed, episode); expected some.")
+    seeds = sorted({s for s, _ in common})
+    per_seed = [np.mean([by[a][1][k] - by[b][1][k] for k in common if k[0] == s]) for s in seeds]
+    mean, se = records.mean_se(np.array(per_seed))
+    return dict(
+        a=a,
+        b=b,
+        setting_a=by[a][0],
+        setting_b=by[b][0],
+        metric=metric,
+        n_seeds=len(seeds),
+        n_episodes=len(common),
+        mean=mean,
+        se=se,
+    )
+
+
 def main(argv):
     folders = [os.path.normpath(f) for f in argv[1:]]
     out = _OUT.value
@@ -116,6 +169,19 @@ def main(argv):
     results_io.write_csv(os.path.join(out, "summary.csv"), rows, list(rows[0]))
     results_io.write_json(os.path.join(out, "sources.json"), {"pieces": folders})
     print(results_io.format_table(rows))
+    pairs = []
+    for spec in _PAIRED.value:
+        a, sep, b = spec.partition(":")
+        if not sep or not a or not b:
+            raise ValueError(f"--paired entry {spec!r} is not A:B; expected e.g. rdm:dd.")
+        d = paired_difference(episodes, a, b)
+        pairs.append(d)
+        print(
+            f"paired {a} - {b}: {d['mean']:+.1f} ± {d['se']:.1f} "
+            f"({d['n_seeds']} seeds, {d['n_episodes']} episodes)"
+        )
+    if pairs:
+        results_io.write_json(os.path.join(out, "paired.json"), pairs)
 
 
 if __name__ == "__main__":

@@ -91,3 +91,26 @@ def test_pool_rejects_repeated_episodes_and_other_checkpoints(tmp_path):
         pt.pool([a, other])
     with pytest.raises(ValueError, match="No results folders"):
         pt.pool([])
+
+
+def test_paired_difference_over_shared_episodes_with_se_over_seeds(tmp_path):
+    rdm_score = {(1, 0): 5.0, (1, 1): 7.0, (2, 0): 1.0, (2, 1): 3.0, (3, 0): 9.0}
+    a = _piece(
+        tmp_path / "a", {"rdm": RDM}, [1, 2, 3], [0, 1], lambda _, s, e: rdm_score.get((s, e), 0)
+    )
+    b = _piece(tmp_path / "b", {"dd": DD}, [1, 2], [0, 1], lambda _, s, e: float(e))
+    episodes, _ = pt.pool([a, b])
+    d = pt.paired_difference(episodes, "rdm", "dd")
+    # Seed 3 has no DD episode; seed 1: (5 - 0 + 7 - 1) / 2 = 5.5, seed 2: (1 + 2) / 2 = 1.5.
+    assert (d["n_seeds"], d["n_episodes"]) == (2, 4)
+    assert d["mean"] == pytest.approx(3.5)
+    assert d["se"] == pytest.approx(2.0)  # std(ddof=1) of (5.5, 1.5) / sqrt(2)
+    with pytest.raises(ValueError, match="'sdm' has settings \\[\\]"):
+        pt.paired_difference(episodes, "sdm", "dd")
+    two = _piece(tmp_path / "two", {"rdm-esc": RDM_ESC}, [1], [5], _score)
+    pooled = pt.pool([a, b, two])[0]
+    with pytest.raises(ValueError, match="expected exactly one"):
+        pt.paired_difference(pooled, "rdm", "dd")
+    # A setting label names one of the two RDM settings.
+    plain = next(r["setting"] for r in pooled if r["method"] == "rdm" and r["episode"] != 5)
+    assert pt.paired_difference(pooled, plain, "dd")["mean"] == pytest.approx(3.5)
