@@ -5,7 +5,7 @@ call), so a session that stops loses one piece, not the table. This reads each p
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
 that every piece has the same checkpoint, env and episode length, and writes `summary.json`,
 `summary.csv`, `episodes.json` and `sources.json` (the pieces, as given) to `--out`, then
-prints the table.
+prints the table. `--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
 
   python scripts/pool_tables.py --out=results/maze2d-large/eval/table20 \
       results/maze2d-large/eval/table20_s100 results/maze2d-large/eval/table20_s101 ...
@@ -162,6 +162,10 @@ def main(argv):
     summary_path = os.path.join(out, "summary.json")
     if os.path.exists(summary_path) and not _OVERWRITE.value:
         raise FileExistsError(f"{summary_path!r} exists; pass --overwrite to replace it.")
+    specs = [spec.partition(":")[::2] for spec in _PAIRED.value]
+    for spec, (a, b) in zip(_PAIRED.value, specs, strict=True):
+        if not a or not b or ":" not in spec:
+            raise ValueError(f"--paired entry {spec!r} is not A:B; expected e.g. rdm:dd.")
     episodes, rows = pool(folders)
     os.makedirs(out, exist_ok=True)
     results_io.write_json(os.path.join(out, "episodes.json"), episodes)
@@ -170,10 +174,7 @@ def main(argv):
     results_io.write_json(os.path.join(out, "sources.json"), {"pieces": folders})
     print(results_io.format_table(rows))
     pairs = []
-    for spec in _PAIRED.value:
-        a, sep, b = spec.partition(":")
-        if not sep or not a or not b:
-            raise ValueError(f"--paired entry {spec!r} is not A:B; expected e.g. rdm:dd.")
+    for a, b in specs:
         d = paired_difference(episodes, a, b)
         pairs.append(d)
         print(
