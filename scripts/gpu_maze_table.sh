@@ -12,8 +12,8 @@ shift
 export JAX_DEFAULT_MATMUL_PRECISION=highest PYTHONUNBUFFERED=1
 T0=$(date +%s)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+root="results/maze2d-$MAZE" # maze_tables.sh's workdir for the stage
 [ "$STAGE" = multi ] && root="results/multi2d-$MAZE"
-[ "$STAGE" = table ] && root="results/maze2d-$MAZE"
 for m in "$@"; do
   left=$((${BUDGET:-570} - ($(date +%s) - T0)))
   [ "$left" -lt 60 ] && break

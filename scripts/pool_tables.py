@@ -162,10 +162,12 @@ def main(argv):
     summary_path = os.path.join(out, "summary.json")
     if os.path.exists(summary_path) and not _OVERWRITE.value:
         raise FileExistsError(f"{summary_path!r} exists; pass --overwrite to replace it.")
-    specs = [spec.partition(":")[::2] for spec in _PAIRED.value]
-    for spec, (a, b) in zip(_PAIRED.value, specs, strict=True):
-        if not a or not b or ":" not in spec:
+    specs = []
+    for spec in _PAIRED.value:
+        a, sep, b = spec.partition(":")
+        if not (a and sep and b):
             raise ValueError(f"--paired entry {spec!r} is not A:B; expected e.g. rdm:dd.")
+        specs.append((a, b))
     episodes, rows = pool(folders)
     os.makedirs(out, exist_ok=True)
     results_io.write_json(os.path.join(out, "episodes.json"), episodes)
