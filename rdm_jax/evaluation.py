@@ -190,7 +190,8 @@ def evaluate(
       eval_env: from `make_eval_env`.
       seeds, episodes_per_seed: episode keys are fold_in(PRNGKey(seed), episode).
       first_episode: the first episode index of every seed (`episode_keys`).
-      mode: "map" (exact branch skipping) or "vmap" (lock-step; all branches execute).
+      mode: "map" (exact branch skipping), "vmap" (lock-step; all branches execute) or
+        "scheduler" (episodes in slots of one batched network call per tick).
       batch_size: episodes per compiled call (0: all). Progress is logged per call.
       log_plans: keep the plans of the first `plan_episodes` episodes in the logs, in
         observation space: `log.plan` is then [min(B, plan_episodes), T, H, obs_dim]

@@ -171,11 +171,19 @@ def _executed_vmap(planner, needed: np.ndarray, steps: int) -> np.ndarray:
     return np.full_like(needed, steps * per_step)
 
 
+def run_scheduler(episode_fn, params, keys: jax.Array) -> EpisodeLog:
+    """Placeholder: the scheduler runs planner pieces, not `episode_fn` (see `make_runner`)."""
+    raise ValueError(
+        "mode 'scheduler' has no episode_fn runner; build it with make_runner(..., "
+        "mode='scheduler') or scheduler.make_scheduler."
+    )
+
+
 class Runner(NamedTuple):
     """A way to batch episodes, with its own accounting of the forwards it executes.
 
     Attributes:
-      name: "map" or "vmap" (`c.eval.mode`).
+      name: "map", "vmap" or "scheduler" (`c.eval.mode`).
       run: `run(episode_fn, params, keys [B]) -> EpisodeLog [B, T, ...]`.
       executed: `executed(planner, needed [B], steps T) -> [B]` per-sample denoiser
         forwards the hardware runs for episodes that asked for `needed`.
@@ -190,6 +198,10 @@ RUNNERS = types.MappingProxyType(
     {
         "map": Runner("map", run_map, _executed_map),
         "vmap": Runner("vmap", run_vmap, _executed_vmap),
+        # Per episode the scheduler runs the rows its decisions need; its wasted rows (idle
+        # slots, narrow-tick padding) belong to the batch, not to an episode, and are not
+        # attributed here.
+        "scheduler": Runner("scheduler", run_scheduler, _executed_map),
     }
 )
 
@@ -207,7 +219,16 @@ def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
     `params.knobs` may be set (`ReplanConfig.knobs()`): the planner's thresholds and
     intervals are then traced, so one compiled runner of a planner built from
     `config.structure()` serves every config of that structure.
+
+    `mode="scheduler"` runs the B episodes in B slots of `scheduler.make_scheduler`
+    (one batched network call per tick, only the rows the episodes need), the fast
+    batched runner on a GPU, where `vmap` pays for every branch at every step.
     """
+    if mode == "scheduler":
+        from rdm_jax import scheduler  # scheduler imports this module
+
+        run = scheduler.make_scheduler(env, planner, episode_length, goal_fn)
+        return jax.jit(lambda params, keys: run(params, keys)[0])
     batched = runner_of(mode).run
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
     return jax.jit(lambda params, keys: batched(episode_fn, params, keys))

@@ -115,6 +115,21 @@ def test_same_seeds_same_records_and_vmap_matches_map(result):
     assert {r["forwards_executed"] for r in again.records} == {T * (3 + 3 + N)}
 
 
+def test_scheduler_mode_matches_map(result):
+    # mode="scheduler" (every episode in its own slot of one batched network call per tick)
+    # gives the map runner's records for every setting, and accounts the forwards the
+    # episodes need (its idle rows belong to the batch, not to an episode).
+    again = evaluation.evaluate(
+        LOADED, SETTINGS, ENV, SEEDS, 2, model=MODEL, mode="scheduler", log_plans=True
+    )
+    assert _comparable(again.records) == _comparable(result.records)
+    for name, log in again.logs.items():
+        np.testing.assert_allclose(log.plan, result.logs[name].plan, atol=1e-6, err_msg=name)
+    assert all(r["forwards_executed"] == r["diffusion_steps"] for r in again.records)
+    with pytest.raises(ValueError, match="mode 'scheduler' has no episode_fn runner"):
+        rollout.runner_of("scheduler").run(None, None, None)
+
+
 def test_plans_are_logged_in_observation_space(result):
     log = result.logs["rdm-f0.05-s50"]
     assert log.plan.shape == (2, T, H, DIM)  # plan_episodes = 2 of the 4 episodes

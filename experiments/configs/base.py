@@ -98,7 +98,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.episode_length = 0  # T; 0 = the env's length (Maze2D 300/600/800, else 1000).
     c.eval.epsilon = 0.0  # random-action probability (paper locomotion: 0.03).
     c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
-    c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; or "vmap".
+    c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; "vmap";
+    # or "scheduler": every episode of a call in its own slot (scheduler.py), for GPUs.
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
     # Precision of the planner's U-Net convolutions at evaluation: "" = the checkpoint's
     # (float32 for every shipped one), or "float32" / "bfloat16" (model.ModelConfig).
