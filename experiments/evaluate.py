@@ -68,6 +68,7 @@ def run_evaluation(
         log_plans=e.log_plans,
         plan_episodes=e.plan_episodes,
         controller=from_config.controller(config),
+        scheduler_options=from_config.scheduler_options(config),
         first_episode=e.get("first_episode", 0),
     )
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)

@@ -85,6 +85,26 @@ def controller(config: ml_collections.ConfigDict) -> str | None:
     return config.eval.controller or None
 
 
+def scheduler_options(config: ml_collections.ConfigDict) -> dict[str, int] | None:
+    """`config.eval`'s `slots`, `env_slots`, `min_rows` for `evaluation.evaluate` (0 = the
+    scheduler's default, dropped); None unless `config.eval.mode` is "scheduler".
+
+    Raises:
+      ValueError: a negative option, or a nonzero one with another mode (the message names
+        it).
+    """
+    e = config.eval
+    options = {k: int(e.get(k, 0)) for k in ("slots", "env_slots", "min_rows")}
+    for k, v in options.items():
+        if v < 0:
+            raise ValueError(f"eval.{k} must be >= 0 (0 = the scheduler's default); got {v}.")
+        if v and e.mode != "scheduler":
+            raise ValueError(f"eval.{k}={v} needs eval.mode='scheduler'; got {e.mode!r}.")
+    if e.mode != "scheduler":
+        return None
+    return {k: v for k, v in options.items() if v}
+
+
 def replan_config(config: ml_collections.ConfigDict, method: str, **overrides) -> rp.ReplanConfig:
     """`ReplanConfig` of `method`: `config.replan`, then `config.methods[method]`, then overrides.
 

@@ -85,6 +85,7 @@ def run_sweep(
         log_plans=s.log_plans,
         plan_episodes=e.plan_episodes,
         controller=from_config.controller(config),
+        scheduler_options=from_config.scheduler_options(config),
     )
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed

@@ -175,6 +175,7 @@ def evaluate(
     controller: str | None = None,
     model: model_lib.DiffusionModel | None = None,
     first_episode: int = 0,
+    scheduler_options: dict | None = None,
 ) -> EvalResult:
     """Runs every setting on the same (seed, episode) keys, one compile per structure.
 
@@ -192,6 +193,8 @@ def evaluate(
       first_episode: the first episode index of every seed (`episode_keys`).
       mode: "map" (exact branch skipping), "vmap" (lock-step; all branches execute) or
         "scheduler" (episodes in slots of one batched network call per tick).
+      scheduler_options: mode "scheduler" only: `slots`, `env_slots`, `min_rows` of
+        `scheduler.make_scheduler` (`rollout.make_runner`); None: its defaults.
       batch_size: episodes per compiled call (0: all). Progress is logged per call.
       log_plans: keep the plans of the first `plan_episodes` episodes in the logs, in
         observation space: `log.plan` is then [min(B, plan_episodes), T, H, obs_dim]
@@ -228,7 +231,12 @@ def evaluate(
                 model, loaded.normalizers, structure, controller=controller, log_plans=log_plans
             )
             runner = rollout.make_runner(
-                env, planner, eval_env.episode_length, eval_env.goal_fn, mode=mode
+                env,
+                planner,
+                eval_env.episode_length,
+                eval_env.goal_fn,
+                mode=mode,
+                scheduler_options=scheduler_options,
             )
             t0 = time.perf_counter()
             built[structure] = (planner, runner.lower(params, padded[:batch]).compile())

@@ -213,22 +213,38 @@ def runner_of(mode: str) -> Runner:
     return RUNNERS[mode]
 
 
-def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
+def make_runner(
+    env, planner, episode_length, goal_fn=None, mode: str = "map", scheduler_options=None
+):
     """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once).
 
     `params.knobs` may be set (`ReplanConfig.knobs()`): the planner's thresholds and
     intervals are then traced, so one compiled runner of a planner built from
     `config.structure()` serves every config of that structure.
 
-    `mode="scheduler"` runs the B episodes in B slots of `scheduler.make_scheduler`
-    (one batched network call per tick, only the rows the episodes need), the fast
-    batched runner on a GPU, where `vmap` pays for every branch at every step.
+    `mode="scheduler"` runs the B episodes through `scheduler.make_scheduler` (one batched
+    network call per tick, only the rows the episodes need), with `scheduler_options`
+    (a mapping of its `slots`, `env_slots`, `min_rows`; default: all B in flight, every
+    slot steps, full-width ticks). On a GPU it is the fast batched runner (`vmap` pays
+    for every branch at every step); on a CPU, `env_slots` and `min_rows` make it so
+    (README, batched evaluation).
+
+    Raises:
+      ValueError: `scheduler_options` with another mode, or an unknown option.
     """
+    options = dict(scheduler_options or {})
     if mode == "scheduler":
         from rdm_jax import scheduler  # scheduler imports this module
 
-        run = scheduler.make_scheduler(env, planner, episode_length, goal_fn)
+        unknown = sorted(set(options) - {"slots", "env_slots", "min_rows"})
+        if unknown:
+            raise ValueError(
+                f"Unknown scheduler options {unknown}; expected slots, env_slots, min_rows."
+            )
+        run = scheduler.make_scheduler(env, planner, episode_length, goal_fn, **options)
         return jax.jit(lambda params, keys: run(params, keys)[0])
+    if options:
+        raise ValueError(f"scheduler_options {options} need mode 'scheduler'; got {mode!r}.")
     batched = runner_of(mode).run
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
     return jax.jit(lambda params, keys: batched(episode_fn, params, keys))

@@ -116,18 +116,36 @@ def test_same_seeds_same_records_and_vmap_matches_map(result):
 
 
 def test_scheduler_mode_matches_map(result):
-    # mode="scheduler" (every episode in its own slot of one batched network call per tick)
-    # gives the map runner's records for every setting, and accounts the forwards the
-    # episodes need (its idle rows belong to the batch, not to an episode).
+    # mode="scheduler" (episodes in slots of one batched network call per tick) gives the
+    # map runner's records for every setting, and accounts the forwards the episodes need
+    # (its idle rows belong to the batch, not to an episode). 3 slots for 4 episodes: one
+    # slot is refilled; 2 env steps and at least 1 row per tick.
+    options = {"slots": 3, "env_slots": 2, "min_rows": 1}
     again = evaluation.evaluate(
-        LOADED, SETTINGS, ENV, SEEDS, 2, model=MODEL, mode="scheduler", log_plans=True
+        LOADED,
+        SETTINGS,
+        ENV,
+        SEEDS,
+        2,
+        model=MODEL,
+        mode="scheduler",
+        log_plans=True,
+        scheduler_options=options,
     )
-    assert _comparable(again.records) == _comparable(result.records)
+    # Other batch widths reorder float32 sums: returns agree to rounding, the rest exactly.
+    for a, b in zip(_comparable(again.records), _comparable(result.records), strict=True):
+        assert a.pop("return") == pytest.approx(b.pop("return"), rel=1e-6, abs=1e-6)
+        assert a == b
     for name, log in again.logs.items():
         np.testing.assert_allclose(log.plan, result.logs[name].plan, atol=1e-6, err_msg=name)
     assert all(r["forwards_executed"] == r["diffusion_steps"] for r in again.records)
     with pytest.raises(ValueError, match="mode 'scheduler' has no episode_fn runner"):
         rollout.runner_of("scheduler").run(None, None, None)
+    planner = toys.make("rdm")
+    with pytest.raises(ValueError, match=r"Unknown scheduler options \['slot'\]"):
+        rollout.make_runner(ENV.env, planner, T, mode="scheduler", scheduler_options={"slot": 2})
+    with pytest.raises(ValueError, match="need mode 'scheduler'; got 'map'"):
+        rollout.make_runner(ENV.env, planner, T, scheduler_options=options)
 
 
 def test_plans_are_logged_in_observation_space(result):

@@ -329,3 +329,18 @@ def test_configs_build_every_method_and_document_every_field(name):
     for i, line in enumerate(lines):
         if re.match(r"^\s+c\.[\w.]+ = ", line):
             assert "#" in line or lines[i - 1].strip().startswith("#"), (name, line)
+
+
+def test_scheduler_options_come_from_eval_and_need_scheduler_mode():
+    c = tiny.get_config()
+    assert from_config.scheduler_options(c) is None  # mode "map"
+    c.eval.mode = "scheduler"
+    assert from_config.scheduler_options(c) == {}  # zeros: the scheduler's defaults
+    c.eval.env_slots, c.eval.min_rows = 8, 4
+    assert from_config.scheduler_options(c) == {"env_slots": 8, "min_rows": 4}
+    c.eval.slots = -1
+    with pytest.raises(ValueError, match=r"eval.slots must be >= 0 .*got -1"):
+        from_config.scheduler_options(c)
+    c.eval.slots, c.eval.mode = 0, "vmap"
+    with pytest.raises(ValueError, match=r"eval.env_slots=8 needs eval.mode='scheduler'"):
+        from_config.scheduler_options(c)

@@ -99,7 +99,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.epsilon = 0.0  # random-action probability (paper locomotion: 0.03).
     c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
     c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; "vmap";
-    # or "scheduler": every episode of a call in its own slot (scheduler.py), for GPUs.
+    # or "scheduler": episodes in slots of one batched network call per tick (scheduler.py).
+    c.eval.slots = 0  # scheduler: episodes in flight (0 = every episode of a call).
+    c.eval.env_slots = 0  # scheduler: envs stepped per tick (0 = all slots; CPU: 8).
+    c.eval.min_rows = 0  # scheduler: narrowest network call (0 = always full; CPU: 8).
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
     # Precision of the planner's U-Net convolutions at evaluation: "" = the checkpoint's
     # (float32 for every shipped one), or "float32" / "bfloat16" (model.ModelConfig).
