@@ -28,6 +28,7 @@ from rdm_jax import planner as planner_lib
 from rdm_jax import progress as progress_lib
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
+from rdm_jax import scheduler as scheduler_lib
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
@@ -194,7 +195,7 @@ def evaluate(
       mode: "map" (exact branch skipping), "vmap" (lock-step; all branches execute) or
         "scheduler" (episodes in slots of one batched network call per tick).
       scheduler_options: mode "scheduler" only: `slots`, `env_slots`, `min_rows` of
-        `scheduler.make_scheduler` (`rollout.make_runner`); None: its defaults.
+        `scheduler.make_scheduler` (`scheduler.make_runner`); None: its defaults.
       batch_size: episodes per compiled call (0: all). Progress is logged per call.
       log_plans: keep the plans of the first `plan_episodes` episodes in the logs, in
         observation space: `log.plan` is then [min(B, plan_episodes), T, H, obs_dim]
@@ -230,14 +231,15 @@ def evaluate(
             planner = planner_lib.make_planner(
                 model, loaded.normalizers, structure, controller=controller, log_plans=log_plans
             )
-            runner = rollout.make_runner(
-                env,
-                planner,
-                eval_env.episode_length,
-                eval_env.goal_fn,
-                mode=mode,
-                scheduler_options=scheduler_options,
-            )
+            args = (env, planner, eval_env.episode_length, eval_env.goal_fn)
+            if mode == "scheduler":
+                runner = scheduler_lib.make_runner(*args, options=scheduler_options)
+            elif scheduler_options:
+                raise ValueError(
+                    f"scheduler_options {scheduler_options} need mode 'scheduler'; got {mode!r}."
+                )
+            else:
+                runner = rollout.make_runner(*args, mode=mode)
             t0 = time.perf_counter()
             built[structure] = (planner, runner.lower(params, padded[:batch]).compile())
             compile_s = time.perf_counter() - t0

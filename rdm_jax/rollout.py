@@ -172,10 +172,9 @@ def _executed_vmap(planner, needed: np.ndarray, steps: int) -> np.ndarray:
 
 
 def run_scheduler(episode_fn, params, keys: jax.Array) -> EpisodeLog:
-    """Placeholder: the scheduler runs planner pieces, not `episode_fn` (see `make_runner`)."""
+    """Placeholder: the scheduler runs planner pieces, not `episode_fn`."""
     raise ValueError(
-        "mode 'scheduler' has no episode_fn runner; build it with make_runner(..., "
-        "mode='scheduler') or scheduler.make_scheduler."
+        "mode 'scheduler' has no episode_fn runner; build it with scheduler.make_runner."
     )
 
 
@@ -213,38 +212,22 @@ def runner_of(mode: str) -> Runner:
     return RUNNERS[mode]
 
 
-def make_runner(
-    env, planner, episode_length, goal_fn=None, mode: str = "map", scheduler_options=None
-):
+def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
     """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once).
 
     `params.knobs` may be set (`ReplanConfig.knobs()`): the planner's thresholds and
     intervals are then traced, so one compiled runner of a planner built from
     `config.structure()` serves every config of that structure.
 
-    `mode="scheduler"` runs the B episodes through `scheduler.make_scheduler` (one batched
-    network call per tick, only the rows the episodes need), with `scheduler_options`
-    (a mapping of its `slots`, `env_slots`, `min_rows`; default: all B in flight, every
-    slot steps, full-width ticks). On a GPU it is the fast batched runner (`vmap` pays
-    for every branch at every step); on a CPU, `env_slots` and `min_rows` make it so
-    (README, batched evaluation).
-
     Raises:
-      ValueError: `scheduler_options` with another mode, or an unknown option.
+      ValueError: mode "scheduler", whose runner is `scheduler.make_runner` (the scheduler
+        builds on this module), or an unknown mode.
     """
-    options = dict(scheduler_options or {})
     if mode == "scheduler":
-        from rdm_jax import scheduler  # scheduler imports this module
-
-        unknown = sorted(set(options) - {"slots", "env_slots", "min_rows"})
-        if unknown:
-            raise ValueError(
-                f"Unknown scheduler options {unknown}; expected slots, env_slots, min_rows."
-            )
-        run = scheduler.make_scheduler(env, planner, episode_length, goal_fn, **options)
-        return jax.jit(lambda params, keys: run(params, keys)[0])
-    if options:
-        raise ValueError(f"scheduler_options {options} need mode 'scheduler'; got {mode!r}.")
+        raise ValueError(
+            "mode 'scheduler' is built by scheduler.make_runner (same signature, plus its "
+            "options); rollout.make_runner builds 'map' and 'vmap'."
+        )
     batched = runner_of(mode).run
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
     return jax.jit(lambda params, keys: batched(episode_fn, params, keys))

@@ -373,6 +373,28 @@ def make_scheduler(
     return jax.jit(run)
 
 
+def make_runner(env, planner, episode_length, goal_fn=None, options=None):
+    """`rollout.make_runner` for mode "scheduler": a jitted `runner(params, keys [B]) ->
+    EpisodeLog [B, T, ...]` that runs the B episodes through `make_scheduler`.
+
+    `options`: a mapping of `make_scheduler`'s `slots`, `env_slots`, `min_rows` (default:
+    all B in flight, every slot steps, full-width ticks). On a GPU this is the fast batched
+    runner (`vmap` pays for every branch at every step); on a CPU, `env_slots` and
+    `min_rows` make it so (README, batched evaluation).
+
+    Raises:
+      ValueError: an unknown option (the message lists the known ones).
+    """
+    options = dict(options or {})
+    unknown = sorted(set(options) - {"slots", "env_slots", "min_rows"})
+    if unknown:
+        raise ValueError(
+            f"Unknown scheduler options {unknown}; expected slots, env_slots, min_rows."
+        )
+    run = make_scheduler(env, planner, episode_length, goal_fn, **options)
+    return jax.jit(lambda params, keys: run(params, keys)[0])
+
+
 def _rows(mask, a):
     """`mask` [S] reshaped to broadcast against `a` [S, ...]."""
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))

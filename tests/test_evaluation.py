@@ -20,7 +20,7 @@ import pytest
 import toys
 from toys import DIM, IDENTITY, X_STAR, H, N
 
-from rdm_jax import calibration, evaluation, plotting, results_io, rollout
+from rdm_jax import calibration, evaluation, plotting, results_io, rollout, scheduler
 from rdm_jax import planner as planner_lib
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
@@ -143,9 +143,13 @@ def test_scheduler_mode_matches_map(result):
         rollout.runner_of("scheduler").run(None, None, None)
     planner = toys.make("rdm")
     with pytest.raises(ValueError, match=r"Unknown scheduler options \['slot'\]"):
-        rollout.make_runner(ENV.env, planner, T, mode="scheduler", scheduler_options={"slot": 2})
+        scheduler.make_runner(ENV.env, planner, T, options={"slot": 2})
+    with pytest.raises(ValueError, match=r"is built by scheduler\.make_runner"):
+        rollout.make_runner(ENV.env, planner, T, mode="scheduler")
     with pytest.raises(ValueError, match="need mode 'scheduler'; got 'map'"):
-        rollout.make_runner(ENV.env, planner, T, scheduler_options=options)
+        evaluation.evaluate(
+            LOADED, SETTINGS[:1], ENV, SEEDS, model=MODEL, scheduler_options=options
+        )
 
 
 def test_plans_are_logged_in_observation_space(result):
