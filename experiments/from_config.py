@@ -19,7 +19,7 @@ import jax
 import ml_collections
 from absl import logging
 
-from rdm_jax import calibration, evaluation, results_io, training
+from rdm_jax import calibration, evaluation, results_io, scheduler, training
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
@@ -94,7 +94,7 @@ def scheduler_options(config: ml_collections.ConfigDict) -> dict[str, int] | Non
         it).
     """
     e = config.eval
-    options = {k: int(e.get(k, 0)) for k in ("slots", "env_slots", "min_rows")}
+    options = {k: int(e.get(k, 0)) for k in scheduler.OPTIONS}
     for k, v in options.items():
         if v < 0:
             raise ValueError(f"eval.{k} must be >= 0 (0 = the scheduler's default); got {v}.")

@@ -207,6 +207,10 @@ def evaluate(
     Returns:
       EvalResult (records, logs and timing in the order of `settings`).
     """
+    if scheduler_options and mode != "scheduler":
+        raise ValueError(
+            f"scheduler_options {scheduler_options} need mode 'scheduler'; got {mode!r}."
+        )
     labels = settings_lib.setting_labels(settings)
     mc = loaded.config
     env = eval_env.env
@@ -234,10 +238,6 @@ def evaluate(
             args = (env, planner, eval_env.episode_length, eval_env.goal_fn)
             if mode == "scheduler":
                 runner = scheduler_lib.make_runner(*args, options=scheduler_options)
-            elif scheduler_options:
-                raise ValueError(
-                    f"scheduler_options {scheduler_options} need mode 'scheduler'; got {mode!r}."
-                )
             else:
                 runner = rollout.make_runner(*args, mode=mode)
             t0 = time.perf_counter()

@@ -373,6 +373,10 @@ def make_scheduler(
     return jax.jit(run)
 
 
+# `make_scheduler`'s keyword options that `make_runner` (and `config.eval`) pass through.
+OPTIONS = ("slots", "env_slots", "min_rows")
+
+
 def make_runner(env, planner, episode_length, goal_fn=None, options=None):
     """`rollout.make_runner` for mode "scheduler": a jitted `runner(params, keys [B]) ->
     EpisodeLog [B, T, ...]` that runs the B episodes through `make_scheduler`.
@@ -386,11 +390,9 @@ def make_runner(env, planner, episode_length, goal_fn=None, options=None):
       ValueError: an unknown option (the message lists the known ones).
     """
     options = dict(options or {})
-    unknown = sorted(set(options) - {"slots", "env_slots", "min_rows"})
+    unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
-        raise ValueError(
-            f"Unknown scheduler options {unknown}; expected slots, env_slots, min_rows."
-        )
+        raise ValueError(f"Unknown scheduler options {unknown}; expected {', '.join(OPTIONS)}.")
     run = make_scheduler(env, planner, episode_length, goal_fn, **options)
     return jax.jit(lambda params, keys: run(params, keys)[0])
 
