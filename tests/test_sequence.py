@@ -198,6 +198,38 @@ def test_errors():
     ds = make_sequence_dataset(data, SequenceConfig(horizon=2, max_path_length=5))
     with pytest.raises(ValueError, match="batch_size=0"):
         sample_batch(ds, jax.random.key(0), 0)
+    with pytest.raises(ValueError, match=r"rest_dims=\(2, 2\); expected distinct"):
+        SequenceConfig(horizon=2, max_path_length=5, rest_dims=(2, 2))
+    with pytest.raises(ValueError, match=r"rest_dims=\(-1,\)"):
+        SequenceConfig(horizon=2, max_path_length=5, rest_dims=(-1,))
+    with pytest.raises(ValueError, match=r"rest_dims \[3\] are not observation channels.*\[0, 3\)"):
+        make_sequence_dataset(data, SequenceConfig(horizon=2, max_path_length=5, rest_dims=(1, 3)))
+
+
+def test_rest_padding_zeroes_velocity_channels_of_padded_steps_only():
+    """With rest_dims, padded steps keep the last state's other channels and zero those."""
+    lengths = [6, 2, 4]
+    data = _tagged_data(lengths, ["terminal", "timeout", "terminal"])
+    edge = make_sequence_dataset(data, SequenceConfig(horizon=4, max_path_length=10))
+    rest = make_sequence_dataset(
+        data, SequenceConfig(horizon=4, max_path_length=10, rest_dims=(2,))
+    )
+    # The same normalizer (fit on real steps only) and windows.
+    np.testing.assert_array_equal(rest.indices, edge.indices)
+    np.testing.assert_allclose(rest.obs_normalizer.mins, edge.obs_normalizer.mins)
+    e_obs = np.asarray(edge.obs_normalizer.unnormalize(edge.observations))
+    r_obs = np.asarray(rest.obs_normalizer.unnormalize(rest.observations))
+    real = np.arange(e_obs.shape[1])[None, :] < np.array(lengths)[:, None]  # [E, L]
+    np.testing.assert_allclose(r_obs[real], e_obs[real], atol=1e-5)
+    np.testing.assert_allclose(r_obs[~real][:, :2], e_obs[~real][:, :2], atol=1e-5)
+    np.testing.assert_allclose(r_obs[~real][:, 2], 0.0, atol=1e-5)
+    assert (np.abs(e_obs[~real][:, 2]) > 0.4).all()  # edge padding kept the last 0.5 * step
+    # Goals of windows that end in padding are the rest state too.
+    batch = sample_batch(rest, jax.random.key(1), 256)
+    goals = np.asarray(rest.obs_normalizer.unnormalize(batch.goals))
+    padded_end = ~np.asarray(batch.valid[:, -1])
+    assert padded_end.any()
+    np.testing.assert_allclose(goals[padded_end, 2], 0.0, atol=1e-5)
 
 
 def test_gaussian_normalizer_plumbing():

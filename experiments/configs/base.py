@@ -38,6 +38,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.returns_scale = 1.0  # returns-to-go divisor (returns planners).
     c.data.termination_penalty = 0.0  # reward added at true terminations.
     c.data.normalizer = "limits"  # "limits" (Diffuser: data range to [-1, 1]) | "gaussian" | "cdf".
+    c.data.rest_dims = ()  # obs channels zeroed on padded steps (velocities; () = edge padding).
 
     c.train = ml_collections.ConfigDict()  # optimization (training.TrainConfig).
     c.train.learning_rate = 2e-4  # Adam step size (paper: 2e-4).

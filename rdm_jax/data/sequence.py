@@ -8,9 +8,13 @@ window index table.
 Padding: after an episode ends its LAST observation is repeated (edge padding) and the
 action is the zero action. Diffuser pads with zeros, which puts a physically impossible
 "teleport to the origin" inside windows that overlap an episode end. A repeated final
-state is a plausible rest, and it is exactly what RDM's future-context replanning feeds
-the model ("drop the executed states, repeat the last one to fill the horizon"), so
-training and replanning see the same kind of tail. `Batch.valid` marks the real steps.
+state is what RDM's future-context replanning feeds the model ("drop the executed states,
+repeat the last one to fill the horizon"). Where the observation holds velocities, a
+repeated state is a rest only with its velocities zeroed: `rest_dims` names those
+channels, set to 0 (raw units) on every padded step. Without it, a Maze2D segment that
+ends at the goal at speed pads into "standing still at speed", the planner learns such
+tails, and the PD tracker, which follows planned velocities, pushes the agent off the
+goal (BUILD_NOTES.md, session 18). `Batch.valid` marks the real steps.
 
 Decisions that differ from the Diffuser / DD code, all deliberate:
 - With padding, a window may start at any real step of an episode (Diffuser stops
@@ -69,8 +73,17 @@ class SequenceConfig:
     # Maze2D: plans are conditioned on the window's last state, inpainted at position
     # H-1. Read by training/planning code; `Batch.goals` always carries that state.
     goal_conditioned: bool = False
+    # Observation channels set to 0 (raw units, before normalizing) on padded steps, so
+    # the padded tail is a state at rest: the velocity channels (Maze2D: (2, 3), qvel).
+    # () = plain edge padding (every channel of the last state repeated).
+    rest_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "rest_dims", tuple(int(d) for d in self.rest_dims))
+        if any(d < 0 for d in self.rest_dims) or len(set(self.rest_dims)) != len(self.rest_dims):
+            raise ValueError(
+                f"rest_dims={self.rest_dims}; expected distinct observation channels >= 0."
+            )
         if self.horizon < 1 or self.max_path_length < 1:
             raise ValueError(
                 f"horizon={self.horizon}, max_path_length={self.max_path_length}; "
@@ -206,7 +219,17 @@ def make_sequence_dataset(data: TransitionData, config: SequenceConfig) -> Seque
 
     obs_norm = fit_normalizer(config.normalizer, data.observations[kept_steps])
     act_norm = fit_normalizer(config.normalizer, data.actions[kept_steps])
-    observations = np.asarray(obs_norm.normalize(data.observations))[flat]  # [E, L, obs]
+    bad = [d for d in config.rest_dims if d >= data.obs_dim]
+    if bad:
+        raise ValueError(
+            f"rest_dims {bad} are not observation channels; expected channels in "
+            f"[0, {data.obs_dim})."
+        )
+    raw = np.asarray(data.observations, np.float32)[flat]  # [E, L, obs], edge-padded
+    if config.rest_dims:  # padded steps at rest: their velocity channels zeroed
+        dims = list(config.rest_dims)
+        raw[..., dims] = np.where(real[..., None], raw[..., dims], 0.0)
+    observations = np.asarray(obs_norm.normalize(raw))  # [E, L, obs]
     zero_action = np.asarray(act_norm.normalize(np.zeros(data.act_dim, np.float32)))
     actions = np.where(
         real[..., None], np.asarray(act_norm.normalize(data.actions))[flat], zero_action
