@@ -38,16 +38,22 @@ from rdm_jax.data import load_d4rl, make_sequence_dataset
 _RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call", "keep_period")
 
 
+def _as_json(value: Any) -> Any:
+    """`value` as it reads back from the JSON checkpoint metadata (tuples become lists)."""
+    return json.loads(json.dumps(value))
+
+
 def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
     """Raises ValueError if the workdir's checkpoint was made with another config."""
     ckpt.check_workdir_config(workdir, mc)
     meta = ckpt.read_meta(workdir)
     saved_tc = {k: v for k, v in meta["train_config"].items() if k not in _RESUMABLE}
-    want_tc = {k: v for k, v in tc.to_dict().items() if k not in _RESUMABLE}
+    # Compared as the metadata stores them (JSON: tuples come back as lists).
+    want_tc = {k: v for k, v in _as_json(tc.to_dict()).items() if k not in _RESUMABLE}
     diffs = {k: (saved_tc.get(k), v) for k, v in want_tc.items() if saved_tc.get(k) != v}
     saved_extra = meta.get("extra", {})
     for k in ("dataset", "sequence_config"):
-        if saved_extra.get(k) != extra[k]:
+        if saved_extra.get(k) != _as_json(extra[k]):
             diffs[k] = (saved_extra.get(k), extra[k])
     if diffs:
         detail = "; ".join(f"{k}: saved {a!r} vs requested {b!r}" for k, (a, b) in diffs.items())

@@ -5,7 +5,7 @@
 #   source scripts/gpu_setup.sh && bash scripts/gpu_round3.sh "$OUT" hopper-medium-expert ...
 # Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget;
 # BENCH_PIECES=profile runs benchmarks/profile_closed_loop.py instead of the harness),
-# DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
+# BENCH_S=0 skips them, DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
 # warm-start from), BENCH_PIECES / BENCH_CONFIGS (harness pieces and configs), TRAIN_ARGS (extra
 # experiments.train flags for every planner, e.g. --config.train.batch_size=256).
 set -u
@@ -21,14 +21,16 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$W/logs/gp
 steps=()
 [ -n "${DATA_STEPS:-}" ] && steps=(--num_steps="$DATA_STEPS")
 
+declare -A data_pid
 for ds in "$@"; do
   lockstep=()
   case "$ds" in hopper-* | walker2d-*) lockstep=(--num_envs=64) ;; esac
   JAX_PLATFORMS=cpu python experiments/make_dataset.py --dataset="$ds" "${lockstep[@]}" \
     "${steps[@]}" --out="$W/data/$ds.hdf5" >"$W/logs/data_$ds.log" 2>&1 &
+  data_pid[$ds]=$!
 done
 
-(
+[ "$BENCH_S" -gt 0 ] && (
   if [ "${BENCH_PIECES:-}" = profile ]; then
     # The closed-loop profile (benchmarks/profile_closed_loop.py) of the shipped hopper.
     timeout "$BENCH_S" python benchmarks/profile_closed_loop.py --episodes=5 \
@@ -43,8 +45,6 @@ done
   fi
 ) >"$W/logs/bench.log" 2>&1
 echo "benchmarks done at $(($(date +%s) - T0)) s"
-wait # datasets
-echo "datasets done at $(($(date +%s) - T0)) s"
 
 frac=$(python -c "print(round(0.8 / $#, 2))")
 for ds in "$@"; do
@@ -58,6 +58,8 @@ for ds in "$@"; do
   esac
   init=()
   [ -n "${INIT_DIR:-}" ] && init=(--init_from="$INIT_DIR/$ds")
+  wait "${data_pid[$ds]}" # each planner starts as soon as its own dataset is there
+  echo "dataset $ds done at $(($(date +%s) - T0)) s"
   # shellcheck disable=SC2086
   XLA_PYTHON_CLIENT_MEM_FRACTION=$frac python -m experiments.train "${cfg[@]}" "${init[@]}" \
     ${TRAIN_ARGS:-} \
