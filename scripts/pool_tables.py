@@ -3,7 +3,8 @@
 Long tables run in pieces on the CPU (one seed, or one method, per `experiments.evaluate`
 call), so a session that stops loses one piece, not the table. This reads each piece's
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
-that every piece has the same checkpoint, env and episode length, and writes `summary.json`,
+that every piece has the same checkpoint (path and step: a retrained planner keeps its path),
+env and episode length, and writes `summary.json`,
 `summary.csv`, `episodes.json` and `sources.json` (the pieces, as given) to `--out`, then
 prints the table. `--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
 
@@ -68,7 +69,7 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
 
     Raises:
       ValueError: no folders, a (setting, seed, episode) in two pieces, or pieces whose
-        checkpoint, eval env or episode length differ.
+        checkpoint (path or step), eval env or episode length differ.
     """
     if not folders:
         raise ValueError("No results folders given; expected one or more evaluate folders.")
@@ -76,11 +77,16 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
     for folder in folders:
         res = results_io.load_results(folder)
         meta = res["meta"]
-        here = (meta["checkpoint"], meta["env_name"], meta["episode_length"])
+        here = (
+            meta["checkpoint"],
+            meta.get("checkpoint_step"),
+            meta["env_name"],
+            meta["episode_length"],
+        )
         if where is not None and here != where[0]:
             raise ValueError(
-                f"{folder!r} holds {here} but {where[1]!r} holds {where[0]} (checkpoint, env, "
-                "episode length); expected one of each."
+                f"{folder!r} holds {here} but {where[1]!r} holds {where[0]} (checkpoint, "
+                "checkpoint step, env, episode length); expected one of each."
             )
         where = where or (here, folder)
         index = {}

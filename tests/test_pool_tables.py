@@ -23,7 +23,7 @@ RDM_ESC = dataclasses.replace(RDM, escalate_within=4)  # the same short label as
 DD = rp.ReplanConfig(method="dd", scratch_interval=32, future_interval=8)
 
 
-def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=()):
+def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=(), step=None):
     """Writes an evaluate-like folder: {label: config} settings, one record per episode
     (without the metrics in `drop`, as records written before those metrics existed)."""
     os.makedirs(path)
@@ -42,6 +42,7 @@ def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=()
     ]
     meta = dict(
         checkpoint=checkpoint,
+        checkpoint_step=step,
         env_name="maze2d-large",
         episode_length=800,
         settings={k: dataclasses.asdict(v) for k, v in settings.items()},
@@ -89,6 +90,10 @@ def test_pool_rejects_repeated_episodes_and_other_checkpoints(tmp_path):
     other = _piece(tmp_path / "other", {"dd-s32-f8": DD}, [2], [0], _score, checkpoint="ck/x")
     with pytest.raises(ValueError, match="ck/x"):
         pt.pool([a, other])
+    # A retrained planner at the same path: its step tells the pieces apart.
+    retrained = _piece(tmp_path / "retrained", {"dd-s32-f8": DD}, [2], [0], _score, step=9)
+    with pytest.raises(ValueError, match=r"'ck/maze', 9,"):
+        pt.pool([a, retrained])
     with pytest.raises(ValueError, match="No results folders"):
         pt.pool([])
 
