@@ -191,6 +191,20 @@ def test_env_contract_and_registry(maze_envs):
     assert env.mj_model.opt.timestep == pytest.approx(0.01)
 
 
+def test_maze_config_rest_dims_are_the_velocity_channels(fns, maze_envs):
+    # The padded steps of maze training windows are set to rest by zeroing these channels
+    # (SequenceConfig.rest_dims); they must be qvel, not position.
+    from experiments.configs import maze2d as maze_config
+
+    env = maze_envs["umaze"]
+    state = _place(fns, env, [1.2, 0.8], goal=jnp.asarray([1.0, 1.0]))
+    s = maze2d.maze_step(env.params, env.config, state, jnp.asarray([0.5, -0.3]))
+    dims = list(maze_config.get_config().data.rest_dims)
+    assert dims == [2, 3]
+    np.testing.assert_array_equal(s.obs[jnp.asarray(dims)], s.pipeline_state.qvel)
+    assert float(jnp.abs(s.pipeline_state.qvel).max()) > 0  # moving: the check has teeth
+
+
 def test_action_validation(fns):
     env = envs.make("maze2d-umaze", check_finite_actions=True)  # FiniteActionCheck
     state = _place(fns, env, [1.0, 1.0])
