@@ -16,7 +16,6 @@ a resumed run's file hides what an earlier one logged past the resumed step.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shutil
@@ -38,22 +37,16 @@ from rdm_jax.data import load_d4rl, make_sequence_dataset
 _RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call", "keep_period")
 
 
-def _as_json(value: Any) -> Any:
-    """`value` as it reads back from the JSON checkpoint metadata (tuples become lists)."""
-    return json.loads(json.dumps(value))
-
-
 def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
     """Raises ValueError if the workdir's checkpoint was made with another config."""
     ckpt.check_workdir_config(workdir, mc)
     meta = ckpt.read_meta(workdir)
     saved_tc = {k: v for k, v in meta["train_config"].items() if k not in _RESUMABLE}
-    # Compared as the metadata stores them (JSON: tuples come back as lists).
-    want_tc = {k: v for k, v in _as_json(tc.to_dict()).items() if k not in _RESUMABLE}
+    want_tc = {k: v for k, v in tc.to_dict().items() if k not in _RESUMABLE}
     diffs = {k: (saved_tc.get(k), v) for k, v in want_tc.items() if saved_tc.get(k) != v}
     saved_extra = meta.get("extra", {})
     for k in ("dataset", "sequence_config"):
-        if saved_extra.get(k) != _as_json(extra[k]):
+        if saved_extra.get(k) != extra[k]:
             diffs[k] = (saved_extra.get(k), extra[k])
     if diffs:
         detail = "; ".join(f"{k}: saved {a!r} vs requested {b!r}" for k, (a, b) in diffs.items())
@@ -99,7 +92,7 @@ def train(
         "dataset": os.path.abspath(config.dataset),
         "dataset_transitions": data.num_transitions,
         "dataset_metadata": {k: v for k, v in data.metadata.items()},
-        "sequence_config": dataclasses.asdict(seq),
+        "sequence_config": seq.to_dict(),  # JSON form: compared with the saved one
     }
     if ckpt.latest_step(workdir) is not None:
         if overwrite:

@@ -4,8 +4,8 @@
 # side and come back as float16 exports (tarred), with logs and benchmark JSON.
 #   source scripts/gpu_setup.sh && bash scripts/gpu_round3.sh "$OUT" hopper-medium-expert ...
 # Env overrides: TRAIN_END (s from start when training stops), BENCH_S (benchmark budget;
-# BENCH_PIECES=profile runs benchmarks/profile_closed_loop.py instead of the harness),
-# BENCH_S=0 skips them, DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
+# 0 skips them; BENCH_PIECES=profile runs benchmarks/profile_closed_loop.py instead of the
+# harness), DATA_STEPS (dataset size; default D4RL's), INIT_DIR (folder of <dataset>/ exports to
 # warm-start from), BENCH_PIECES / BENCH_CONFIGS (harness pieces and configs), TRAIN_ARGS (extra
 # experiments.train flags for every planner, e.g. --config.train.batch_size=256).
 set -u

@@ -78,6 +78,12 @@ class SequenceConfig:
     # () = plain edge padding (every channel of the last state repeated).
     rest_dims: tuple[int, ...] = ()
 
+    def to_dict(self) -> dict:
+        """JSON-serializable dict (as the checkpoint metadata stores it: lists, not tuples)."""
+        d = dataclasses.asdict(self)
+        d["rest_dims"] = list(self.rest_dims)
+        return d
+
     def __post_init__(self):
         object.__setattr__(self, "rest_dims", tuple(int(d) for d in self.rest_dims))
         if any(d < 0 for d in self.rest_dims) or len(set(self.rest_dims)) != len(self.rest_dims):
