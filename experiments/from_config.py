@@ -165,6 +165,8 @@ def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
         env_name,
         epsilon=config.eval.epsilon,
         disturbance=config.eval.get("disturbance", "none"),
+        push_prob=config.eval.get("push_prob", 0.0),
+        push_scale=config.eval.get("push_scale", 0.0),
         episode_length=config.eval.episode_length or None,
         goal_conditioned=mc.condition == "goal",
         **_dict(config.get("env_kwargs", {})),
@@ -308,6 +310,13 @@ def repo_argv(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def push_meta(config: ml_collections.ConfigDict) -> dict[str, float] | None:
+    """{"prob", "scale"} of the evaluation's random pushes, or None without pushes."""
+    prob = float(config.eval.get("push_prob", 0.0))
+    scale = float(config.eval.get("push_scale", 0.0))
+    return {"prob": prob, "scale": scale} if prob or scale else None
+
+
 def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str, Any]:
     """The meta.json fields shared by evaluate and sweep."""
     return {
@@ -318,6 +327,7 @@ def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str
         "episode_length": eval_env.episode_length,
         "epsilon": config.eval.epsilon,
         "disturbance": config.eval.get("disturbance", "none"),
+        "push": push_meta(config),
         "seeds": list(seeds),
         "episodes_per_seed": config.eval.episodes_per_seed,
         "first_episode": config.eval.get("first_episode", 0),

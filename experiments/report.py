@@ -85,6 +85,8 @@ def _title(meta: dict[str, Any], results_dir: str) -> tuple[str, list[str]]:
     ]
     if meta.get("disturbance", "none") != "none":  # manipulation (DisturbanceWrapper)
         facts.append(f"disturbance: {meta['disturbance']}")
+    if meta.get("push"):  # random pushes (InterventionWrapper)
+        facts.append(f"random pushes: p = {meta['push']['prob']}, scale {meta['push']['scale']}")
     if meta.get("episode_length") is not None:
         facts.append(f"episode length: {meta['episode_length']}")
     for key in ("date", "created", "timestamp"):

@@ -30,14 +30,15 @@ from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax import scheduler as scheduler_lib
 from rdm_jax import settings as settings_lib
-from rdm_jax.envs.wrappers import StochasticActionWrapper
+from rdm_jax.envs.wrappers import InterventionWrapper, RandomIntervention, StochasticActionWrapper
 
 
 class EvalEnv(NamedTuple):
     """An environment set up for evaluation.
 
     Attributes:
-      env: brax-style env (wrapped with `StochasticActionWrapper` when epsilon > 0).
+      env: brax-style env (wrapped with `InterventionWrapper` when push_prob > 0, then with
+        `StochasticActionWrapper` when epsilon > 0).
       name: env name ("maze2d-umaze", "hopper", ...).
       episode_length: T, steps of the episode scan.
       goal_fn: env_state -> goal [obs_dim] for goal-conditioned planners, else None.
@@ -56,6 +57,8 @@ def make_eval_env(
     episode_length: int | None = None,
     goal_conditioned: bool = False,
     disturbance: str = "none",
+    push_prob: float = 0.0,
+    push_scale: float = 0.0,
     **env_kwargs: Any,
 ) -> EvalEnv:
     """Builds env `name` for evaluation.
@@ -67,6 +70,10 @@ def make_eval_env(
       goal_conditioned: pass the maze goal (`rollout.maze_goal`) to the planner.
       disturbance: manipulation only: one of `manipulation.DISTURBANCES` ("none", "grasp",
         "nudge", "both"; `manipulation.DisturbanceWrapper`).
+      push_prob: random pushes (mazes and MJX locomotion): per-step probability that
+        qvel += push_scale * N(0, I) after the physics (`envs.wrappers.RandomIntervention`,
+        kind "push"; the observation the step returns is the pushed state). 0 = none.
+      push_scale: standard deviation of a push (qvel units: m/s, rad/s); > 0 iff push_prob > 0.
       **env_kwargs: forwarded to `envs.make` (e.g. physics="gym" for locomotion). NaN checks of
         actions are off (`envs.make`'s default) unless `check_finite_actions=True` is passed;
         records flag non-finite episodes instead.
@@ -81,6 +88,8 @@ def make_eval_env(
         from rdm_jax.envs import manipulation
 
         env = manipulation.DisturbanceWrapper(env, disturbance)
+    if push_prob or push_scale:
+        env = _with_pushes(env, name, push_prob, push_scale)
     length = episode_length or getattr(env, "episode_length", None) or 1000
     if int(length) < 1:
         raise ValueError(f"episode_length must be >= 1; got {episode_length}.")
@@ -90,6 +99,23 @@ def make_eval_env(
     if goal_conditioned and envs.env_name_from_dataset(name) not in envs.MAZE_ENVS:
         raise ValueError(f"A goal-conditioned planner needs a maze env; got {name!r}.")
     return EvalEnv(env=env, name=name, episode_length=int(length), goal_fn=goal_fn)
+
+
+def _with_pushes(env: Any, name: str, prob: float, scale: float) -> InterventionWrapper:
+    """`env` with random pushes (see `make_eval_env`); bad values raise ValueError."""
+    prob, scale = float(prob), float(scale)
+    if not (np.isfinite(prob) and 0.0 < prob <= 1.0 and np.isfinite(scale) and scale > 0.0):
+        raise ValueError(
+            f"push_prob={prob}, push_scale={scale}; expected both 0 (no pushes) or a "
+            "probability in (0, 1] with a finite scale > 0."
+        )
+    base = envs.env_name_from_dataset(name)
+    if base not in envs.MAZE_ENVS + envs.LOCOMOTION_ENVS or env.backend != "mjx":
+        raise ValueError(
+            f"Random pushes exist for MJX maze and locomotion envs; got {name!r} "
+            f"(backend {env.backend!r}). Manipulation tasks use disturbance=..."
+        )
+    return InterventionWrapper(env, random=RandomIntervention(prob, "push", scale))
 
 
 def episode_keys(

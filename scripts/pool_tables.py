@@ -15,6 +15,7 @@ prints the table. `--paired=rdm:dd` adds per-episode paired differences (`paired
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 
@@ -69,7 +70,7 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
 
     Raises:
       ValueError: no folders, a (setting, seed, episode) in two pieces, or pieces whose
-        checkpoint (path or step), eval env or episode length differ.
+        checkpoint (path or step), eval env, episode length, epsilon or pushes differ.
     """
     if not folders:
         raise ValueError("No results folders given; expected one or more evaluate folders.")
@@ -82,11 +83,13 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
             meta.get("checkpoint_step"),
             meta["env_name"],
             meta["episode_length"],
+            meta.get("epsilon", 0.0),
+            json.dumps(meta.get("push")),
         )
         if where is not None and here != where[0]:
             raise ValueError(
                 f"{folder!r} holds {here} but {where[1]!r} holds {where[0]} (checkpoint, "
-                "checkpoint step, env, episode length); expected one of each."
+                "checkpoint step, env, episode length, epsilon, pushes); expected one of each."
             )
         where = where or (here, folder)
         index = {}

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +27,7 @@ from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs import toy
-from rdm_jax.envs.wrappers import StochasticActionWrapper
+from rdm_jax.envs.wrappers import InterventionWrapper, StochasticActionWrapper
 
 T = toys.EVAL_T
 SEEDS = toys.EVAL_SEEDS
@@ -327,6 +328,28 @@ def test_sweep_over_n_future_and_labels_never_merge_settings():
         "rdm-f0.1-s0.2-periodic_scratch=True",
         "rdm-f0.1-s0.2-periodic_scratch=False",
     ]
+
+
+def test_random_pushes_change_the_state_and_bad_push_settings_raise():
+    """make_eval_env(push_prob=1): every step's qvel gets a push; the obs is the pushed state."""
+    plain = evaluation.make_eval_env("maze2d-umaze")
+    pushed = evaluation.make_eval_env("maze2d-umaze", push_prob=1.0, push_scale=0.5)
+    assert isinstance(pushed.env, InterventionWrapper) and pushed.episode_length == 300
+    key, action = jax.random.PRNGKey(3), jnp.array([0.3, -0.2])
+    s0, p0 = plain.env.reset(key), pushed.env.reset(key)
+    np.testing.assert_array_equal(s0.obs, p0.obs)  # pushes come after a step, not at reset
+    s1, p1 = plain.env.step(s0, action), pushed.env.step(p0, action)
+    np.testing.assert_allclose(s1.obs[:2], p1.obs[:2], atol=1e-6)  # this step's xy: same
+    assert float(jnp.abs(s1.obs[2:] - p1.obs[2:]).min()) > 1e-4  # its velocity: pushed
+    np.testing.assert_array_equal(p1.obs, pushed.env.observation(p1.pipeline_state))
+    assert float(p1.info["intervened"]) == 1.0
+    # The same key pushes the same way (determinism).
+    np.testing.assert_array_equal(p1.obs, pushed.env.step(pushed.env.reset(key), action).obs)
+    for prob, scale in ((0.1, 0.0), (0.0, 1.0), (1.5, 1.0), (0.1, float("nan"))):
+        with pytest.raises(ValueError, match=re.escape(f"push_prob={prob}, push_scale={scale}")):
+            evaluation.make_eval_env("maze2d-umaze", push_prob=prob, push_scale=scale)
+    with pytest.raises(ValueError, match="Random pushes exist for MJX maze and locomotion"):
+        evaluation.make_eval_env("close-box", push_prob=0.1, push_scale=1.0)
 
 
 def test_make_eval_env_and_bad_input():

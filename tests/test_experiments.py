@@ -29,6 +29,7 @@ from rdm_jax import plotting, results_io, summaries
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import generate, write_d4rl
+from rdm_jax.envs.wrappers import InterventionWrapper, RandomIntervention
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "experiments", "configs", "tiny.py")
@@ -140,6 +141,7 @@ def test_train_evaluate_plot_end_to_end(pipeline):
     assert tb.histograms[f"eval/{rdm_setting}/kl"][0].num == summaries.finite_kl(rdm_log).size > 0
     assert "evaluate: 4/4 episodes" in ev.stderr  # progress
     meta = _json(os.path.join(results, "meta.json"))
+    assert meta["push"] is None  # no random pushes unless eval.push_prob / push_scale say so
     cal = meta["calibration"]
     # In-use calibration (the maze config's): the KL of every checked step of the open-loop
     # calibration episodes, H = 8, T = 24: 20 checks each (none at the scratch plans of
@@ -329,6 +331,19 @@ def test_configs_build_every_method_and_document_every_field(name):
     for i, line in enumerate(lines):
         if re.match(r"^\s+c\.[\w.]+ = ", line):
             assert "#" in line or lines[i - 1].strip().startswith("#"), (name, line)
+
+
+def test_random_pushes_come_from_eval_config(pipeline):
+    workdir = pipeline[0]
+    c = tiny.get_config()
+    c.eval.push_prob, c.eval.push_scale = 0.2, 1.5
+    _, eval_env = from_config.load_for_eval(c, workdir)
+    assert isinstance(eval_env.env, InterventionWrapper)
+    assert eval_env.env.random == RandomIntervention(0.2, "push", 1.5)
+    assert from_config.push_meta(c) == {"prob": 0.2, "scale": 1.5}
+    c.eval.push_scale = 0.0
+    with pytest.raises(ValueError, match=r"push_prob=0\.2, push_scale=0\.0"):
+        from_config.load_for_eval(c, workdir)
 
 
 def test_scheduler_options_come_from_eval_and_need_scheduler_mode():

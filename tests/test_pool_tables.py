@@ -23,7 +23,9 @@ RDM_ESC = dataclasses.replace(RDM, escalate_within=4)  # the same short label as
 DD = rp.ReplanConfig(method="dd", scratch_interval=32, future_interval=8)
 
 
-def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=(), step=None):
+def _piece(
+    path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=(), step=None, push=None
+):
     """Writes an evaluate-like folder: {label: config} settings, one record per episode
     (without the metrics in `drop`, as records written before those metrics existed)."""
     os.makedirs(path)
@@ -45,6 +47,7 @@ def _piece(path, settings, seeds, episodes, score, checkpoint="ck/maze", drop=()
         checkpoint_step=step,
         env_name="maze2d-large",
         episode_length=800,
+        push=push,
         settings={k: dataclasses.asdict(v) for k, v in settings.items()},
     )
     for name, obj in (("episodes", recs), ("summary", []), ("meta", meta)):
@@ -94,6 +97,10 @@ def test_pool_rejects_repeated_episodes_and_other_checkpoints(tmp_path):
     retrained = _piece(tmp_path / "retrained", {"dd-s32-f8": DD}, [2], [0], _score, step=9)
     with pytest.raises(ValueError, match=r"'ck/maze', 9,"):
         pt.pool([a, retrained])
+    # Pieces with random pushes are another experiment (older metas have no "push" key).
+    pushed = _piece(tmp_path / "pushed", {"dd-s32-f8": DD}, [2], [0], _score, push={"prob": 0.1})
+    with pytest.raises(ValueError, match="pushes"):
+        pt.pool([a, pushed])
     with pytest.raises(ValueError, match="No results folders"):
         pt.pool([])
 

@@ -99,6 +99,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.episode_length = 0  # T; 0 = the env's length (Maze2D 300/600/800, else 1000).
     c.eval.epsilon = 0.0  # random-action probability (paper locomotion: 0.03).
     c.eval.disturbance = "none"  # manipulation only: "none" | "grasp" | "nudge" | "both".
+    c.eval.push_prob = 0.0  # mazes / MJX locomotion: per-step probability of a random push.
+    c.eval.push_scale = 0.0  # std of a push, added to qvel (m/s); > 0 iff push_prob > 0.
     c.eval.mode = "map"  # "map": one episode at a time, only taken branches run; "vmap";
     # or "scheduler": episodes in slots of one batched network call per tick (scheduler.py).
     c.eval.slots = 0  # scheduler: episodes in flight (0 = every episode of a call).
