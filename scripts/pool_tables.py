@@ -4,9 +4,9 @@ Long tables run in pieces on the CPU (one seed, or one method, per `experiments.
 call), so a session that stops loses one piece, not the table. This reads each piece's
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
 that every piece has the same checkpoint (path and step: a retrained planner keeps its path),
-env and episode length, and writes `summary.json`,
-`summary.csv`, `episodes.json` and `sources.json` (the pieces, as given) to `--out`, then
-prints the table. `--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
+env, episode length, epsilon and random pushes, and writes `summary.json`, `summary.csv`,
+`episodes.json` and `sources.json` (the pieces, as given) to `--out`, then prints the table.
+`--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
 
   python scripts/pool_tables.py --out=results/maze2d-large/eval/table20 \
       results/maze2d-large/eval/table20_s100 results/maze2d-large/eval/table20_s101 ...
@@ -15,7 +15,6 @@ prints the table. `--paired=rdm:dd` adds per-episode paired differences (`paired
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 
@@ -84,7 +83,7 @@ def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
             meta["env_name"],
             meta["episode_length"],
             meta.get("epsilon", 0.0),
-            json.dumps(meta.get("push")),
+            meta.get("push"),  # None without pushes (and in metas older than pushes)
         )
         if where is not None and here != where[0]:
             raise ValueError(
