@@ -22,6 +22,12 @@ files are merged, newer fields win) and `summary.json` (rows + hardware / versio
   python benchmarks/harness.py                                  # everything, this backend
   python benchmarks/harness.py --pieces=planner,train --configs=diffuser_hopper --batches=1
   python benchmarks/harness.py --table_only --out=results/benchmarks/cpu
+
+On a VM whose speed drifts between runs, `--rounds=R` runs ours and the reference side by
+side R times (see `interleave_rounds`) and reports the median of the per-round ratios:
+
+  python benchmarks/harness.py --pieces=planner,reference --configs=rdm_locomotion \
+      --batches=1 --repeats=1 --rounds=3 --torch_python=.venv-torch/bin/python
 """
 
 from __future__ import annotations
@@ -174,6 +180,32 @@ def plan_commands(
     return unique
 
 
+def interleave_rounds(
+    jobs: list[tuple[str, str, list[str]]], rounds: int
+) -> list[tuple[str, str, list[str]]]:
+    """The planner and reference jobs `rounds` times, side by side; the other jobs once.
+
+    Round r runs, per configuration and batch, our planner then the reference, each JSON
+    named `<name>_r<r>.json`; the tables take medians over rounds and the speed-up as the
+    median of the per-round ratios (`harness_tables.load_rows`), so a drift of the machine's
+    speed between runs hits both sides of a ratio alike. With rounds = 1, `jobs` as they are.
+    """
+    if rounds < 1:
+        raise ValueError(f"rounds {rounds}; expected a positive integer.")
+    if rounds == 1:
+        return list(jobs)
+    paired = [j for j in jobs if j[0] in ("planner", "reference")]
+    pairs: dict[str, list] = {}
+    for job in paired:  # planner_<c>_b<b>.json and reference_<c>_b<b>.json share a key
+        pairs.setdefault(job[1].split("_", 1)[1], []).append(job)
+    out = []
+    for r in range(rounds):
+        for group in pairs.values():
+            for piece, name, argv in sorted(group, key=lambda j: j[0] != "planner"):
+                out.append((piece, name.replace(".json", f"_r{r}.json"), argv))
+    return out + [j for j in jobs if j[0] not in ("planner", "reference")]
+
+
 def run_job(out: str, piece: str, name: str, argv: list[str], timeout_s: float | None) -> dict:
     """Runs one benchmark subprocess (log in <out>/logs/); returns its run record."""
     path = os.path.join(out, name)
@@ -233,6 +265,13 @@ def define_flags() -> None:
     flags.DEFINE_list("configs", list(DEFAULT_CONFIGS), f"Planner configs, of {list(CONFIGS)}.")
     flags.DEFINE_list("batches", ["1", "64"], "Planner batch sizes.")
     flags.DEFINE_integer("repeats", 5, "Timed runs per planner measurement (median).")
+    flags.DEFINE_integer(
+        "rounds",
+        1,
+        "Run the planner and reference pieces this many times, ours then the reference per "
+        "configuration and batch in each round; tables give medians over rounds and the "
+        "speed-up as the median of per-round ratios (a noisy VM's drift cancels).",
+    )
     flags.DEFINE_list("measure", list(MEASURES), f"Planner measurements, of {list(MEASURES)}.")
     flags.DEFINE_integer(
         "skip_plan_above", None, "Skip full plans above this batch (default: 1 on CPU, none else)."
@@ -297,6 +336,10 @@ def main(argv):
             runner_steps=f.runner_steps,
             torch_python=f.torch_python,
         )
+        try:
+            jobs = interleave_rounds(jobs, f.rounds)
+        except ValueError as e:
+            raise app.UsageError(f"--rounds: {e}") from e
         old = _read_json(os.path.join(out, "summary.json"), {}).get("runs", [])
         new = [run_job(out, *job, f.timeout_s) for job in jobs]
         names = {r["json"] for r in new}

@@ -5,12 +5,17 @@ read from their fields: "runner" (bench_runners.py), "train_steps_per_s"
 (bench_training.py), else "config" + "batch" (bench_planner.py). Rows of one key (planner /
 train: config and batch; runners: net, runner, batch, steps, physics) from several files
 are merged in file order, so a later file's fields win and each file may hold a subset of
-the measurements (e.g. batch-64 plans timed in a separate run).
+the measurements (e.g. batch-64 plans timed in a separate run). Files named `*_r<r>.json`
+are rounds of the same measurement (`harness.py --rounds`): their float fields are combined
+as the median over rounds, the per-round values are kept under "per_round", and the
+planner table's speed-up is then the median of per-round ratios.
 """
 
 from __future__ import annotations
 
 import math
+import re
+import statistics
 
 from planner_configs import CONFIGS, reference_config
 
@@ -78,8 +83,42 @@ def _key(kind: str, row: dict) -> tuple:
     return (row["config"], row["batch"])
 
 
+_ROUND = re.compile(r"_r(\d+)\.json$")
+
+
+def _merge(into: dict, row: dict, name: str) -> None:
+    """`into` updated with `row`'s fields (they win), `name` appended to its sources."""
+    sources = into.pop("sources", [])
+    into.update(row)
+    into["sources"] = [*sources, name]
+
+
+def _is_float(v) -> bool:
+    return isinstance(v, float) and math.isfinite(v)
+
+
+def combine_rounds(rounds: dict[int, dict]) -> dict:
+    """One row from {round: row}: float fields the median over rounds, the rest from the
+    last round; "per_round" holds {field: {round: value}} and "rounds" the round count."""
+    order = sorted(rounds)
+    out = {"sources": [n for r in order for n in rounds[r]["sources"]]}
+    per_round: dict[str, dict[int, float]] = {}
+    for r in order:
+        out.update({k: v for k, v in rounds[r].items() if k != "sources"})
+        for k, v in rounds[r].items():
+            if _is_float(v):
+                per_round.setdefault(k, {})[r] = v
+    out.update({k: statistics.median(v.values()) for k, v in per_round.items()})
+    out.update(per_round=per_round, rounds=len(order))
+    return out
+
+
 def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
     """Merged rows by kind from [(file name, loaded JSON)] in file order (later wins).
+
+    Files named `*_r<r>.json` are round r of an interleaved run: rows of one key and round
+    merge as above, then the rounds combine by `combine_rounds` and win over rows of the
+    same key from files without a round.
 
     Returns:
       {"planner": [...], "train": [...], "runners": [...], "reference": [...]}, each sorted
@@ -87,17 +126,27 @@ def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
     """
     kinds = ("planner", "train", "runners", "reference")
     merged: dict[str, dict[tuple, dict]] = {k: {} for k in kinds}
+    by_round: dict[str, dict[tuple, dict[int, dict]]] = {k: {} for k in kinds}
     for name, data in files:
+        match = _ROUND.search(name)
         for row in data.get("rows", []):
             kind = row_kind(row)
             if kind is None:
                 continue
             if kind == "runners" and "thresholds" in data:
                 row = {"thresholds": data["thresholds"], **row}
-            old = merged[kind].setdefault(_key(kind, row), {"sources": []})
-            sources = old.pop("sources")
-            old.update(row)
-            old["sources"] = [*sources, name]
+            key = _key(kind, row)
+            if match:
+                rounds = by_round[kind].setdefault(key, {})
+                _merge(rounds.setdefault(int(match.group(1)), {}), row, name)
+            else:
+                _merge(merged[kind].setdefault(key, {}), row, name)
+    for kind, keyed in by_round.items():
+        for key, rounds in keyed.items():
+            combined = combine_rounds(rounds)
+            old = merged[kind].setdefault(key, {})
+            _merge(old, {k: v for k, v in combined.items() if k != "sources"}, "")
+            old["sources"] = [n for n in old["sources"] if n] + combined["sources"]
     return {
         kind: [rows[k] for k in sorted(rows, key=lambda k: tuple(map(str, k)))]
         for kind, rows in merged.items()
@@ -118,6 +167,19 @@ def speedup(reference, ours) -> str:
     if fmt(reference) == DASH or fmt(ours) == DASH or ours <= 0:
         return DASH
     return f"{reference / ours:.2f}×"
+
+
+def paired_speedup(reference: dict, ours: dict, field: str) -> str | None:
+    """Median over rounds of reference / ours for `field` in rounds both rows timed, as
+    "1.23× (1.10–1.31, 3 rounds)"; None unless both have per-round values there."""
+    theirs = reference.get("per_round", {}).get(field, {})
+    mine = ours.get("per_round", {}).get(field, {})
+    common = sorted(set(theirs) & set(mine), key=str)
+    ratios = [theirs[r] / mine[r] for r in common if mine[r] > 0]
+    if len(ratios) < 2:
+        return None
+    lo, hi = min(ratios), max(ratios)
+    return f"{statistics.median(ratios):.2f}× ({lo:.2f}–{hi:.2f}, {len(ratios)} rounds)"
 
 
 def _in_plan_ms(row: dict):
@@ -173,9 +235,10 @@ def planner_table(
             )
             note = None if rref.get("impl") else REFERENCE_NOTES.get((base, b, field))
             ref_text = fmt(theirs) + (f" ({note})" if note else "")
+            ratio = paired_speedup(rref, row, field) or speedup(theirs, ours)
             lines.append(
                 f"| {label} | {b} | {fmt(ours)} | {fmt(row.get(compile_field))} | "
-                f"{ref_text} | {speedup(theirs, ours)} |"
+                f"{ref_text} | {ratio} |"
             )
     return [*lines, ""]
 

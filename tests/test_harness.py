@@ -293,3 +293,56 @@ def test_bench_training_tiny():
         bench_training.benchmark_training(mc, batch=4, steps=1, chunks=2)
     with pytest.raises(ValueError, match="nope"):
         bench_training.run("nope")
+
+
+def test_interleave_rounds_pairs_ours_with_the_reference_per_round():
+    planner = ("planner", "planner_dd_hopper_b1.json", ["py", "bench_planner.py"])
+    reference = ("reference", "reference_dd_hopper_b1.json", ["torch", "reference_torch.py"])
+    other = ("planner", "planner_rdm_locomotion_b1.json", ["py", "bench_planner.py"])
+    train = ("train", "train_dd_hopper.json", ["py", "bench_training.py"])
+    jobs = harness.interleave_rounds([planner, other, reference, train], 2)
+    names = [name for _, name, _ in jobs]
+    # Per round: each configuration's planner then its reference; other pieces once, last.
+    assert names == [
+        "planner_dd_hopper_b1_r0.json",
+        "reference_dd_hopper_b1_r0.json",
+        "planner_rdm_locomotion_b1_r0.json",
+        "planner_dd_hopper_b1_r1.json",
+        "reference_dd_hopper_b1_r1.json",
+        "planner_rdm_locomotion_b1_r1.json",
+        "train_dd_hopper.json",
+    ]
+    assert jobs[1][2] == reference[2]
+    assert harness.interleave_rounds([planner, train], 1) == [planner, train]
+    with pytest.raises(ValueError, match="rounds 0"):
+        harness.interleave_rounds([planner], 0)
+
+
+def test_rounds_combine_as_medians_and_the_speedup_as_paired_ratios():
+    # Ours 10, 20, 12 s; the reference 15, 26, 30 s: per-round ratios 1.5, 1.3, 2.5.
+    files = [
+        (
+            "planner_rdm_locomotion_b1.json",
+            {"rows": [_planner_row("rdm_locomotion", 1, plan_s=99.0, plan_steps=200, kl_ms=50.0)]},
+        )
+    ]
+    for r, (ours, theirs) in enumerate([(10.0, 15.0), (20.0, 26.0), (12.0, 30.0)]):
+        mine = _planner_row("rdm_locomotion", 1, plan_s=ours, plan_steps=200)
+        torch_row = dict(config="rdm_locomotion", batch=1, impl="torch", plan_s=theirs)
+        files += [
+            (f"planner_rdm_locomotion_b1_r{r}.json", {"rows": [mine]}),
+            (f"reference_rdm_locomotion_b1_r{r}.json", {"rows": [torch_row]}),
+        ]
+    rows = ht.load_rows(files)
+    (row,), (ref,) = rows["planner"], rows["reference"]
+    # Medians over rounds win over the file without a round; its other fields stay.
+    assert row["plan_s"] == 12.0 and ref["plan_s"] == 26.0 and row["kl_ms"] == 50.0
+    assert row["rounds"] == 3 and row["per_round"]["plan_s"] == {0: 10.0, 1: 20.0, 2: 12.0}
+    assert row["plan_steps"] == 200 and row["sources"][0] == "planner_rdm_locomotion_b1.json"
+    assert len(row["sources"]) == 4
+    table = ht.build_table(rows, env={})
+    # The median of the paired ratios (1.5), not 26 / 12 = 2.17 from the medians.
+    plan = _line(table, "s per plan from scratch (N = 200)", "1")
+    assert plan.endswith("| 12.0 | — | 26.0 | 1.50× (1.30–2.50, 3 rounds) |")
+    # Without per-round values on both sides, the ratio of the medians.
+    assert ht.paired_speedup(ref, {"plan_s": 12.0}, "plan_s") is None
