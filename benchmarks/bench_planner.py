@@ -39,17 +39,19 @@ _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
 def _time(fn, *args, repeats):
-    """(compile seconds, median run seconds): AOT compile, one warm-up if repeats > 1."""
+    """(compile seconds, median run seconds): AOT compile, then `repeats` timed runs after
+    one warm-up run. A warm-up over 5 s (a batch-64 repair or plan) counts as the first timed
+    run instead: the rule of `reference_torch.py`, so both sides are timed alike."""
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    if repeats > 1:
-        jax.block_until_ready(compiled(*args))
-    fn = compiled
-    runs = []
-    for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    first = time.perf_counter() - t0
+    runs = [first] if first > 5.0 else []
+    while len(runs) < max(1, repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
+        jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t0)
     return compile_s, statistics.median(runs)
 
