@@ -87,17 +87,39 @@ def parse_batches(values: list[str]) -> list[int]:
     return out
 
 
+# The /proc/cpuinfo flags that decide which fast paths a CPU has (bf16 / int8 units).
+CPU_FEATURES = ("avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "avx_vnni", "amx_bf16")
+
+
+def parse_cpuinfo(text: str) -> dict:
+    """The first processor of a /proc/cpuinfo text: model name, family and model numbers
+    (Zen 3 / 4 / 5 share the name "AMD EPYC" on these VMs) and its `CPU_FEATURES` flags."""
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            if fields:
+                break  # the end of the first processor's block
+            continue
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    flags_ = set(fields.get("flags", "").split())
+    number = lambda k: int(fields[k]) if fields.get(k, "").isdigit() else None
+    return dict(
+        cpu_model=fields.get("model name", "unknown"),
+        cpu_family=number("cpu family"),
+        cpu_model_number=number("model"),
+        cpu_features=[f for f in CPU_FEATURES if f in flags_],
+    )
+
+
 def cpu_info() -> dict:
     """CPU model (from /proc/cpuinfo), cores usable by this process, load average."""
-    model = "unknown"
+    info = dict(cpu_model="unknown")
     if os.path.isfile("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
+            info = parse_cpuinfo(f.read())
     return dict(
-        cpu_model=model,
+        **info,
         cpu_count=os.cpu_count(),
         cpu_affinity=len(os.sched_getaffinity(0)),
         loadavg=list(os.getloadavg()),

@@ -328,10 +328,14 @@ def env_lines(env: dict, measured: list[dict] = ()) -> list[str]:
     v = env.get("versions", {})
     versions = ", ".join(f"{k} {v[k]}" for k in v) or f"jax {env.get('jax', DASH)}"
     load = ", ".join(f"{x:.2f}" for x in env.get("loadavg", [])) or DASH
+    cpu = env.get("cpu_model", DASH)
+    if env.get("cpu_family") is not None:
+        features = ", ".join(env.get("cpu_features", [])) or "none of AVX2 / AVX-512 / AMX"
+        cpu += f" (family {env['cpu_family']}, model {env.get('cpu_model_number')}; {features})"
     return [
         f"- Date: {env.get('date', DASH)}. Backend {env.get('backend', DASH)}, device "
         f"{env.get('device', DASH)} ({env.get('device_kind', DASH)}).",
-        f"- CPU: {env.get('cpu_model', DASH)}, {env.get('cpu_count', DASH)} cores; load "
+        f"- CPU: {cpu}, {env.get('cpu_count', DASH)} cores; load "
         f"average at start (1, 5, 15 min) {load}.",
         f"- Versions: {versions}; Python {env.get('python', DASH)}.",
         f"- Reference: {_reference_source(measured)}. Speed-up = reference time / our time.",

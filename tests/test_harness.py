@@ -346,3 +346,20 @@ def test_rounds_combine_as_medians_and_the_speedup_as_paired_ratios():
     assert plan.endswith("| 12.0 | — | 26.0 | 1.50× (1.30–2.50, 3 rounds) |")
     # Without per-round values on both sides, the ratio of the medians.
     assert ht.paired_speedup(ref, {"plan_s": 12.0}, "plan_s") is None
+
+
+def test_parse_cpuinfo_names_family_model_and_fast_path_flags():
+    text = (
+        "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 1\n"
+        "model name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma vaes\n\n"
+        "processor\t: 1\ncpu family\t: 26\nmodel name\t: Other\nflags\t\t: avx512f\n"
+    )
+    info = harness.parse_cpuinfo(text)
+    # The first processor only; Zen 3 and Zen 5 share the name, so the numbers tell them apart.
+    assert info == dict(
+        cpu_model="AMD EPYC", cpu_family=25, cpu_model_number=1, cpu_features=["avx2", "fma"]
+    )
+    assert harness.parse_cpuinfo("")["cpu_model"] == "unknown"
+    env = dict(info, backend="cpu", cpu_count=2)
+    line = next(x for x in ht.env_lines(env) if x.startswith("- CPU:"))
+    assert line.startswith("- CPU: AMD EPYC (family 25, model 1; avx2, fma), 2 cores")
