@@ -11,13 +11,12 @@ once; compile time is reported separately; the rest is the median of `--repeats`
 from __future__ import annotations
 
 import json
-import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 from absl import app, flags
-from planner_configs import CONFIGS, device_info
+from planner_configs import CONFIGS, device_info, median_after_warmup
 
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
@@ -39,21 +38,12 @@ _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
 def _time(fn, *args, repeats):
-    """(compile seconds, median run seconds): AOT compile, then `repeats` timed runs after
-    one warm-up run. A warm-up over 5 s (a batch-64 repair or plan) counts as the first timed
-    run instead: the rule of `reference_torch.py`, so both sides are timed alike."""
+    """(compile seconds, median run seconds): AOT compile, then `median_after_warmup`."""
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    first = time.perf_counter() - t0
-    runs = [first] if first > 5.0 else []
-    while len(runs) < max(1, repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(runs)
+    run = lambda: jax.block_until_ready(compiled(*args))
+    return compile_s, median_after_warmup(run, repeats)
 
 
 def _bench_batch(dif, params, mc, spec, b, repeats, kl_steps):

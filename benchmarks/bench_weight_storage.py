@@ -128,6 +128,9 @@ class Conv1d(networks.Conv1d):  # Same class name: flax names submodules after i
 
 def run(config: str, rows: list[int], rounds: int, min_scalars: int, dim: int = 0) -> list[dict]:
     """Interleaved step times (ms, median over rounds) per variant and row count."""
+    bad = [n for n in rows if n not in (1, 2)]
+    if bad:
+        raise ValueError(f"--rows values {bad}; expected 1 (unguided) or 2 (guided).")
     networks.Conv1d = Conv1d  # TemporalUnet looks the class up when it is called.
     spec = CONFIGS[config]
     mc = model_lib.ModelConfig(**{**spec["model"], **({"dim": dim} if dim else {})})
@@ -137,14 +140,12 @@ def run(config: str, rows: list[int], rounds: int, min_scalars: int, dim: int = 
     for s in STORAGES:
         variants[s] = jax.jit(lambda p, s=s: pack_params(p, s, min_scalars))(params)
     packed_bytes = {v: sum(a.nbytes for a in jax.tree.leaves(p)) for v, p in variants.items()}
+    x = jax.random.normal(jax.random.PRNGKey(1), (1, mc.horizon, mc.transition_dim))
+    cond = jnp.ones((1, 1)) if mc.condition == "returns" else None
+    t = jnp.full((1,), 10, jnp.int32)
     out = []
     for n_rows in rows:
         w = spec["guidance_w"] if n_rows == 2 else None
-        if n_rows not in (1, 2):
-            raise ValueError(f"--rows value {n_rows}; expected 1 (unguided) or 2 (guided).")
-        x = jax.random.normal(jax.random.PRNGKey(1), (1, mc.horizon, mc.transition_dim))
-        cond = jnp.ones((1, 1)) if mc.condition == "returns" else None
-        t = jnp.full((1,), 10, jnp.int32)
         step = jax.jit(lambda p, x, t=t, c=cond, w=w: diff.model_x0(dif, p, x, t, c, w))
         compiled = {v: step.lower(p, x).compile() for v, p in variants.items()}
         x0 = {v: jax.block_until_ready(compiled[v](p, x)) for v, p in variants.items()}

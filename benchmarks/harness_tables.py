@@ -86,11 +86,11 @@ def _key(kind: str, row: dict) -> tuple:
 _ROUND = re.compile(r"_r(\d+)\.json$")
 
 
-def _merge(into: dict, row: dict, name: str) -> None:
-    """`into` updated with `row`'s fields (they win), `name` appended to its sources."""
+def _merge(into: dict, row: dict, *names: str) -> None:
+    """`into` updated with `row`'s fields (they win), `names` appended to its sources."""
     sources = into.pop("sources", [])
     into.update(row)
-    into["sources"] = [*sources, name]
+    into["sources"] = [*sources, *names]
 
 
 def _is_float(v) -> bool:
@@ -144,9 +144,8 @@ def load_rows(files: list[tuple[str, dict]]) -> dict[str, list[dict]]:
     for kind, keyed in by_round.items():
         for key, rounds in keyed.items():
             combined = combine_rounds(rounds)
-            old = merged[kind].setdefault(key, {})
-            _merge(old, {k: v for k, v in combined.items() if k != "sources"}, "")
-            old["sources"] = [n for n in old["sources"] if n] + combined["sources"]
+            names = combined.pop("sources")
+            _merge(merged[kind].setdefault(key, {}), combined, *names)
     return {
         kind: [rows[k] for k in sorted(rows, key=lambda k: tuple(map(str, k)))]
         for kind, rows in merged.items()

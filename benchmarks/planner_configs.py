@@ -5,6 +5,9 @@ bench_planner.py, bench_training.py and harness.py time these; each entry is a
 and for variants of another entry its name under "reference".
 """
 
+import statistics
+import time
+
 CONFIGS = {
     # Diffuser hopper: x0-prediction over (action, state) transitions, no guidance.
     "diffuser_hopper": dict(
@@ -58,6 +61,24 @@ CONFIGS["rdm_shipped"] = _with_model("rdm_locomotion", dim=32)
 # (`reference_config`), which is what a user would otherwise run.
 for _base in ("diffuser_hopper", "dd_hopper", "rdm_locomotion"):
     CONFIGS[f"{_base}_bf16"] = {**_with_model(_base, matmul_dtype="bfloat16"), "reference": _base}
+
+
+def median_after_warmup(fn, repeats: int) -> float:
+    """Median seconds of `repeats` calls of `fn()` after one warm-up call.
+
+    A warm-up over 5 s (a batch-64 repair or plan) counts as the first timed run instead, so
+    long calls are not run an extra time. bench_planner.py and reference_torch.py both time
+    with it, so the two sides of a ratio are timed alike.
+    """
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    runs = [first] if first > 5.0 else []
+    while len(runs) < max(1, repeats):
+        t0 = time.perf_counter()
+        fn()
+        runs.append(time.perf_counter() - t0)
+    return statistics.median(runs)
 
 
 def reference_config(config: str) -> str:

@@ -21,12 +21,10 @@ import argparse
 import json
 import math
 import platform
-import statistics
-import time
 
 import numpy as np
 import torch
-from planner_configs import CONFIGS  # pure dicts: no JAX import
+from planner_configs import CONFIGS, median_after_warmup  # pure Python: no JAX import
 from torch import nn
 
 
@@ -287,23 +285,6 @@ class Planner:
         return kl.reshape(k, b).mean(0)
 
 
-def _time(fn, repeats: int) -> float:
-    """Median seconds of `repeats` calls after one warm-up call.
-
-    A first call over 5 s (a batch-64 repair) is counted as the first timed run instead:
-    torch compiles nothing, and a warm-up would add minutes.
-    """
-    t0 = time.perf_counter()
-    fn()
-    first = time.perf_counter() - t0
-    runs = [first] if first > 5.0 else []
-    while len(runs) < max(1, repeats):
-        t0 = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - t0)
-    return statistics.median(runs)
-
-
 def bench(config: str, b: int, repeats: int, measure: list[str], skip_plan_above: int) -> dict:
     """One row of `bench_planner.py`'s schema (times in its units) for the torch planner."""
     spec = CONFIGS[config]
@@ -318,18 +299,18 @@ def bench(config: str, b: int, repeats: int, measure: list[str], skip_plan_above
     with torch.inference_mode():
         if "forward" in measure:
             mask = None if cond is None else torch.ones(b)
-            m = _time(lambda: pl.net(x, t, cond, mask), repeats)
+            m = median_after_warmup(lambda: pl.net(x, t, cond, mask), repeats)
             row.update(ms_per_forward=1e3 * m)
-            m = _time(lambda: pl.x0_hat(x, t, cond), repeats)
+            m = median_after_warmup(lambda: pl.x0_hat(x, t, cond), repeats)
             row.update(step_ms=1e3 * m)
         if "kl" in measure:
-            m = _time(lambda: pl.likelihood(x.clamp(-1, 1), cond), repeats)
+            m = median_after_warmup(lambda: pl.likelihood(x.clamp(-1, 1), cond), repeats)
             row.update(kl_ms=1e3 * m, kl_rows=3 * b * pl.passes)
         if "repair" in measure:
-            m = _time(lambda: pl.repair(x.clamp(-1, 1), cond, start), repeats)
+            m = median_after_warmup(lambda: pl.repair(x.clamp(-1, 1), cond, start), repeats)
             row.update(repair_steps=pl.repair_steps, repair_s=m)
         if "plan" in measure and b <= skip_plan_above:
-            m = _time(lambda: pl.plan(b, cond, start), max(1, min(repeats, 3)))
+            m = median_after_warmup(lambda: pl.plan(b, cond, start), max(1, min(repeats, 3)))
             row.update(plan_steps=pl.n_steps, plan_s=m)
     row["params"] = sum(p.numel() for p in pl.net.parameters())
     return row
