@@ -10,6 +10,8 @@ forwards needed vs executed.
   # A trained planner (its env, normalizers and experiments/configs/locomotion.py settings):
   python benchmarks/bench_runners.py --checkpoint=rdm_jax/checkpoints/hopper-medium-expert \
       --batch=64 --steps=100
+  # CPU physics: native MuJoCo, a batch stepped in one mujoco.batch call per tick.
+  python benchmarks/bench_runners.py --backend=native_batched --batch=64 --steps=20
 
 Each row also records the process's peak resident memory so far (`peak_rss_mb`, Linux
 ru_maxrss), and on GPU the device's peak bytes in use (`gpu_peak_mb`) where JAX reports it.
@@ -37,7 +39,7 @@ from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout, scheduler
 from rdm_jax.data import LimitsNormalizer
-from rdm_jax.envs import make
+from rdm_jax.envs import BACKENDS, PhysicsBackend, make
 from rdm_jax.envs.wrappers import StochasticActionWrapper
 
 NETS = {
@@ -63,6 +65,12 @@ _MIN_ROWS = flags.DEFINE_integer(
 )
 _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
 _PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
+_BACKEND = flags.DEFINE_enum(
+    "backend", "mjx", list(BACKENDS), "Physics backend (envs.make): mjx, native, native_batched."
+)
+_THREADS = flags.DEFINE_integer(
+    "threads", None, "Native backends: stepping threads (default: the CPU count)."
+)
 _EPSILON = flags.DEFINE_float("epsilon", 0.03, "Random-action probability.")
 _QUANTILES = flags.DEFINE_list("quantiles", ["0.5", "0.9"], "Calibration quantiles.")
 _CHECKPOINT = flags.DEFINE_string(
@@ -85,7 +93,20 @@ class IgnoreDone(Wrapper):
         return state.replace(done=jnp.zeros_like(state.done))
 
 
-def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
+def make_env(name: str, physics: str, backend: str = "mjx", threads: int | None = None):
+    """`envs.make(name, backend, physics=...)`; native backends get `threads` threads."""
+    native = PhysicsBackend(backend).is_native
+    return make(name, backend, physics=physics, **(dict(num_threads=threads) if native else {}))
+
+
+def build_trained(
+    path: str,
+    physics: str,
+    epsilon: float,
+    quantiles: tuple[float, float],
+    backend: str = "mjx",
+    threads: int | None = None,
+):
     """Env, calibrated RDM planner and params of a trained locomotion checkpoint.
 
     The replanning settings are experiments/configs/locomotion.py's RDM settings (N_s, N_f,
@@ -93,18 +114,25 @@ def build_trained(path: str, physics: str, epsilon: float, quantiles: tuple[floa
     """
     loaded = ckpt.load_checkpoint(path)
     mc = loaded.config
-    env = StochasticActionWrapper(make(mc.env_name, physics=physics), epsilon)
+    env = StochasticActionWrapper(make_env(mc.env_name, physics, backend, threads), epsilon)
     model = model_lib.build_model(mc)
     cfg = locomotion.get_config()
     base = from_config.replan_config(cfg, "rdm")
     return _calibrated(env, model, loaded.normalizers, loaded.params, base, quantiles)
 
 
-def build(net: str, physics: str, epsilon: float, quantiles: tuple[float, float]):
+def build(
+    net: str,
+    physics: str,
+    epsilon: float,
+    quantiles: tuple[float, float],
+    backend: str = "mjx",
+    threads: int | None = None,
+):
     """Env, calibrated RDM planner and untrained params of network preset `net`."""
     spec = dict(NETS[net])
     n_future = spec.pop("n_future")
-    env = StochasticActionWrapper(make("hopper", physics=physics), epsilon)
+    env = StochasticActionWrapper(make_env("hopper", physics, backend, threads), epsilon)
     mc = model_lib.ModelConfig(
         env_name="hopper", obs_dim=11, act_dim=3, condition="returns", **spec
     )
@@ -187,11 +215,12 @@ def main(argv):
     del argv  # Unused.
     from_config.quiet_library_logs()
     q = tuple(float(x) for x in _QUANTILES.value)
+    physics = (_BACKEND.value, _THREADS.value)
     if _CHECKPOINT.value:
-        built = build_trained(_CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q)
+        built = build_trained(_CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q, *physics)
         net = _CHECKPOINT.value.rstrip("/")
     else:
-        built = build(_NET.value, _PHYSICS.value, _EPSILON.value, q)
+        built = build(_NET.value, _PHYSICS.value, _EPSILON.value, q, *physics)
         net = _NET.value
     env, planner, params, thresholds = built
     if _IGNORE_DONE.value:
@@ -202,6 +231,7 @@ def main(argv):
         kw = dict(env_slots=_ENV_SLOTS.value, min_rows=_MIN_ROWS.value)
         row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value, **kw)
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
+        row.update(backend=_BACKEND.value, threads=_THREADS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
         row.update(kw if name == "scheduler" else dict(env_slots=None, min_rows=None))
         row.update(ignore_done=_IGNORE_DONE.value)

@@ -5,7 +5,28 @@
 
 from __future__ import annotations
 
+import enum
 from typing import Any
+
+
+class PhysicsBackend(enum.StrEnum):
+    """The physics engine behind an env (`make(..., backend=...)`); members equal their values.
+
+    MJX: MuJoCo XLA, runs on any JAX device (every env). NATIVE: MuJoCo's C library through
+    a host callback (hopper / walker2d; CPU), a vmapped batch stepped in a Python loop over
+    threads. NATIVE_BATCHED: NATIVE's results bit for bit, a vmapped batch stepped in one
+    `mujoco.batch` call (MuJoCo's C++ batch stepper; recent MuJoCo, tested with 4.2.0).
+    """
+
+    MJX = "mjx"
+    NATIVE = "native"
+    NATIVE_BATCHED = "native_batched"
+
+    @property
+    def is_native(self) -> bool:
+        """Whether the physics runs in MuJoCo's C library on the host (locomotion only)."""
+        return self in (PhysicsBackend.NATIVE, PhysicsBackend.NATIVE_BATCHED)
+
 
 LOCOMOTION_ENVS = ("hopper", "walker2d")
 MAZE_ENVS = (
@@ -18,19 +39,38 @@ MAZE_ENVS = (
 )
 MANIPULATION_ENVS = ("open-box", "close-box", "close-fridge")
 ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS + MANIPULATION_ENVS
-BACKENDS = ("mjx", "native")  # physics engines behind `make` (native: locomotion, CPU)
+# Physics engines behind `make` (the native ones: locomotion, CPU); `PhysicsBackend` values.
+BACKENDS = tuple(b.value for b in PhysicsBackend)
 
 
-def make(name: str, backend: str = "mjx", *, check_finite_actions: bool = False, **kwargs: Any):
+def parse_backend(backend: str | PhysicsBackend) -> PhysicsBackend:
+    """`backend` as a `PhysicsBackend`, or a ValueError naming it and the choices."""
+    try:
+        return PhysicsBackend(backend)
+    except ValueError:
+        raise ValueError(
+            f"Unknown physics backend={backend!r}; expected one of {BACKENDS}."
+        ) from None
+
+
+def make(
+    name: str,
+    backend: str | PhysicsBackend = PhysicsBackend.MJX,
+    *,
+    check_finite_actions: bool = False,
+    **kwargs: Any,
+):
     """Builds an environment by name.
 
     Args:
       name: one of `ENV_NAMES` ("hopper", "walker2d", "open-box", ...). A dataset
         name such as "hopper-medium-expert" also works: the part before the first
         dataset suffix selects the env.
-      backend: "mjx" (default: MuJoCo MJX, runs on any JAX device) or, for hopper /
-        walker2d, "native" (MuJoCo's C library through a host callback; CPU only, the
-        cross-check of MJX's physics; see `envs.native`).
+      backend: a `PhysicsBackend` or its value: "mjx" (default: MuJoCo MJX, runs on any JAX
+        device) or, for hopper / walker2d, "native" (MuJoCo's C library through a host
+        callback; CPU only, the cross-check of MJX's physics; see `envs.native`) or
+        "native_batched" (the same, bit for bit, with a vmapped batch stepped in one
+        `mujoco.batch` call: the fast CPU choice for batched episodes).
       check_finite_actions: wrap the env in `wrappers.FiniteActionCheck`, whose `step`
         raises `ValueError` (under `jit`: a `JaxRuntimeError` with the same message) on an
         action with a NaN/inf entry. Off by default: it costs a host callback per step
@@ -45,17 +85,18 @@ def make(name: str, backend: str = "mjx", *, check_finite_actions: bool = False,
       ValueError: for an unknown name (the message lists the known ones) or backend.
     """
     base = env_name_from_dataset(name)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r}; expected one of {BACKENDS}.")
-    if backend == "native" and base not in LOCOMOTION_ENVS:
+    backend = parse_backend(backend)
+    if backend.is_native and base not in LOCOMOTION_ENVS:
         raise ValueError(
-            f"backend='native' exists for {list(LOCOMOTION_ENVS)}, not {name!r}; use 'mjx'."
+            f"backend={backend.value!r} exists for {list(LOCOMOTION_ENVS)}, not {name!r}; "
+            "use 'mjx'."
         )
     if base in LOCOMOTION_ENVS:
-        if backend == "native":
+        if backend.is_native:
             from rdm_jax.envs import native
 
-            env = native.make_native_locomotion(base, **kwargs)
+            batched = backend == PhysicsBackend.NATIVE_BATCHED
+            env = native.make_native_locomotion(base, batched=batched, **kwargs)
         else:
             from rdm_jax.envs import locomotion
 

@@ -15,6 +15,20 @@ of microseconds. Use it for CPU training of behavior policies (`behavior.train_p
 env=...)`) and CPU rollouts; it does not run on an accelerator (the callback returns to the
 host every step). Batched calls (under `vmap`) arrive as one callback that steps every env in
 a loop split over `num_threads` threads (MuJoCo releases the GIL inside `mj_step`).
+
+`BatchedNativeLocomotionEnv` (backend "native_batched") is the same env whose callback hands
+the whole batch to ONE `mujoco.batch.Batch.step` call: MuJoCo's C++ batch stepper loads each
+env's state row (mjSTATE_INTEGRATION: qpos, qvel, warm start, ctrl, ...) into an MjData,
+runs FRAME_SKIP `mj_step`s on its own threads and writes the rows back, with no Python per
+env. Its results are bit-identical to a loop of `mj_step` over one MjData per env, so it
+returns the "native" backend's states, observations, rewards and dones bit for bit (tested).
+It saves the per-env Python work (~8 us an env on a 2-core AMD EPYC) and, at batch 1, the
+hand-off to a worker thread (~20 us); the physics itself (~40 us a hopper env step there)
+is the same, so per tick it costs ~B x that / threads (docs/performance_physics.md).
+`mujoco.rollout` cannot do this: it returns mjSTATE_FULLPHYSICS states, which omit the
+solver warm start that the next step starts from. `mujoco.batch` ships with recent MuJoCo
+(tested with 4.2.0); where it is missing, `make_native_locomotion(..., batched=True)` raises
+an ImportError that says so.
 """
 
 from __future__ import annotations
@@ -29,7 +43,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from rdm_jax.envs import locomotion
+from rdm_jax.envs import PhysicsBackend, locomotion
 
 _STACK_BYTES = 64 * 1024 * 1024  # C stack of the stepping threads
 
@@ -105,11 +119,66 @@ class _NativeStepper:
         return out.astype(np.float32).reshape(*lead, -1)
 
 
+class _BatchStepper:
+    """Steps batches of (qpos, qvel, warm start, ctrl) with one `mujoco.batch.Batch` call.
+
+    One Batch of n simulations is kept per batch size n seen (a jitted program calls with a
+    fixed n). Every call starts each row from the model's reset state with the given qpos,
+    qvel, warm start and ctrl, so a step is a pure function of its inputs, as in
+    `_NativeStepper` (whose reused MjData differs only in `time`, which these models ignore).
+    """
+
+    def __init__(self, mj_model: mujoco.MjModel, frame_skip: int, num_threads: int):
+        try:
+            from mujoco import batch as mj_batch
+        except ImportError as e:  # older MuJoCo releases have no batch stepper
+            raise ImportError(
+                f"backend 'native_batched' needs mujoco.batch, which MuJoCo "
+                f"{mujoco.__version__} lacks (tested with 4.2.0); use backend 'native'."
+            ) from e
+        self._batch_cls = mj_batch.Batch
+        self.model = mj_model
+        self.frame_skip = frame_skip
+        self.num_threads = max(1, num_threads)
+        self._batches: dict[int, tuple] = {}
+        self._lock = threading.Lock()  # a Batch must not be used from two threads at once
+        # One small batch now, so that a broken install fails at construction, not mid-jit.
+        self._get(1)
+
+    def _get(self, n: int) -> tuple:
+        """(batch, reset rows [n, nstate], qpos, qvel, warm start, ctrl views) for size n."""
+        entry = self._batches.get(n)
+        if entry is None:
+            # Threads include the caller's; more threads than envs would idle.
+            batch = self._batch_cls(self.model, nsim=n, nthread=min(self.num_threads, n))
+            batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)  # the model's default state
+            views = [batch.bind(f) for f in ("qpos", "qvel", "qacc_warmstart", "ctrl")]
+            entry = self._batches[n] = (batch, batch.state.copy(), *views)
+        return entry
+
+    def __call__(self, qpos, qvel, warm, ctrl) -> np.ndarray:
+        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32."""
+        args = [np.asarray(x) for x in (qpos, qvel, warm, ctrl)]
+        lead = np.broadcast_shapes(*(x.shape[:-1] for x in args))
+        args = [np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1]) for x in args]
+        n = args[0].shape[0]
+        with self._lock:
+            batch, reset_rows, *views = self._get(n)
+            batch.state[:] = reset_rows
+            for view, x in zip(views, args, strict=True):
+                view[:] = x  # float32 -> float64, as `_NativeStepper`'s np.asarray
+            batch.step(nstep=self.frame_skip)
+            out = np.concatenate(views[:3], axis=1).astype(np.float32)
+        return out.reshape(*lead, -1)
+
+
 class NativeLocomotionEnv(locomotion.LocomotionEnv):
     """`LocomotionEnv` whose physics is native MuJoCo via a host callback (CPU only).
 
     Attributes (beyond the parent's): num_threads, threads stepping a batch.
     """
+
+    _stepper_cls = _NativeStepper  # steps a batch: [..., nq], [..., nv] x 2, [..., nu]
 
     def __init__(
         self,
@@ -120,12 +189,12 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
     ):
         super().__init__(name, physics, reset_noise_scale)
         self.num_threads = int(num_threads or os.cpu_count() or 1)
-        self._stepper = _NativeStepper(self.mj_model, locomotion.FRAME_SKIP, self.num_threads)
+        self._stepper = self._stepper_cls(self.mj_model, locomotion.FRAME_SKIP, self.num_threads)
 
     @property
-    def backend(self) -> str:
+    def backend(self) -> PhysicsBackend:
         """Always "native" (MuJoCo C library through a host callback)."""
-        return "native"
+        return PhysicsBackend.NATIVE
 
     def initial_data(self, qpos: jax.Array, qvel: jax.Array) -> NativeData:
         """The parent's reset draws qpos / qvel; the state starts with a zero warm start."""
@@ -147,11 +216,26 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
 
 
+class BatchedNativeLocomotionEnv(NativeLocomotionEnv):
+    """`NativeLocomotionEnv` whose batch steps in one `mujoco.batch` call (see the module doc).
+
+    Same states, observations, rewards and dones as `NativeLocomotionEnv`, bit for bit.
+    """
+
+    _stepper_cls = _BatchStepper
+
+    @property
+    def backend(self) -> PhysicsBackend:
+        """Always "native_batched" (MuJoCo's batch stepper through a host callback)."""
+        return PhysicsBackend.NATIVE_BATCHED
+
+
 def make_native_locomotion(
     name: str,
     physics: str = "gym",
     reset_noise_scale: float = 5e-3,
     num_threads: int | None = None,
+    batched: bool = False,
 ) -> NativeLocomotionEnv:
     """A native-physics hopper / walker2d (see the module doc).
 
@@ -160,12 +244,16 @@ def make_native_locomotion(
       physics: XML options, a key of `locomotion.PHYSICS` ("gym" = gymnasium's).
       reset_noise_scale: as `locomotion.make_locomotion`.
       num_threads: threads stepping a batch (default: the CPU count).
+      batched: a `BatchedNativeLocomotionEnv` (one `mujoco.batch` call per batched step;
+        backend "native_batched") instead of a `NativeLocomotionEnv`.
 
     Raises:
       ValueError: unknown name or physics.
+      ImportError: `batched` on a MuJoCo without `mujoco.batch`.
     """
     if name not in locomotion.SPECS:
         raise ValueError(
             f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
         )
-    return NativeLocomotionEnv(name, physics, reset_noise_scale, num_threads)
+    cls = BatchedNativeLocomotionEnv if batched else NativeLocomotionEnv
+    return cls(name, physics, reset_noise_scale, num_threads)

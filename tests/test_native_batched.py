@@ -1,0 +1,134 @@
+"""Backend "native_batched" (`envs.native.BatchedNativeLocomotionEnv`): bit-compatibility with
+the "native" backend, determinism, vmap = single runs, backend selection and its errors."""
+
+import jax
+import numpy as np
+import pytest
+from brax.envs.wrappers import training as brax_wrappers
+
+from rdm_jax import envs
+from rdm_jax.envs import PhysicsBackend, native
+
+STEPS = 30  # random actions topple the hopper within this, so contacts and dones are covered
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """(native, native_batched) hoppers; 2 threads, so a batch of 4 is split over threads."""
+    return (
+        native.make_native_locomotion("hopper", num_threads=2),
+        native.make_native_locomotion("hopper", num_threads=2, batched=True),
+    )
+
+
+def _episode(env, key):
+    """One env, STEPS random actions: (obs, reward, done, qpos, qvel, warm start) [T, ...]."""
+    state = env.reset(key)
+
+    def body(s, k):
+        s = env.step(s, jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0))
+        d = s.pipeline_state
+        return s, (s.obs, s.reward, s.done, d.qpos, d.qvel, d.qacc_warmstart)
+
+    return jax.lax.scan(body, state, jax.random.split(jax.random.fold_in(key, 1), STEPS))[1]
+
+
+def _assert_bits_equal(a, b):
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.parametrize("batch", [None, 1, 4])
+def test_bit_compatible_with_native(pair, batch):
+    """Same keys and actions: the same obs, rewards, dones and physics state, bit for bit,
+    unbatched and under vmap at B = 1 and B = 4."""
+    old, new = pair
+    key = jax.random.PRNGKey(3)
+    keys = key if batch is None else jax.random.split(key, batch)
+    run = _episode if batch is None else jax.vmap(_episode, in_axes=(None, 0))
+    ref = jax.jit(lambda k: run(old, k))(keys)
+    got = jax.jit(lambda k: run(new, k))(keys)
+    _assert_bits_equal(ref, got)
+    done = np.asarray(got[2])
+    assert done.shape == ((STEPS,) if batch is None else (batch, STEPS))
+    assert done.any() and np.all(np.isfinite(np.asarray(got[0])))
+
+
+def test_bit_compatible_in_brax_training_wrappers(pair):
+    """vmap + episode limit + auto-reset (what PPO and the benchmark compile), B = 4."""
+    b = 4
+
+    def rollout(env, key):
+        wrapped = brax_wrappers.wrap(env, episode_length=12, action_repeat=1)
+        state = wrapped.reset(jax.random.split(key, b))
+
+        def body(s, k):
+            s = wrapped.step(s, jax.random.uniform(k, (b, 3), minval=-1.0, maxval=1.0))
+            return s, (s.obs, s.reward, s.done)
+
+        return jax.lax.scan(body, state, jax.random.split(key, STEPS))[1]
+
+    old, new = pair
+    key = jax.random.PRNGKey(5)
+    got = jax.jit(lambda k: rollout(new, k))(key)
+    _assert_bits_equal(jax.jit(lambda k: rollout(old, k))(key), got)
+    assert float(np.asarray(got[2]).sum()) >= b  # episodes ended and were reset
+
+
+def test_deterministic(pair):
+    """Same key, same episodes bit for bit; another key, other episodes."""
+    new = pair[1]
+    run = jax.jit(jax.vmap(lambda k: _episode(new, k)))
+    keys = jax.random.split(jax.random.PRNGKey(7), 4)
+    first = run(keys)
+    _assert_bits_equal(first, run(keys))
+    other = run(jax.random.split(jax.random.PRNGKey(8), 4))
+    assert not np.array_equal(np.asarray(first[0]), np.asarray(other[0]))
+
+
+def test_vmap_of_b_envs_equals_b_single_runs(pair):
+    """vmap over 4 episodes (one callback per tick) = lax.map over them (one env per
+    callback, the "map" runner's shape) = 4 separate unbatched runs; also nested vmap."""
+    new = pair[1]
+    keys = jax.random.split(jax.random.PRNGKey(11), 4)
+    batched = jax.jit(jax.vmap(lambda k: _episode(new, k)))(keys)
+    mapped = jax.jit(lambda ks: jax.lax.map(lambda k: _episode(new, k), ks))(keys)
+    _assert_bits_equal(batched, mapped)
+    single = jax.jit(lambda k: _episode(new, k))
+    for i in range(keys.shape[0]):
+        _assert_bits_equal(jax.tree.map(lambda x, i=i: x[i], batched), single(keys[i]))
+    nested = jax.jit(jax.vmap(jax.vmap(lambda k: _episode(new, k))))(keys.reshape(2, 2, -1))
+    _assert_bits_equal(batched, jax.tree.map(lambda x: x.reshape(4, *x.shape[2:]), nested))
+    # The episodes differ from each other (each env followed its own trajectory).
+    assert np.unique(np.asarray(batched[0][:, -1, 0])).size == keys.shape[0]
+
+
+def test_make_selects_the_backend():
+    env = envs.make("walker2d-medium-expert", backend="native_batched", num_threads=1)
+    assert isinstance(env, native.BatchedNativeLocomotionEnv)
+    assert env.backend == PhysicsBackend.NATIVE_BATCHED == "native_batched"
+    env = envs.make("hopper", backend=PhysicsBackend.NATIVE, num_threads=1)
+    assert type(env) is native.NativeLocomotionEnv and env.backend == "native"
+    assert envs.make("hopper").backend == "mjx"
+    assert envs.parse_backend("native_batched") is PhysicsBackend.NATIVE_BATCHED
+    assert envs.BACKENDS == ("mjx", "native", "native_batched")
+
+
+def test_bad_backend_names_the_value_and_the_choices():
+    with pytest.raises(ValueError, match=r"backend='warp'.*'mjx', 'native', 'native_batched'"):
+        envs.make("hopper", backend="warp")
+    with pytest.raises(ValueError, match="native-batched"):
+        envs.parse_backend("native-batched")
+    with pytest.raises(ValueError, match="backend='native_batched' exists for"):
+        envs.make("maze2d-umaze", backend="native_batched")
+
+
+def test_walker2d_bit_compatible():
+    """Walker2d (6 actuators) through both native steppers, B = 3."""
+    old = native.make_native_locomotion("walker2d", num_threads=2)
+    new = native.make_native_locomotion("walker2d", num_threads=2, batched=True)
+    keys = jax.random.split(jax.random.PRNGKey(2), 3)
+    run = lambda env: jax.jit(jax.vmap(lambda k: _episode(env, k)))(keys)
+    got = run(new)
+    _assert_bits_equal(run(old), got)
+    assert np.asarray(got[0]).shape == (3, STEPS, 17)
