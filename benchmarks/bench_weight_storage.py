@@ -1,4 +1,4 @@
-"""Does a batch-1 forward of the 60M-parameter nets wait on its weight read? (issue 20)
+"""Does a batch-1 forward of the 60M-parameter nets wait on its weight read?
 
 Stores the big conv kernels of a planner configuration in fewer bytes and times the same
 denoiser step, interleaved (every round runs each variant once, so the VM's drift hits all
@@ -12,13 +12,13 @@ alike), against the float32 net:
 A packed conv multiplies im2col windows with chunks of 128 output rows, each widened to
 float32 just before its matmul (`lax.map`), so the float32 copy of a chunk stays in cache.
 Kernels below `--min_scalars` stay float32. The packed layers are a benchmark-only override
-of `networks.Conv1d` (the library does not ship them: BUILD_NOTES session 20 has why).
+of `networks.Conv1d` (the library does not ship them: docs/performance.md has why).
 
 Also reports the largest |Δτ⁰| of each variant's step against `base` (random init, so a
 measure of rounding, not of a trained planner's plans).
 
   python benchmarks/bench_weight_storage.py --config=rdm_locomotion --rows=1,2 \
-      --json=results/benchmarks/weight_storage_s20/rdm_locomotion.json
+      --json=results/benchmarks/cpu/weight_storage/rdm_locomotion.json
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One-command benchmark harness (issue 8): runs the benchmark scripts, writes JSON + tables.
+"""One-command benchmark harness: runs the benchmark scripts, writes JSON + tables.
 
 Each piece runs as its own subprocess (so compiles, device memory and peak RSS do not leak
 between measurements) and writes its own JSON into `--out`:

@@ -20,7 +20,7 @@ import statistics
 from planner_configs import CONFIGS, reference_config
 
 # PyTorch reference code, torch CPU with 2 threads, this 2-core machine type, median of 5
-# (issue 8). {config: {batch: {row field: value}}}; units are those of the row field.
+# (stored constants). {config: {batch: {row field: value}}}; units are those of the row field.
 REFERENCE_SOURCE = (
     "PyTorch reference code, torch CPU 2 threads, this 2-core machine type, median of 5"
 )

@@ -1,4 +1,4 @@
-"""This CPU's float32 matmul ceiling in JAX (XLA:CPU) or PyTorch (not a test; issue 20).
+"""This CPU's float32 matmul ceiling in JAX (XLA:CPU) or PyTorch (not a test).
 
 Times C = A · B for square-ish shapes big enough to be compute-bound, median of `--repeats`
 after a warm-up, and prints GFLOP/s (2·M·K·N per call). Run it with each interpreter:

@@ -13,7 +13,7 @@ Start states (and goals for goal-conditioned planners) are uniform in [−0.5, 0
 planners are conditioned on 0.9 with guidance w = 1.2.
 
   python benchmarks/precision_check.py --checkpoint=rdm_jax/checkpoints/hopper-medium-expert \
-      --json=results/benchmarks/precision_zen5/hopper-medium-expert.json
+      --json=results/benchmarks/cpu/precision/hopper-medium-expert.json
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Where the time of one closed-loop episode goes, at batch 1 (issue 22; not a test).
+"""Where the time of one closed-loop episode goes, at batch 1 (not a test).
 
 Times each piece of the loop of a trained locomotion planner as its own compiled program,
 run `--inner` times inside one `lax.fori_loop` so that dispatch is amortized (median of

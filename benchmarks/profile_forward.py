@@ -1,4 +1,4 @@
-"""Where a denoiser forward's time goes on XLA:CPU, by layer kind (issue 20; not a test).
+"""Where a denoiser forward's time goes on XLA:CPU, by layer kind (not a test).
 
 Compiles one forward of a planner configuration (`planner_configs`), writes its optimized
 HLO, runs it under `jax.profiler` with XLA's per-thunk trace events

@@ -1,4 +1,4 @@
-"""Checks that the PyTorch reference planner computes our denoiser (issue 20; not a test).
+"""Checks that the PyTorch reference planner computes our denoiser (not a test).
 
 Writes one JAX forward of a planner configuration (parameters from `init_params`, inputs,
 outputs) to an .npz, runs `reference_torch.py --parity_npz` on it with `--torch_python`

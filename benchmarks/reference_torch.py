@@ -1,4 +1,4 @@
-"""PyTorch reference planner for side-by-side CPU timings (issue 20; not a test, not JAX).
+"""PyTorch reference planner for side-by-side CPU timings (not a test, not JAX).
 
 A PyTorch implementation of the same planner the harness times in JAX (`planner_configs`):
 Diffuser's temporal U-Net with Decision Diffuser's returns embedding, the cosine schedule,

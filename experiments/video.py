@@ -1,4 +1,4 @@
-"""A video of one logged manipulation episode, with its KL curve (issue 18).
+"""A video of one logged manipulation episode, with its KL curve.
 
   python -m experiments.video --results=workdir/open-box/eval/eval --setting=rdm-... \\
       [--episode=0] [--out=PATH.gif]

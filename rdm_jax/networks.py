@@ -18,7 +18,7 @@ All paths of a layer share one parameter layout, so the choice is an execution d
 trained with one path runs with another. `matmul_dtype=jnp.bfloat16` (U-Net and its conv
 layers) rounds each conv's operands to bfloat16 and accumulates in float32, so only the
 convolutions change precision (norms, Mish, embeddings and outputs stay in `dtype`); on CPUs
-with AVX512_BF16 that makes batched forwards ~1.45x faster (BUILD_NOTES.md, session 14).
+with AVX512_BF16 that makes batched forwards ~1.45x faster (docs/performance.md).
 Defaults ("auto", "phase") were chosen from `benchmarks/bench_networks.py` on the 2-core
 CPU for sampling (forwards); for training on CPU, `conv_impl="im2col"` measured faster
 because the backward of `lax` convs is slow there (BUILD_NOTES.md has the numbers).
@@ -50,7 +50,7 @@ def mish(x: jax.Array) -> jax.Array:
 
     tanh(log(1 + eˣ)) = n / (n + 2) with n = eˣ (eˣ + 2), so Mish needs one exp and one
     division instead of exp, log1p and tanh: 3.8x faster on XLA:CPU, the same function to
-    float32 rounding (BUILD_NOTES.md, session 12). Above x = 20, n / (n + 2) is 1 in float32
+    float32 rounding (docs/design.md). Above x = 20, n / (n + 2) is 1 in float32
     and eˣ is clamped there, so no inf reaches the value or its gradient.
     """
     e = jnp.exp(jnp.minimum(x, 20.0))

@@ -400,11 +400,11 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     y = "success" if env_name in envs.MANIPULATION_ENVS else "normalized_score"
     budget = os.path.join(out, "budget.png")
     paths = [plot_budget(budget, rows, y=y, title=f"{env_name}: budget")]
-    if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (results since issue 14)
+    if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (newer results)
         title = f"{env_name}: budget without likelihood checks"
         path = os.path.join(out, "budget_plan.png")
         paths.append(plot_budget(path, rows, x="plan_forwards", y=y, title=title))
-    if rows and "diffusion_steps_per_step_mean" in rows[0]:  # results since session 5
+    if rows and "diffusion_steps_per_step_mean" in rows[0]:  # newer results
         title = f"{env_name}: budget per env step"
         path = os.path.join(out, "budget_per_step.png")
         paths.append(plot_budget(path, rows, x="diffusion_steps_per_step", y=y, title=title))

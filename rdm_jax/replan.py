@@ -31,7 +31,7 @@ The likelihood scores one of two plans (`kl_context`, DESIGN.md §3):
 Past-context repair (RPDM) is the paper's by default: every executed state stays fixed
 (inpainted at its own position, the plan is not shifted) and only the future part is
 re-noised to N_p and denoised. `past_shift=True` names the windowed variant this project
-used before issue 14: keep the last `past_context` executed states, shift them to the start
+used at first: keep the last `past_context` executed states, shift them to the start
 of the plan and pad the end with the final state, like a future-context repair.
 """
 
@@ -126,7 +126,7 @@ class ReplanConfig:
     periodic_scratch: bool | None = None
     # RDM / RPDM: when the likelihood asks for a repair within this many env steps of the
     # last plan update (the last repair or plan did not hold), replan from scratch instead.
-    # 0 = off: Algorithm 1's rule alone. Not in the paper (BUILD_NOTES.md, session 13). A
+    # 0 = off: Algorithm 1's rule alone. Not in the paper (docs/design.md, "Replanning"). A
     # traced knob.
     escalate_within: int = 0
     # Which plan the likelihood scores (KL_CONTEXTS): "observed_prefix" = the whole plan with

@@ -2,9 +2,9 @@
 # Re-creates the committed results under results/ from the shipped checkpoints (CPU).
 #   bash scripts/cpu_results.sh maze      # Maze2D U-Maze tables + budget sweep, Multi2D U-Maze
 #   bash scripts/cpu_results.sh hopper    # hopper medium-expert, ε = 0.03: method table
-#   bash scripts/cpu_results.sh maze14    # issue 14: KL separation, budget sweep, 5 × 20 table
+#   bash scripts/cpu_results.sh maze14    # KL separation, budget sweep, 5 × 20 table
 #     with the corrected planner (KL_CONTEXT=remaining to use that context; default
-#     observed_prefix). New result names: the session-2/3 results stay beside them.
+#     observed_prefix). New result names: the earlier results stay beside them.
 # Each table row's seeds × episodes run in one compiled call per method; times are in
 # BUILD_NOTES.md. The checkpoints themselves come from the commands in BUILD_NOTES.md
 # ("Planners trained on the CPU").

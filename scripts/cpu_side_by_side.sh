@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 20: our planner and the PyTorch reference planner (benchmarks/reference_torch.py),
+# Our planner and the PyTorch reference planner (benchmarks/reference_torch.py),
 # timed one after the other on this machine, into one harness folder.
 #   bash scripts/cpu_side_by_side.sh [out]     # default results/benchmarks/cpu_side_by_side
 # TORCH_PYTHON: an interpreter with torch and numpy; by default .venv-torch/, created here

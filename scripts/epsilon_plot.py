@@ -1,4 +1,4 @@
-"""Normalized score vs random-action probability ε per method (the issue-16 ε sweep).
+"""Normalized score vs random-action probability ε per method (the ε sweep).
 
   python scripts/epsilon_plot.py results/hopper-medium-expert
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: the ε sweep (paper Fig. 6 style): RDM vs DD at matched budget for ε ∈ {0, 0.05,
+# The ε sweep (paper Fig. 6 style): RDM vs DD at matched budget for ε ∈ {0, 0.05,
 # 0.1} (ε = 0.03 is scripts/stochastic_table.sh's run), evaluation seeds 100–104 × EPISODES
 # episodes, same settings as the table. Then `python scripts/epsilon_plot.py WORKDIR`.
 #   bash scripts/epsilon_sweep.sh CHECKPOINT WORKDIR [ENV] [EPISODES] [flags...]

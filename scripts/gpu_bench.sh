@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU piece for issue 8 (< 10 min, one H100/H200): the benchmark harness on the GPU, in
+# GPU benchmarks (< 10 min, one H100/H200): the benchmark harness on the GPU, in
 # phases that each have a wall budget, so a slow phase cannot take the others' results.
 #   source scripts/gpu_setup.sh && bash scripts/gpu_bench.sh "$OUT"
 # Everything lands in /tmp/gpu_bench and comes back as one tarball plus TABLE.md.

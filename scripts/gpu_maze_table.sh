@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Issue 17 on one GPU: a maze table's methods at 5 seeds x EPISODES on the evaluation seeds,
+# A maze table on one GPU: its methods at 5 seeds x EPISODES on the evaluation seeds,
 # every episode of a method in one call of the batched scheduler (MODE, default "scheduler":
 # one network call of 100 rows per tick, only the rows the episodes need; "vmap" runs every
 # branch at every step and did not finish RDM's 100 Multi2D Large episodes in 560 s on an
-# H100, session 17). Full float32 (no TF32), recorded thresholds.
+# H100). Full float32 (no TF32), recorded thresholds.
 #   source scripts/gpu_setup.sh && STAGE=multi MAZE=large DD=96,24 \
 #     FT=0.030470277182757854 ST=0.05179168783128261 bash scripts/gpu_maze_table.sh "$OUT" rdm dd
 # EXTRA adds flags (word-split), e.g. a CPU smoke run: JAX_PLATFORMS=cpu EPISODES=1

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Deterministic scores of a locomotion planner (issue 15): ε = 0, MJX gym physics,
+# Deterministic scores of a locomotion planner: ε = 0, MJX gym physics,
 # 5 seeds × 10 episodes of 1000 steps, two fixed-interval replanning settings:
 # "diffuser" = a plan from scratch every 8 steps (open loop in between) and "dd" = the
 # config's DD intervals (scratch every 16, future-context repair every 4).

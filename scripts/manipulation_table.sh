@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 18: the manipulation success-rate table of one task on the 2-core CPU.
+# The manipulation success-rate table of one task on the 2-core CPU.
 #   bash scripts/manipulation_table.sh data TASK    # demonstrations -> $DATA/TASK-demos.hdf5
 #   bash scripts/manipulation_table.sh train TASK   # planner -> $WD/TASK, exported (float16) to
 #                                                   # rdm_jax/checkpoints/TASK

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Maze2D U-Maze / Medium / Large (issue 17): budget sweep on the tuning seeds, then the table
+# Maze2D U-Maze / Medium / Large: budget sweep on the tuning seeds, then the table
 # on the evaluation seeds, for a shipped maze planner (CPU; scaled down: see BUILD_NOTES.md).
 #   bash scripts/maze_tables.sh sweep medium   # tuning seeds 200-204 x 1
 #   DD=64,16 bash scripts/maze_tables.sh table medium   # seeds 100-104 x EPISODES (default 2)
 #   DD=64,16 bash scripts/maze_tables.sh multi medium   # the same table on Multi2D (goal
 #                                                       # resampled per episode, same planner)
 # METHODS overrides the table's methods (e.g. "('sdm',)" with --name=table_sdm): SDM and RPDM
-# repair on many steps, 3.2 and 5.3 min per Medium episode on one CPU core (session 9).
+# repair on many steps, 3.2 and 5.3 min per Medium episode on one Xeon core (2026-12).
 # DD intervals scale with the horizon: H/4 / H/16 and H/2 / H/8 (U-Maze's 32/8 and 64/16).
 set -eu
 STAGE=${1:?usage: maze_tables.sh sweep|table|multi umaze|medium|large}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Closed-loop score of recipe-study candidates (issue 15): deterministic MJX gym-physics
+# Closed-loop score of recipe-study candidates: deterministic MJX gym-physics
 # Hopper (ε = 0), 1000-step episodes on fixed seeds, two replanning settings of the same
 # planner: "dd" = plan from scratch at every step (the planner as a policy) and "diffuser"
 # = plan from scratch every 8 steps (open loop in between). Usage:

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CPU-recipe study (issue 15): candidate planners for hopper-medium-expert, each trained
+# The CPU-recipe study: candidate planners for hopper-medium-expert, each trained
 # for the same wall budget on one core, exported, then scored in closed loop by
 # scripts/recipe_eval.sh. Usage:
 #   taskset -c 1 bash scripts/recipe_study.sh DATASET WORKROOT BUDGET_S NAME...

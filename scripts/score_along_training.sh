@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Closed-loop score of every kept checkpoint of a training workdir (issue 15): exports each
+# Closed-loop score of every kept checkpoint of a training workdir: exports each
 # step (float32) to OUT/export/<step>, then evaluates it deterministically (ε = 0, MJX gym
 # physics) with a plan from scratch every 8 steps on SEEDS × 1 episode, results in
 # OUT/<step>/eval/along/. Steps already scored are skipped, so it can be rerun as training

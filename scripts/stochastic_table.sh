@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: the stochastic-locomotion table (paper Table 2 analogue) of one planner.
+# The stochastic-locomotion table (paper Table 2 analogue) of one planner.
 # MJX gym physics, ε = 0.03 (override with --config.eval.epsilon=...), evaluation seeds
 # 100–104 × 10 episodes of 1000 steps, map runner. One sweep call runs every method at the
 # setting picked on the tuning seeds (results/hopper-medium-expert/sweep/stochastic_budget*):

@@ -6,10 +6,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # MuJoCo picks its GL backend at first import: off-screen OSMesa on CPU machines.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 # Tests check values, not speed: the cheapest code generation. The suite is mostly XLA
-# compiles of small programs. LLVM at level 0 made them much cheaper (session 10: the
+# compiles of small programs. LLVM at level 0 made them much cheaper (measured on a Xeon: the
 # end-to-end scripts test 152 vs 250 s, the sharding child 104 vs 157 s); XLA:CPU's
 # legacy (non-MLIR) fusion emitters cut them again by 2-3x and keep MJX fast at level 0
-# (BUILD_NOTES "Session 11": the tiny train step compiles in 6.9 vs 17.0 s, an MJX hopper
+# (BUILD_NOTES "Test suite": the tiny train step compiles in 6.9 vs 17.0 s, an MJX hopper
 # step in 25 vs 31-47 s and runs at 14 vs 104 ms).
 # Set before JAX initializes; subprocesses (the sharding child, the experiment scripts)
 # inherit it, so their compiled programs stay shareable through the persistent cache.

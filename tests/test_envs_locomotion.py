@@ -2,11 +2,11 @@
 
 Compiled functions are built once per env (module-scoped fixture): jit(reset), jit(step) and
 jit(is_healthy); rollouts call the compiled step in a Python loop, because every further
-compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Session 10"), and the
+compile of the RK4 physics costs ~50 s on one core (BUILD_NOTES "Test suite"), and the
 scanned episode loop is covered by the rollout and shipped-planner tests. The two parity
 tests share one rollout (`Kit.parity`): under the suite's fast-compile XLA flags
 (tests/conftest.py) an MJX step runs slower than at XLA's defaults (~14 vs ~6-11 ms per
-hopper step, BUILD_NOTES "Session 11"). The shared envs
+hopper step, BUILD_NOTES "Test suite"). The shared envs
 have no NaN check (the envs check only shapes; the `FiniteActionCheck` wrapper adds one): a
 host callback in a jitted function keeps JAX's persistent compilation cache from storing it,
 so every run would recompile. The wrapped hopper is checked eagerly here; the check under

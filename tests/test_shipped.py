@@ -76,10 +76,10 @@ _LOCOMOTION = [n for n in _CHECKPOINTS if n.startswith(("hopper-", "walker2d-"))
 @pytest.mark.slow
 @pytest.mark.parametrize("name", _LOCOMOTION)
 def test_shipped_locomotion_planner_stays_upright(name):
-    # Issue 15: a shipped locomotion planner hops / walks. On one fixed seed of the
+    # A shipped locomotion planner hops / walks. On one fixed seed of the
     # deterministic (ε = 0) MJX gym-physics env, planning from scratch every 8 steps, the
     # body must stay healthy (no termination) for 100 steps and move forward. A planner that
-    # falls (the session-3 hopper fell within 16-216 steps) fails this.
+    # falls (an earlier U-Net hopper fell within 16-216 steps) fails this.
     from rdm_jax import evaluation
     from rdm_jax import replan as rp
 

@@ -1,6 +1,6 @@
 """Hopper (or Walker2d): a diffusion planner with inverse dynamics and RDM replanning.
 
-The defaults are the CPU recipe of issue 15 (BUILD_NOTES.md, "CPU recipe"): a residual-MLP
+The defaults are the CPU recipe (BUILD_NOTES.md, "Planners"): a residual-MLP
 denoiser over the flattened plan, horizon 32, N = 20 steps, τ⁰-prediction, returns guidance
 and inverse dynamics, which hops in 8 minutes of one CPU core. The paper's Decision-Diffuser
 settings are in the comments (horizon 64, N = N_s = 200, N_f = 40, I = {5, 10, 15}, ε-prediction

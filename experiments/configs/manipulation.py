@@ -3,7 +3,7 @@
 Derived from `locomotion.py` (every field is documented in `base.py`); this file sets
 what differs. The replanning budget is the paper's RLBench setting (its release: N_s = 400,
 N_f = 100, I = {10, 20, 30}), so the model has N = 400 diffusion steps. The denoiser is the
-CPU recipe's residual MLP over the flattened plan (issue 15), horizon 64 (a demo drives the
+CPU recipe's residual MLP over the flattened plan, horizon 64 (a demo drives the
 hinge through its arc in about 40 steps and finishes by step 80 of 200). Plans are
 conditioned on the current state only (no returns guidance: the demonstrations are an
 imitation target, most of them succeed, and guidance would double every forward).

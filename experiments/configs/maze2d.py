@@ -27,7 +27,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.model.use_inverse_dynamics = False  # the PD tracker executes the plan.
     c.data.max_path_length = 40000  # longest episode kept (Diffuser Maze2D: 40000).
     # Padded steps at rest: qvel (obs channels 2, 3) zeroed, not the goal-arrival speed
-    # repeated (session 18; the shipped maze planners are trained with it).
+    # repeated (docs/design.md, "Data"; the shipped maze planners are trained with it).
     c.data.rest_dims = (2, 3)
     c.eval.log_plans = True  # keep plans for the maze plot.
     c.eval.controller = "pd"  # Diffuser's PD tracker of the next planned waypoint.

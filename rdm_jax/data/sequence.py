@@ -14,7 +14,7 @@ repeated state is a rest only with its velocities zeroed: `rest_dims` names thos
 channels, set to 0 (raw units) on every padded step. Without it, a Maze2D segment that
 ends at the goal at speed pads into "standing still at speed", the planner learns such
 tails, and the PD tracker, which follows planned velocities, pushes the agent off the
-goal (BUILD_NOTES.md, session 18). `Batch.valid` marks the real steps.
+goal (docs/design.md, "Data"). `Batch.valid` marks the real steps.
 
 Decisions that differ from the Diffuser / DD code, all deliberate:
 - With padding, a window may start at any real step of an episode (Diffuser stops

@@ -371,7 +371,7 @@ def make_manipulation(name: str, **kwargs: Any) -> ManipulationEnv:
     return ManipulationEnv(name)
 
 
-# Disturbances (issue 18): the paper's RLBench runs nudge the object and perturb the grasp.
+# Disturbances: the paper's RLBench runs nudge the object and perturb the grasp.
 GRASP_STEP = 40  # env step at which the grasp is pulled away (mid drive in the demos).
 GRASP_PULL = 0.05  # m the grip point is moved back toward its start; the fingers open.
 NUDGE_STEP = 100  # env step at which the hinge is nudged back (after a demo has finished).
