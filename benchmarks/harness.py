@@ -13,7 +13,7 @@ between measurements) and writes its own JSON into `--out`:
   runners      bench_runners.py at --runner_batch: scheduler vs lax.map vs vmap.
   reference    reference_torch.py per configuration and batch, run with --torch_python: the
                same planner in PyTorch (one call per guidance pass, as the reference code),
-               timed in the same session; the tables' reference column then reads these.
+               timed in the same run; the tables' reference column then reads these.
 
 Then every JSON in `--out` is loaded (rows of one configuration and batch from several
 files are merged, newer fields win) and `summary.json` (rows + hardware / versions) and

@@ -1,7 +1,7 @@
 """Pools the episodes of several evaluate folders into one table (mean ± SE over seeds).
 
 Long tables run in pieces on the CPU (one seed, or one method, per `experiments.evaluate`
-call), so a session that stops loses one piece, not the table. This reads each piece's
+call), so a run that stops loses one piece, not the table. This reads each piece's
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
 that every piece has the same checkpoint (path and step: a retrained planner keeps its path),
 env, episode length, epsilon and random pushes, and writes `summary.json`, `summary.csv`,
