@@ -21,7 +21,7 @@ files are merged, newer fields win) and `summary.json` (rows + hardware / versio
 
   python benchmarks/harness.py                                  # everything, this backend
   python benchmarks/harness.py --pieces=planner,train --configs=diffuser_hopper --batches=1
-  python benchmarks/harness.py --table_only --out=results/benchmarks/cpu
+  python benchmarks/harness.py --table_only --out=results/benchmarks/cpu/<date>-<cpu>
 
 On a VM whose speed drifts between runs, `--rounds=R` runs ours and the reference side by
 side R times (see `interleave_rounds`) and reports the median of the per-round ratios:

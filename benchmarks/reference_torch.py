@@ -8,7 +8,7 @@ network call per guidance pass (conditional, then unconditional), a Python loop 
 denoising steps. Run it with an interpreter that has torch and numpy (JAX is not needed):
 
   /path/to/torch/python benchmarks/reference_torch.py --config=rdm_locomotion --batch=1 \
-      --json=results/benchmarks/cpu/reference_rdm_locomotion_b1.json
+      --json=results/benchmarks/cpu/<date>-<cpu>/reference_rdm_locomotion_b1.json
 
 It writes rows in `bench_planner.py`'s schema with `impl: "torch"`, which `harness_tables`
 puts in the reference column. `--parity_npz` instead loads a file written by

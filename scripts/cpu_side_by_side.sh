@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Our planner and the PyTorch reference planner (benchmarks/reference_torch.py),
 # timed one after the other on this machine, into one harness folder.
-#   bash scripts/cpu_side_by_side.sh [out]     # default results/benchmarks/cpu_side_by_side
+#   bash scripts/cpu_side_by_side.sh [out]     # default results/benchmarks/cpu/<date>-vs-torch
 # TORCH_PYTHON: an interpreter with torch and numpy; by default .venv-torch/, created here
 # (pip install torch numpy) if missing. Run it on an otherwise idle machine: every row pair
 # (ours, then the reference, per configuration and batch) is only comparable within a run.
@@ -10,7 +10,7 @@
 # same float32 reference), right after its float32 rows (~+20 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out="${1:-results/benchmarks/cpu_side_by_side}"
+out="${1:-results/benchmarks/cpu/$(date -u +%Y-%m-%d)-vs-torch}"
 tp="${TORCH_PYTHON:-.venv-torch/bin/python}"
 mkdir -p "$out/logs"
 if [ ! -x "$tp" ]; then
