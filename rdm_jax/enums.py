@@ -59,6 +59,15 @@ class Controller(enum.StrEnum):
     PD = "pd"  # Diffuser's Maze2D PD tracker of the next planned waypoint.
 
 
+class Segmentation(enum.StrEnum):
+    """Where training episodes end (`SequenceConfig.segmentation`)."""
+
+    TIMEOUTS = "timeouts"  # at the file's terminals / timeouts (D4RL; Maze2D: goal switches).
+    # Maze2D, Diffuser's `maze2d_set_terminals` (datasets/preprocessing.py): a timeout at t
+    # iff the mass is within 0.5 of the *evaluation* goal at t and not at t + 1.
+    EVAL_GOAL = "eval_goal"
+
+
 def parse(cls: type[E], value: str, what: str) -> E:
     """`cls(value)`, or a ValueError naming `what`, the bad value and the allowed values."""
     try:

@@ -313,6 +313,9 @@ def make_planner(
         planned = state.plan[state.index, obs_slice]
         exhausted = state.index >= h - 1
         plan = state.plan.at[state.index, obs_slice].set(s)
+        if not config.replan_when_exhausted:
+            # Open loop past the plan's end: the last waypoint stays the tracker's target.
+            plan = jnp.where(exhausted & state.has_plan, state.plan, plan)
         return Observed(
             obs=obs.astype(jnp.float32),
             s=s,
@@ -385,7 +388,7 @@ def make_planner(
         if kind == rp.Decision.SCRATCH:
             x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
             inpaint = inpaint_for(x, 0, ob.g)
-            st = diff.scratch_start(ob.plan_key, (1, h, d), config.temperature, inpaint)
+            st = diff.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
             return ReplanStart(st.x, jnp.int32(config.n_scratch), inpaint, st.loop_key, zero)
         if kind == rp.Decision.FUTURE:
             # (s̄_k, s_{k+1}, ..., s_H, s_H, ...): executed states dropped, s̄_k fixed at 0.
@@ -489,8 +492,11 @@ def make_planner(
             )
             return act_n.unnormalize(a[0])
         # PD tracker of the next waypoint (Diffuser's Maze2D controller):
-        # a = (wp_xy − s_xy) + (wp_v − s_v), clipped to the action range.
+        # a = (wp_xy − s_xy) + (wp_v − s_v), clipped to the action range. Past the plan's
+        # end (an open-loop plan held), the last waypoint at zero velocity, as
+        # `scripts/plan_maze2d.py` does.
         wp = obs_n.unnormalize(plan[nxt, obs_slice])
+        wp = jnp.where(index >= h - 1, wp.at[2:4].set(0.0), wp)
         a = (wp[:2] - obs[:2]) + (wp[2:4] - obs[2:4])
         return jnp.clip(a, -1.0, 1.0)
 

@@ -138,7 +138,17 @@ class ReplanConfig:
     # states, shifted to the plan's start, the end padded with the final state).
     past_shift: bool = False
     past_context: int = 8  # RPDM with past_shift: executed states kept (window length).
-    temperature: float = 0.5  # noise scale of sampling (DD 0.5, RDM release 0.1).
+    # Scale of every reverse step's noise (DD 0.5; RDM's release 0.1; Diffuser 1.0).
+    temperature: float = 0.5
+    # Scale of a scratch plan's initial noise τ^N ~ N(0, s² I). None = `temperature` (the
+    # rdm_jax v1 maze protocol). Diffuser (`GaussianDiffusion.p_sample_loop`) and RDM's
+    # release (`evaluate.py`: standard-normal τ^N, step noise × 0.1) both draw 1.0.
+    initial_temperature: float | None = None
+    # What an exhausted plan (no planned next state) does. True: plan again from scratch
+    # (every method of the rdm_jax v1 tables). False: Diffuser's open loop
+    # (`scripts/plan_maze2d.py`: "we really only need to plan once"): keep the plan and, past
+    # its end, hold its last waypoint with zero velocity (the PD tracker's target).
+    replan_when_exhausted: bool = True
     renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
     target_return: float = 0.9  # returns condition, in the dataset's scaled units.
@@ -181,6 +191,18 @@ class ReplanConfig:
                 f"temperature ({self.temperature}) and renoise_scale ({self.renoise_scale}) "
                 "must be >= 0."
             )
+        if self.initial_temperature is not None and not self.initial_temperature >= 0:
+            raise ValueError(
+                f"initial_temperature ({self.initial_temperature}) must be >= 0 or None "
+                "(None: the step temperature)."
+            )
+
+    @property
+    def scratch_temperature(self) -> float:
+        """The scale of a scratch plan's initial noise (`initial_temperature` resolved)."""
+        if self.initial_temperature is None:
+            return self.temperature
+        return float(self.initial_temperature)
 
     def knobs(self) -> ReplanKnobs:
         """This config's thresholds and intervals as `ReplanKnobs` (numpy scalars)."""
@@ -260,7 +282,8 @@ def decide(
       config: the method and (without knobs) its thresholds and intervals.
       knobs: traced thresholds and intervals overriding config's (`ReplanConfig.knobs()`).
       has_plan: bool scalar, False before the first plan.
-      exhausted: bool scalar, the plan has no next state to follow.
+      exhausted: bool scalar, the plan has no next state to follow (a plan from scratch
+        unless `config.replan_when_exhausted` is False).
       kl: float scalar, the plan likelihood L_t (ignored by non-likelihood methods).
       distance: float scalar, ‖s̄_t − s_t‖ between observed and planned state (normalized).
       since_scratch: int scalar, env steps since the last plan from scratch.
@@ -274,7 +297,10 @@ def decide(
     k = config if knobs is None else knobs  # the same field names
     d = _TRIGGERS[config.method](k, kl, distance, since_scratch, since_replan)
     periodic = config.periodic if knobs is None else knobs.periodic_scratch
-    fresh = ~has_plan | exhausted | (periodic & horizon_used)
+    if config.replan_when_exhausted:
+        fresh = ~has_plan | exhausted | (periodic & horizon_used)
+    else:  # open loop: an exhausted plan is held, not replaced
+        fresh = ~has_plan | (periodic & horizon_used)
     return jnp.where(fresh, int(Decision.SCRATCH), d).astype(jnp.int32)
 
 

@@ -39,6 +39,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.data.termination_penalty = 0.0  # reward added at true terminations.
     c.data.normalizer = "limits"  # "limits" (Diffuser: data range to [-1, 1]) | "gaussian" | "cdf".
     c.data.rest_dims = ()  # obs channels zeroed on padded steps (velocities; () = edge padding).
+    # Where episodes end: "timeouts" (the file's) or "eval_goal" (Maze2D, Diffuser's
+    # maze2d_set_terminals: where the mass leaves the evaluation goal).
+    c.data.segmentation = "timeouts"
 
     c.train = ml_collections.ConfigDict()  # optimization (training.TrainConfig).
     c.train.learning_rate = 2e-4  # Adam step size (paper: 2e-4).
@@ -75,7 +78,12 @@ def get_config() -> ml_collections.ConfigDict:
     c.replan.kl_context = "observed_prefix"  # KL scores: "observed_prefix" or "remaining".
     c.replan.past_shift = False  # RPDM: False = paper (executed states fixed in place).
     c.replan.past_context = 8  # RPDM with past_shift: executed states kept (window).
-    c.replan.temperature = 0.1  # sampling noise scale (RDM release: 0.1).
+    c.replan.temperature = 0.1  # every reverse step's noise scale (RDM release: 0.1).
+    # Scratch plans' initial noise scale (None: = temperature; Diffuser and RDM release: 1.0).
+    c.replan.initial_temperature = ml_collections.config_dict.placeholder(float)
+    # An exhausted plan: True = plan again from scratch; False = Diffuser's open loop (hold
+    # the last waypoint at zero velocity).
+    c.replan.replan_when_exhausted = True
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
     c.replan.target_return = 0.9  # returns condition (returns planners only).

@@ -5,10 +5,19 @@ rewards) and this module, step by step:
 
 1. reset at a random open cell (+ U(±0.1), qvel ~ N(0, 0.1²)) with a random goal: a random
    open cell's nominal point + U(±0.1) (`infos/goal`);
-2. every step: a = clip(PD(obs, target) + N(0, σ²), -1, 1) with σ = `action_noise` (0.5) and
-   the PD waypoint controller `mazes.waypoint_policy` (gains 10 / 1) aimed at the next cell
-   of a shortest path, and inside the goal cell at the goal cell's nominal point (D4RL's
-   controller also aims at the rounded target, not the noisy one);
+2. every step: a = clip(PD(obs, waypoint) + N(0, σ²), -1, 1) with σ = `action_noise` (0.5)
+   and PD gains 10 / 1, aimed at a waypoint of a shortest path to the goal cell, chosen by
+   `waypoint_rule` (`WaypointRule`):
+   - "d4rl" (default; D4RL's `pointmaze/waypoint_controller.py`): when a goal is set, the
+     waypoints are the cells of a shortest path from D4RL's gridified position
+     (round(x), round(y)) to the goal cell, each at its nominal point minus U(0, 0.2) per axis
+     (the goal cell's exactly at its nominal point); the controller aims at the current
+     waypoint and moves on to the next one only once within `solve_thresh` (0.1) of it;
+   - "cell" (the rule of generator v1, kept for the planners trained on it): aim at the
+     geometric centre of the next shortest-path cell, switching as soon as the mass enters a
+     new cell (`mazes.waypoint_policy`); 9-20 % shorter segments than D4RL's.
+   Inside the goal's reach both aim at the goal cell's nominal point (D4RL's controller aims
+   at the rounded target, not the noisy one);
 3. the goal is *reached* when ‖xy − target‖ < `solve_thresh` (0.1), judged on the
    observation before the action, as D4RL does. On reaching it, or after
    `max_segment_steps` steps with one goal (D4RL: the env's 300 / 600 / 800), that step
@@ -16,12 +25,16 @@ rewards) and this module, step by step:
 4. reward = 1 if ‖xy_{t+1} − goal‖ ≤ 0.5 (the env's reward, after the step), terminals all
    False (the point mass never terminates); the last step of the run is a timeout too.
 
-Episodes (`episode_bounds`) are therefore the segments between goal switches, what
-Diffuser's `maze2d_set_terminals` approximates on D4RL's files. Deliberate differences from
-D4RL's script: it re-records the pre-step observation after a goal switch (its loop skips
+Episodes (`episode_bounds`) are therefore the segments between *data* goal switches (D4RL's
+U-Maze file: 12,459 in 1M steps, 80.3 steps each). They are not Diffuser's training
+episodes: Diffuser rewrites the timeouts at the *evaluation* goal (`maze2d_set_terminals`,
+here `fixed_goal_timeouts`), which gives long paths. Deliberate differences from D4RL's
+script: it re-records the pre-step observation after a goal switch (its loop skips
 `s = ns`), we record the true state sequence; its time limit fires one step late (segments
-of up to 301 steps); its waypoints get U(0, 0.2) jitter inside each cell, ours are the cell
-centres; D4RL's velocity check (displacement per step < 0.1) cannot fail under the
+of up to 301 steps); the "d4rl" rule's jitter is drawn when a waypoint becomes current rather
+than for the whole path at once (the same distribution); a gridified start inside a wall
+(possible within 0.1 of a wall's edge) falls back to the cell that contains the mass;
+D4RL's velocity check (displacement per step < 0.1) cannot fail under the
 ±5 qvel clip and is omitted.
 
 Randomness depends only on (seed, global step index): the action noise and the candidate
@@ -34,6 +47,7 @@ chunk, ~24k steps/s on a 2-core CPU) and "native" (a Python loop over `mujoco.mj
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import logging
 from typing import NamedTuple
@@ -50,11 +64,25 @@ from rdm_jax.envs import maze2d, mazes
 
 _LOG = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1  # Bump when the generated data for a given request changes.
+# Bump when the generated data for a given request changes (2: the "d4rl" waypoint rule is
+# the default; "cell" requests give v1's data).
+GENERATOR_VERSION = 2
 MAZE_DATASETS = ("maze2d-umaze", "maze2d-medium", "maze2d-large")
 BACKENDS = ("mjx", "native")  # values of `physics`
 DEFAULT_PHYSICS = "mjx"
-_OPTIONS = ("action_noise", "chunk_size", "max_segment_steps")
+_OPTIONS = ("action_noise", "chunk_size", "max_segment_steps", "waypoint_rule")
+
+
+class WaypointRule(enum.StrEnum):
+    """When the data controller moves on to the next waypoint (`MazeDataConfig`)."""
+
+    D4RL = "d4rl"  # within solve_thresh of the current waypoint (waypoint_controller.py).
+    CELL = "cell"  # on entering the next cell (generator v1; faster segments than D4RL's).
+
+
+DEFAULT_WAYPOINT_RULE = WaypointRule.D4RL
+# D4RL's waypoints: a path cell's nominal point minus U(0, WAYPOINT_JITTER) per axis.
+WAYPOINT_JITTER = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +96,8 @@ class MazeDataConfig:
       goal_noise: new goals are a cell's nominal point + U(±goal_noise) (D4RL: 0.1).
       p_gain: PD position gain (D4RL: 10).
       d_gain: PD velocity gain (D4RL: 1, written -1 with its sign convention).
+      waypoint_rule: when the controller moves to the next waypoint (`WaypointRule`;
+        D4RL's "d4rl" by default, "cell" for generator v1's data).
     """
 
     action_noise: float = 0.5
@@ -76,8 +106,16 @@ class MazeDataConfig:
     goal_noise: float = 0.1
     p_gain: float = 10.0
     d_gain: float = 1.0
+    waypoint_rule: WaypointRule = DEFAULT_WAYPOINT_RULE
 
     def __post_init__(self):
+        try:
+            object.__setattr__(self, "waypoint_rule", WaypointRule(self.waypoint_rule))
+        except ValueError:
+            choices = [r.value for r in WaypointRule]
+            raise ValueError(
+                f"Unknown waypoint_rule {self.waypoint_rule!r}; expected one of {choices}."
+            ) from None
         if not self.action_noise >= 0:
             raise ValueError(f"action_noise must be >= 0; got {self.action_noise}.")
         if not self.solve_thresh > 0:
@@ -95,11 +133,14 @@ class _Keys(NamedTuple):
 
 
 class _Carry(NamedTuple):
-    """Scan carry: the env state (its info holds the current goal) and two counters."""
+    """Scan carry: the env state (its info holds the current goal), counters, the waypoint."""
 
     state: State  # info["goal"] [2], info["goal_cell"] [2] int32: the current goal
     t: jax.Array  # [] int32, global step index
     seg_t: jax.Array  # [] int32, steps since the last goal switch
+    wp_cell: jax.Array  # [2] int32, the "d4rl" rule's current waypoint cell
+    wp_xy: jax.Array  # [2] float32, its point (nominal point minus jitter)
+    new_goal: jax.Array  # [] bool, a goal took over: plan the waypoints at this step
 
 
 class _Draws(NamedTuple):
@@ -108,6 +149,7 @@ class _Draws(NamedTuple):
     noise: jax.Array  # [2] action noise, already scaled by σ
     goal: jax.Array  # [2] the goal that takes over if this step ends a segment
     goal_cell: jax.Array  # [2] int32, its cell
+    jitter: jax.Array  # [2, 2] U(0, WAYPOINT_JITTER): for a first and an advanced waypoint
 
 
 class _Record(NamedTuple):
@@ -132,7 +174,10 @@ def _draws(params: maze2d.MazeParams, cfg: MazeDataConfig, keys: _Keys, t: jax.A
     k_cell, k_offset = jax.random.split(jax.random.fold_in(keys.goal, t))
     cell = params.open_cells[jax.random.randint(k_cell, (), 0, params.n_open)]
     offset = jax.random.uniform(k_offset, (2,), minval=-cfg.goal_noise, maxval=cfg.goal_noise)
-    return _Draws(noise=noise, goal=mazes.cell_to_xy(cell) + offset, goal_cell=cell)
+    # A stream of its own (fold_in of the goal stream), so the "cell" rule's draws are v1's.
+    k_jitter = jax.random.fold_in(jax.random.fold_in(keys.goal, t), 1)
+    jitter = WAYPOINT_JITTER * jax.random.uniform(k_jitter, (2, 2))
+    return _Draws(noise=noise, goal=mazes.cell_to_xy(cell) + offset, goal_cell=cell, jitter=jitter)
 
 
 def _env_config() -> maze2d.MazeConfig:
@@ -143,17 +188,128 @@ def _env_config() -> maze2d.MazeConfig:
 def _initial_carry(params: maze2d.MazeParams, keys: _Keys) -> _Carry:
     state = maze2d.maze_reset(params, _env_config(), keys.reset)
     zero = jnp.zeros((), jnp.int32)
-    return _Carry(state=state, t=zero, seg_t=zero)
+    cell = state.info["goal_cell"]
+    return _Carry(
+        state=state,
+        t=zero,
+        seg_t=zero,
+        wp_cell=cell,
+        wp_xy=mazes.cell_to_xy(cell),
+        new_goal=jnp.ones((), bool),
+    )
+
+
+def _flat(cell: jax.Array) -> jax.Array:
+    """Row-major index of a cell of `mazes.GRID_SHAPE` (clipped to the grid). [2] -> []."""
+    n_rows, n_cols = mazes.GRID_SHAPE
+    cell = jnp.clip(cell, 0, jnp.array([n_rows - 1, n_cols - 1]))
+    return cell[0] * n_cols + cell[1]
+
+
+def _next_cell(params: maze2d.MazeParams, cell: jax.Array, goal_cell: jax.Array) -> jax.Array:
+    """Next cell from `cell` toward `goal_cell` on a shortest path ([2] int32 each)."""
+    k = params.next_cell[_flat(cell), _flat(goal_cell)]
+    n_cols = mazes.GRID_SHAPE[1]
+    return jnp.stack([k // n_cols, k % n_cols]).astype(jnp.int32)
+
+
+def d4rl_start_cell(params: maze2d.MazeParams, xy: jax.Array, goal_cell: jax.Array) -> jax.Array:
+    """The cell D4RL's controller plans from: (round(x), round(y)) of the position.
+
+    Where that cell is a wall (the mass within 0.1 of a wall's edge, since the walls sit
+    0.2 below the nominal grid), the cell that contains the mass. [2] float -> [2] int32.
+    """
+    rounded = jnp.round(xy).astype(jnp.int32)
+    # In `next_cell`, a wall maps to itself toward every other cell.
+    is_wall = (_next_cell(params, rounded, goal_cell) == rounded).all() & (
+        _flat(rounded) != _flat(goal_cell)
+    )
+    return jnp.where(is_wall, mazes.xy_to_cell(xy), rounded)
+
+
+def d4rl_waypoint_xy(cell: jax.Array, goal_cell: jax.Array, jitter: jax.Array) -> jax.Array:
+    """D4RL's waypoint of a path cell: its nominal point minus `jitter` [2] (none at the
+    goal cell, whose waypoint is the goal cell's nominal point). -> [2] float32."""
+    at_goal = (cell == goal_cell).all()
+    return mazes.cell_to_xy(cell) - jnp.where(at_goal, 0.0, jitter)
+
+
+class D4RLWaypoint(NamedTuple):
+    """One step of D4RL's waypoint controller (`d4rl_waypoint_step`)."""
+
+    aim: jax.Array  # [2] the point the PD controller aims at this step
+    solved: jax.Array  # [] bool, within solve_thresh of the goal cell's nominal point
+    wp_cell: jax.Array  # [2] int32, the current waypoint after this step
+    wp_xy: jax.Array  # [2] float32
+
+
+def d4rl_waypoint_step(
+    params: maze2d.MazeParams,
+    xy: jax.Array,
+    goal_cell: jax.Array,
+    wp_cell: jax.Array,
+    wp_xy: jax.Array,
+    new_goal: jax.Array,
+    jitter: jax.Array,
+    solve_thresh: float = 0.1,
+) -> D4RLWaypoint:
+    """D4RL's `WaypointController.get_action` waypoint logic, jittable.
+
+    On a new goal the first waypoint is the next shortest-path cell from
+    `d4rl_start_cell`. The controller aims at the current waypoint (at the goal cell's
+    nominal point once within `solve_thresh` of it) and, after this step's action, moves on
+    to the next waypoint iff the position is within `solve_thresh` of the current one.
+
+    Args:
+      params: the layout's `MazeParams`.
+      xy: [2] position before the action; goal_cell: [2] int32.
+      wp_cell, wp_xy: [2] the current waypoint (ignored when `new_goal`).
+      new_goal: [] bool, the goal changed since the last step.
+      jitter: [2, 2] U(0, 0.2) draws: row 0 for a first waypoint, row 1 for an advanced one.
+      solve_thresh: D4RL's 0.1.
+
+    Returns:
+      `D4RLWaypoint`.
+    """
+    first = _next_cell(params, d4rl_start_cell(params, xy, goal_cell), goal_cell)
+    wp_cell = jnp.where(new_goal, first, wp_cell)
+    wp_xy = jnp.where(new_goal, d4rl_waypoint_xy(first, goal_cell, jitter[0]), wp_xy)
+    target = mazes.cell_to_xy(goal_cell)
+    solved = jnp.linalg.norm(xy - target) < solve_thresh
+    aim = jnp.where(solved, target, wp_xy)
+    advance = ~solved & (jnp.linalg.norm(xy - wp_xy) < solve_thresh)
+    nxt = _next_cell(params, wp_cell, goal_cell)
+    return D4RLWaypoint(
+        aim=aim,
+        solved=solved,
+        wp_cell=jnp.where(advance, nxt, wp_cell),
+        wp_xy=jnp.where(advance, d4rl_waypoint_xy(nxt, goal_cell, jitter[1]), wp_xy),
+    )
 
 
 def _step(params, cfg: MazeDataConfig, keys: _Keys, carry: _Carry) -> tuple[_Carry, _Record]:
     """One controller step, the physics step and the goal bookkeeping."""
     state = carry.state
     draws = _draws(params, cfg, keys, carry.t)
-    target = mazes.cell_to_xy(state.info["goal_cell"])  # [2] nominal point of the goal cell
-    pd = maze2d.maze_waypoint_action(params, state.obs, target, cfg.p_gain, cfg.d_gain)
+    goal_cell = state.info["goal_cell"]
+    target = mazes.cell_to_xy(goal_cell)  # [2] nominal point of the goal cell
+    xy, vel = state.obs[:2], state.obs[2:]
+    wp = d4rl_waypoint_step(
+        params,
+        xy,
+        goal_cell,
+        carry.wp_cell,
+        carry.wp_xy,
+        carry.new_goal,
+        draws.jitter,
+        cfg.solve_thresh,
+    )
+    if cfg.waypoint_rule == WaypointRule.D4RL:
+        pd = jnp.clip(cfg.p_gain * (wp.aim - xy) - cfg.d_gain * vel, -1.0, 1.0)
+    else:
+        pd = maze2d.maze_waypoint_action(params, state.obs, target, cfg.p_gain, cfg.d_gain)
     action = jnp.clip(pd + draws.noise, -1.0, 1.0)
-    reached = jnp.linalg.norm(state.obs[:2] - target) < cfg.solve_thresh
+    reached = jnp.linalg.norm(xy - target) < cfg.solve_thresh
     timeout = reached | (carry.seg_t + 1 >= cfg.max_segment_steps)
     nxt = maze2d.maze_step(params, _env_config(), state, action)
     record = _Record(state.obs, action, nxt.reward, timeout, state.info["goal"], nxt.obs)
@@ -166,6 +322,9 @@ def _step(params, cfg: MazeDataConfig, keys: _Keys, carry: _Carry) -> tuple[_Car
         state=nxt.replace(info=info),
         t=carry.t + 1,
         seg_t=jnp.where(timeout, 0, carry.seg_t + 1),
+        wp_cell=wp.wp_cell,
+        wp_xy=wp.wp_xy,
+        new_goal=timeout,
     )
     return carry, record
 
@@ -182,38 +341,70 @@ _draws_for_steps = jax.jit(
 )  # t [C] -> _Draws of [C, ...]
 
 
+class _NativeCarry(NamedTuple):
+    """The native loop's carry between chunks (numpy twins of `_Carry`'s fields)."""
+
+    goal: np.ndarray  # [2]
+    goal_cell: np.ndarray  # [2] int
+    seg_t: int
+    wp_cell: np.ndarray  # [2] int
+    wp_xy: np.ndarray  # [2] float32
+    new_goal: bool
+
+
+def _native_next_cell(table: np.ndarray, cell: np.ndarray, goal_cell: np.ndarray) -> np.ndarray:
+    n_rows, n_cols = mazes.GRID_SHAPE
+    hi = np.array([n_rows - 1, n_cols - 1])
+    k = table[np.clip(cell, 0, hi) @ [n_cols, 1], np.clip(goal_cell, 0, hi) @ [n_cols, 1]]
+    return np.array([k // n_cols, k % n_cols])
+
+
+def _native_waypoint_xy(cell: np.ndarray, goal_cell: np.ndarray, jitter: np.ndarray):
+    at_goal = bool(np.all(cell == goal_cell))
+    return mazes.cell_to_xy(cell) - (np.float32(0.0) if at_goal else jitter.astype(np.float32))
+
+
 def _native_chunk(
     env: maze2d.MazeEnv,
     cfg: MazeDataConfig,
     data: mujoco.MjData,
-    goal: np.ndarray,
-    goal_cell: np.ndarray,
-    seg_t: int,
+    carry: _NativeCarry,
     draws: _Draws,
     out: dict[str, np.ndarray],
     start: int,
-) -> tuple[np.ndarray, np.ndarray, int]:
+) -> _NativeCarry:
     """The same step as `_step`, in numpy + `mujoco.mj_step`; writes rows start.. of `out`."""
     table = mazes.next_cell_table(mazes.pad_maze(env.maze, mazes.GRID_SHAPE))
-    n_rows, n_cols = mazes.GRID_SHAPE
-    hi = np.array([n_rows - 1, n_cols - 1])
-    noise, new_goal, new_cell = (np.asarray(x) for x in draws)
+    noise, new_goal, new_cell, jitter = (np.asarray(x) for x in draws)
     radius = env.config.goal_radius
+    goal, goal_cell, seg_t = carry.goal, carry.goal_cell, carry.seg_t
+    wp_cell, wp_xy, fresh = carry.wp_cell, carry.wp_xy, carry.new_goal
     for i in range(noise.shape[0]):
         obs = np.concatenate([data.qpos, data.qvel]).astype(np.float32)
         xy, vel = obs[:2], obs[2:]
         target = goal_cell.astype(np.float32)
-        k_from = np.clip(mazes.xy_to_cell(xy), 0, hi) @ [n_cols, 1]
-        k_to = np.clip(goal_cell, 0, hi) @ [n_cols, 1]
-        k_next = table[k_from, k_to]
-        if k_from != k_to:
-            target_pd = mazes.cell_center_xy(np.array([k_next // n_cols, k_next % n_cols]))
+        # D4RL's waypoints (see `d4rl_waypoint_step`), kept up to date under both rules.
+        if fresh:
+            begin = np.round(xy).astype(np.int64)
+            is_wall = np.all(_native_next_cell(table, begin, goal_cell) == begin) and np.any(
+                begin != goal_cell
+            )
+            begin = mazes.xy_to_cell(xy) if is_wall else begin
+            wp_cell = _native_next_cell(table, begin, goal_cell)
+            wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 0])
+        solved = np.linalg.norm(xy - target) < cfg.solve_thresh
+        if cfg.waypoint_rule == WaypointRule.D4RL:
+            target_pd = target if solved else wp_xy
         else:
-            target_pd = target
+            k_next = _native_next_cell(table, mazes.xy_to_cell(xy), goal_cell)
+            same = np.all(mazes.xy_to_cell(xy) == goal_cell)
+            target_pd = target if same else mazes.cell_center_xy(k_next)
+        if not solved and np.linalg.norm(xy - wp_xy) < cfg.solve_thresh:
+            wp_cell = _native_next_cell(table, wp_cell, goal_cell)
+            wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 1])
         pd = np.clip(cfg.p_gain * (target_pd - xy) - cfg.d_gain * vel, -1.0, 1.0)
         action = np.clip(pd + noise[i], -1.0, 1.0).astype(np.float32)
-        timeout = np.linalg.norm(xy - target) < cfg.solve_thresh
-        timeout = bool(timeout or seg_t + 1 >= cfg.max_segment_steps)
+        timeout = bool(solved or seg_t + 1 >= cfg.max_segment_steps)
         data.qvel[:] = np.clip(data.qvel, -maze2d.MAX_SPEED, maze2d.MAX_SPEED)
         data.ctrl[:] = action
         mujoco.mj_step(env.mj_model, data)
@@ -225,11 +416,12 @@ def _native_chunk(
         out["timeouts"][row] = timeout
         out["goal"][row] = goal
         out["next_observations"][row] = nxt
+        fresh = timeout
         if timeout:
             goal, goal_cell, seg_t = new_goal[i].copy(), new_cell[i].copy(), 0
         else:
             seg_t += 1
-    return goal, goal_cell, seg_t
+    return _NativeCarry(goal, goal_cell, seg_t, wp_cell, wp_xy, fresh)
 
 
 def _check_request(name: str, num_steps: int, chunk_size: int, physics: str) -> None:
@@ -252,6 +444,7 @@ def generate_maze_dataset(
     physics: str = "mjx",
     chunk_size: int = 20_000,
     max_segment_steps: int | None = None,
+    waypoint_rule: WaypointRule | str = DEFAULT_WAYPOINT_RULE,
     progress: ProgressFn | None = None,
 ) -> TransitionData:
     """Generates a Maze2D dataset by D4RL's recipe (see the module docstring).
@@ -265,6 +458,8 @@ def generate_maze_dataset(
       chunk_size: steps per jitted scan (bounds device memory; does not change the data).
       max_segment_steps: forced goal switch after this many steps (default: the env's
         episode length 300 / 600 / 800).
+      waypoint_rule: "d4rl" (D4RL's waypoint controller, default) or "cell" (generator
+        v1's rule); see `WaypointRule` and the module docstring.
       progress: called after every chunk with (steps done, num_steps).
 
     Returns:
@@ -277,7 +472,11 @@ def generate_maze_dataset(
     env = maze2d.make_maze(name)
     if max_segment_steps is None:
         max_segment_steps = env.episode_length
-    cfg = MazeDataConfig(action_noise=float(action_noise), max_segment_steps=max_segment_steps)
+    cfg = MazeDataConfig(
+        action_noise=float(action_noise),
+        max_segment_steps=max_segment_steps,
+        waypoint_rule=waypoint_rule,
+    )
     keys = _split_keys(seed)
     params = env.params
     carry = _initial_carry_jit(params, keys)
@@ -294,9 +493,14 @@ def generate_maze_dataset(
         data = mujoco.MjData(env.mj_model)
         data.qpos[:] = np.asarray(carry.state.pipeline_state.qpos)
         data.qvel[:] = np.asarray(carry.state.pipeline_state.qvel)
-        goal = np.asarray(carry.state.info["goal"])
-        goal_cell = np.asarray(carry.state.info["goal_cell"])
-        seg_t = 0
+        native = _NativeCarry(
+            goal=np.asarray(carry.state.info["goal"]),
+            goal_cell=np.asarray(carry.state.info["goal_cell"]),
+            seg_t=0,
+            wp_cell=np.asarray(carry.wp_cell),
+            wp_xy=np.asarray(carry.wp_xy),
+            new_goal=True,
+        )
     for start in range(0, n, chunk_size):
         stop = min(start + chunk_size, n)
         if physics == "mjx":
@@ -312,9 +516,7 @@ def generate_maze_dataset(
         else:
             t = jnp.arange(start, stop, dtype=jnp.int32)
             draws = _draws_for_steps(params, cfg, keys, t)
-            goal, goal_cell, seg_t = _native_chunk(
-                env, cfg, data, goal, goal_cell, seg_t, draws, out, start
-            )
+            native = _native_chunk(env, cfg, data, native, draws, out, start)
         if progress is not None:
             progress(stop, n)
     out["timeouts"][-1] = True  # The run ends: the last segment is truncated.
@@ -325,9 +527,11 @@ def generate_maze_dataset(
         "physics": "mjx" if physics == "mjx" else f"native-mujoco-{mujoco.__version__}",
         "policy": (
             f"waypoint PD (p={cfg.p_gain}, d={cfg.d_gain}) + N(0, {cfg.action_noise}^2) noise, "
+            f"waypoint rule {cfg.waypoint_rule.value!r}, "
             f"goal switch at dist<{cfg.solve_thresh} or {cfg.max_segment_steps} steps"
         ),
         "action_noise": cfg.action_noise,
+        "waypoint_rule": cfg.waypoint_rule.value,
         "max_segment_steps": cfg.max_segment_steps,
         "seed": int(seed),
         "steps": n,
@@ -360,6 +564,7 @@ def data_options(name: str, options: dict) -> dict:
         **options,
         "action_noise": float(options.get("action_noise", 0.5)),
         "max_segment_steps": int(max_segment_steps or maze2d.EPISODE_LENGTHS[maze.name]),
+        "waypoint_rule": WaypointRule(options.get("waypoint_rule", DEFAULT_WAYPOINT_RULE)).value,
     }
 
 
@@ -389,3 +594,28 @@ def fixed_goal_timeouts(data: TransitionData, name: str, radius: float = 0.5) ->
     timeouts = np.zeros_like(at_goal)
     timeouts[:-1] = at_goal[:-1] & ~at_goal[1:]
     return timeouts
+
+
+def segment_at_eval_goal(data: TransitionData, name: str, radius: float = 0.5) -> TransitionData:
+    """`data` with Diffuser's Maze2D episodes: timeouts from `fixed_goal_timeouts`.
+
+    Diffuser trains its Maze2D planners on these episodes (`maze2d_set_terminals` with
+    `use_padding=False`): long paths that pass through many data goals, so every window of
+    H steps lies inside a path and the state at H−1 is usually mid-path. The last step of
+    the run stays a timeout (the run is truncated there).
+
+    Args:
+      data: a Maze2D dataset [N] (any waypoint rule).
+      name: its maze2d-* / multi2d-* name (selects the layout's evaluation goal).
+
+    Returns:
+      A copy of `data` with new `timeouts` [N] and `metadata["segmentation"] = "eval_goal"`.
+    """
+    timeouts = fixed_goal_timeouts(data, name, radius)
+    timeouts[-1] = True
+    return dataclasses.replace(
+        data,
+        timeouts=timeouts,
+        terminals=np.zeros_like(timeouts),
+        metadata={**data.metadata, "segmentation": "eval_goal"},
+    )

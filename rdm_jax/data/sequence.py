@@ -41,6 +41,7 @@ from scipy import signal
 
 from rdm_jax.data.d4rl import TransitionData, episode_bounds
 from rdm_jax.data.normalizers import NORMALIZERS, Normalizer, fit_normalizer
+from rdm_jax.enums import Segmentation, parse
 
 _LOG = logging.getLogger(__name__)
 
@@ -77,6 +78,11 @@ class SequenceConfig:
     # the padded tail is a state at rest: the velocity channels (Maze2D: (2, 3), qvel).
     # () = plain edge padding (every channel of the last state repeated).
     rest_dims: tuple[int, ...] = ()
+    # Where episodes end (`enums.Segmentation`): "timeouts" (the file's terminals /
+    # timeouts) or, for Maze2D, "eval_goal" (Diffuser's `maze2d_set_terminals`: where the
+    # mass leaves the evaluation goal; applied by `maze_data.segment_at_eval_goal` before
+    # the windows are made, since it needs the layout).
+    segmentation: str = "timeouts"
 
     def to_dict(self) -> dict:
         """JSON-serializable dict (as the checkpoint metadata stores it: lists, not tuples)."""
@@ -86,6 +92,8 @@ class SequenceConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "rest_dims", tuple(int(d) for d in self.rest_dims))
+        seg = parse(Segmentation, self.segmentation, "segmentation")
+        object.__setattr__(self, "segmentation", seg.value)
         if any(d < 0 for d in self.rest_dims) or len(set(self.rest_dims)) != len(self.rest_dims):
             raise ValueError(
                 f"rest_dims={self.rest_dims}; expected distinct observation channels >= 0."
