@@ -4,7 +4,10 @@ For each env × backend × batch B: a jitted `lax.scan` of ticks, each tick one 
 (brax's training wrappers: vmap, 1000-step episodes, auto-reset) under uniform random
 actions in [-1, 1]; no planner. Compile time (AOT `lower().compile()`) is reported apart;
 the timed runs are warm (one untimed warm-up run first) and start from the same state with
-the same key, and the median of `--repeats` runs gives ms per tick and env-steps/s.
+the same key, and the median of `--repeats` runs gives ms per tick and env-steps/s. The
+backends' timed runs alternate (so load from other processes falls on all of them alike);
+each row records the median process-CPU / wall ratio of its runs (pinned to one core, < 1
+means the process waited: other processes on that core, or hand-offs between threads).
 
 Backends (`envs.make(..., backend=...)`): "mjx" (MuJoCo XLA), "native" (MuJoCo's C library
 through one host callback per tick, its batch stepped in a Python loop over threads) and
@@ -103,8 +106,8 @@ def make_env(name: str, backend: str, threads: int):
     return envs.make(name, backend, physics=_PHYSICS.value, **kwargs)
 
 
-def bench_one(env, batch: int, ticks: int, repeats: int, seed: int) -> dict:
-    """Compile seconds and warm ms per tick (median of `repeats`) of `ticks` ticks of B envs."""
+def prepare(env, batch: int, ticks: int, seed: int):
+    """(compiled run, its arguments, compile seconds) for `ticks` ticks of B envs."""
     wrapped = brax_wrappers.wrap(env, episode_length=1000, action_repeat=1)
     key_reset, key_act = jax.random.split(jax.random.PRNGKey(seed))
     state = jax.jit(wrapped.reset)(jax.random.split(key_reset, batch))
@@ -123,22 +126,48 @@ def bench_one(env, batch: int, ticks: int, repeats: int, seed: int) -> dict:
     compiled = jax.jit(run).lower(state, key_act).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(state, key_act))  # warm-up
-    runs = []
+    return compiled, (state, key_act), compile_s
+
+
+def timed(compiled, args) -> tuple[float, float, object]:
+    """(wall seconds, process CPU seconds, output) of one run."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = jax.block_until_ready(compiled(*args))
+    return time.perf_counter() - w0, time.process_time() - c0, out
+
+
+def bench_batch(built: dict, batch: int, ticks: dict, repeats: int, seed: int) -> list[dict]:
+    """One row per backend of `built` ({backend: env}) at batch B.
+
+    All backends are compiled first; then the timed runs alternate between them (run r of
+    each backend in turn), so load from other processes on a shared CPU falls on all alike.
+    """
+    prepared = {b: prepare(env, batch, ticks[b], seed) for b, env in built.items()}
+    runs: dict = {b: [] for b in built}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(state, key_act))
-        runs.append(time.perf_counter() - t0)
-    wall = statistics.median(runs)
-    return dict(
-        batch=batch,
-        ticks=ticks,
-        compile_s=compile_s,
-        ms_per_tick=1e3 * wall / ticks,
-        env_steps_per_s=batch * ticks / wall,
-        runs_s=runs,
-        reward_sum=float(out[1]),
-        episodes_done=float(np.asarray(out[0].info["truncation"]).sum()),
-    )
+        for b, (compiled, args, _) in prepared.items():
+            runs[b].append(timed(compiled, args))
+    rows = []
+    for b, (_, _, compile_s) in prepared.items():
+        walls = [w for w, _, _ in runs[b]]
+        wall = statistics.median(walls)
+        out = runs[b][-1][2]
+        rows.append(
+            dict(
+                backend=b.value,
+                batch=batch,
+                ticks=ticks[b],
+                compile_s=compile_s,
+                ms_per_tick=1e3 * wall / ticks[b],
+                env_steps_per_s=batch * ticks[b] / wall,
+                runs_s=walls,
+                # < 1: the process waited (other processes on the core, thread hand-offs).
+                cpu_over_wall=statistics.median(c / w for w, c, _ in runs[b]),
+                reward_sum=float(out[1]),
+                episodes_done=float(np.asarray(out[0].info["truncation"]).sum()),
+            )
+        )
+    return rows
 
 
 def default_out() -> str:
@@ -157,18 +186,20 @@ def main(argv):
     batches = [int(b) for b in _BATCHES.value]
     rows = []
     for name in _ENVS.value:
-        for backend in backends:
-            env = make_env(name, backend, threads)
-            ticks = _MJX_TICKS.value if backend == envs.PhysicsBackend.MJX else _TICKS.value
-            for batch in batches:
-                row = bench_one(env, batch, ticks, _REPEATS.value, _SEED.value)
-                row = dict(env=name, backend=backend.value, physics=_PHYSICS.value, **row)
-                row["threads"] = None if backend == envs.PhysicsBackend.MJX else threads
+        built = {b: make_env(name, b, threads) for b in backends}
+        ticks = {
+            b: _MJX_TICKS.value if b == envs.PhysicsBackend.MJX else _TICKS.value for b in backends
+        }
+        for batch in batches:
+            for row in bench_batch(built, batch, ticks, _REPEATS.value, _SEED.value):
+                row = dict(env=name, physics=_PHYSICS.value, **row)
+                native = envs.PhysicsBackend(row["backend"]).is_native
+                row["threads"] = threads if native else None
                 rows.append(row)
                 print(
-                    f"{name:9s} {backend.value:15s} B={batch:4d} "
+                    f"{name:9s} {row['backend']:15s} B={batch:4d} "
                     f"{row['ms_per_tick']:9.3f} ms/tick {row['env_steps_per_s']:10.0f} steps/s "
-                    f"(compile {row['compile_s']:.1f} s)",
+                    f"(compile {row['compile_s']:.1f} s, cpu/wall {row['cpu_over_wall']:.2f})",
                     flush=True,
                 )
     summary = dict(
