@@ -178,6 +178,7 @@ def test_explicit_out_path_and_card_rewritten_on_reuse(fake, tmp_path):
     assert res.path == str(out) and res.created
     with open(card.card_path(out)) as f:
         stored = json.load(f)
+    assert stored.pop("file") == card.file_fields(out)  # name, size and SHA-256 of the file
     assert stored == json.loads(json.dumps(card.dataset_card(res.data, "maze2d-medium")))
     os.remove(card.card_path(out))
     assert not cache.get_or_create("maze2d-medium", 8, out=out).created

@@ -1,6 +1,7 @@
 """Datasets: D4RL-layout HDF5 files, normalizers and diffusion training windows."""
 
 from rdm_jax.data.d4rl import (
+    DatasetMismatchError,
     InvalidDatasetError,
     TransitionData,
     episode_bounds,
@@ -30,6 +31,7 @@ __all__ = [
     "NORMALIZERS",
     "Batch",
     "CDFNormalizer",
+    "DatasetMismatchError",
     "GaussianNormalizer",
     "InvalidDatasetError",
     "LimitsNormalizer",

@@ -3,7 +3,14 @@
 `dataset_card(data, env_name)` counts transitions and episodes, summarises episode lengths
 and returns, gives the D4RL normalized score of the episode returns where it is meaningful,
 and the per-dimension range of observations and actions. `format_card` prints it;
-`write_card` stores it as `<dataset file>.card.json` (atomically).
+`write_card` stores it as `<dataset file>.card.json` (atomically) with the file's name, size
+and SHA-256 under "file".
+
+`d4rl.check_against_card(path)` is what `load_d4rl` runs before HDF5 opens a file: the
+card beside the file, else `results/datasets/<file stem>.card.json` of the repository
+(`d4rl.find_card`), and, when that card records the file's size and SHA-256, a file of
+another size or digest is refused (`DatasetMismatchError`, naming the file, the card and
+both values). Cards written before "file" existed only describe the data: nothing to check.
 
 Maze2D: D4RL's normalized score is defined on the return of a fixed-length evaluation
 episode (300 / 600 / 800 steps from a random start to the fixed goal). Our Maze2D episodes
@@ -19,11 +26,10 @@ import os
 import numpy as np
 
 from rdm_jax import integrity
-from rdm_jax.data.d4rl import TransitionData, episode_bounds
+from rdm_jax.data.d4rl import CARD_SUFFIX, TransitionData, episode_bounds
 from rdm_jax.envs import env_name_from_dataset
 from rdm_jax.envs import scores as scores_lib
 
-CARD_SUFFIX = ".card.json"
 _MAZE_NOTE = (
     "Episodes here are goal-to-goal segments of varying length; D4RL's normalized score "
     "applies to fixed-length evaluation episodes (maze2d: 300/600/800 steps to the fixed "
@@ -129,8 +135,22 @@ def card_path(dataset_path: str | os.PathLike) -> str:
     return os.fspath(dataset_path) + CARD_SUFFIX
 
 
+def file_fields(dataset_path: str | os.PathLike) -> dict:
+    """{"name", "size", "sha256"} of a dataset file: what its card records under "file"."""
+    path = os.fspath(dataset_path)
+    return {
+        "name": os.path.basename(path),
+        "size": os.path.getsize(path),
+        "sha256": integrity.sha256_file(path),
+    }
+
+
 def write_card(dataset_path: str | os.PathLike, card: dict) -> str:
-    """Writes `card` as JSON beside `dataset_path` (atomically). -> its path."""
+    """Writes `card` + the file's `file_fields` as JSON beside `dataset_path`. -> its path.
+
+    Written atomically, after the dataset file (whose size and SHA-256 it records).
+    """
     path = card_path(dataset_path)
+    card = {**card, "file": file_fields(dataset_path)}
     integrity.write_atomic(path, json.dumps(card, indent=1, sort_keys=True) + "\n")
     return path

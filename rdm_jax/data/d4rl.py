@@ -11,11 +11,18 @@ created and `rdm_jax_complete` last; a file with the first and not the second is
 Writes go to `.<name>.tmp-<pid>` in the target directory (a name `load_d4rl` refuses),
 are flushed and fsynced, then `os.replace`d onto the final path, so a killed run never
 leaves a loadable partial file at the final path.
+
+Before HDF5 opens a file, `load_d4rl` checks it against its dataset card (`rdm_jax.data.card`
+writes `<file>.card.json` with the file's size and SHA-256; `check_against_card` finds the
+card beside the file or under the repository's `results/datasets/` and refuses a truncated
+or swapped file by name, with the card's size and SHA-256 and the file's); HDF5's own errors
+on a file without a card are re-raised as `InvalidDatasetError` naming the file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import os
 import re
@@ -23,7 +30,7 @@ import re
 import h5py
 import numpy as np
 
-from rdm_jax import integrity
+from rdm_jax import integrity, provenance
 
 _LOG = logging.getLogger(__name__)
 
@@ -33,10 +40,17 @@ COMPLETE_ATTR = "rdm_jax_complete"  # Root attribute written last (value 1).
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
 _TMP_NAME = re.compile(r"^\..+\.tmp-\d+$")
 _MINARI_EPISODE = re.compile(r"^episode_(\d+)$")
+CARD_SUFFIX = ".card.json"  # `<dataset file>.card.json`: the card beside a file (`card`)
+# Cards of the datasets behind the committed results, by dataset file stem.
+RESULTS_CARDS = os.path.join(provenance.REPO_ROOT, "results", "datasets")
 
 
 class InvalidDatasetError(ValueError):
     """A dataset file or array set that does not satisfy the D4RL layout."""
+
+
+class DatasetMismatchError(InvalidDatasetError):
+    """A dataset file whose size or SHA-256 differs from what its card records."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -265,6 +279,73 @@ def write_d4rl(path: str | os.PathLike, data: TransitionData) -> None:
 # ---------------------------------------------------------------- reading
 
 
+def find_card(dataset_path: str | os.PathLike, results_cards: str = RESULTS_CARDS) -> str | None:
+    """The card of a dataset file: `<file>.card.json`, else `<results_cards>/<stem>.card.json`.
+
+    `stem` is the file name without its extension (`hopper-medium-replay.hdf5` ->
+    `results/datasets/hopper-medium-replay.card.json`). None if neither exists.
+    """
+    path = os.fspath(dataset_path)
+    beside = path + CARD_SUFFIX
+    if os.path.isfile(beside):
+        return beside
+    stem = os.path.splitext(os.path.basename(path))[0]
+    shared = os.path.join(results_cards, stem + CARD_SUFFIX)
+    return shared if os.path.isfile(shared) else None
+
+
+def check_against_card(
+    dataset_path: str | os.PathLike, results_cards: str = RESULTS_CARDS
+) -> str | None:
+    """Refuses a dataset file whose size or SHA-256 differs from its card's ("file").
+
+    Reads only the file's bytes (the size first, then the digest), never HDF5, so a
+    truncated or swapped file is named before h5py sees it.
+
+    Returns:
+      The card's path if the card records the file and the file matches; None when there is
+      no card (`find_card`) or the card does not record the file's size and digest.
+
+    Raises:
+      DatasetMismatchError (an InvalidDatasetError): the file differs from its card; the
+        message names the file, the card, and the expected and actual size / SHA-256.
+      InvalidDatasetError: the card is not readable JSON.
+    """
+    path = os.fspath(dataset_path)
+    card = find_card(path, results_cards)
+    if card is None:
+        return None
+    try:
+        with open(card) as f:
+            recorded = json.load(f).get("file")
+    except (OSError, ValueError, AttributeError) as e:
+        raise DatasetMismatchError(
+            f"{path}: its card {card} is not a readable JSON object ({e}); expected the card "
+            "written by rdm_jax.data.card.write_card. Rewrite or remove the card."
+        ) from e
+    if not isinstance(recorded, dict) or "size" not in recorded or "sha256" not in recorded:
+        return None
+    want_size, want_sha = int(recorded["size"]), str(recorded["sha256"])
+    hint = (
+        "The file is truncated, damaged or another file than the card describes; regenerate "
+        "it (experiments/make_dataset.py) or, for a file that is meant to differ, remove or "
+        "rewrite its card."
+    )
+    size = os.path.getsize(path)
+    if size != want_size:
+        raise DatasetMismatchError(
+            f"{path} has {size} bytes, but its card {card} records {want_size} bytes "
+            f"(SHA-256 {want_sha}). {hint}"
+        )
+    sha = integrity.sha256_file(path)
+    if sha != want_sha:
+        raise DatasetMismatchError(
+            f"{path} has SHA-256 {sha}, but its card {card} records {want_sha} (size "
+            f"{want_size} bytes, equal). {hint}"
+        )
+    return card
+
+
 def _scalar(value):
     """HDF5 attribute / scalar dataset value -> str | int | float, or None if not scalar."""
     if isinstance(value, bytes):
@@ -391,6 +472,23 @@ def _read_minari_layout(f: h5py.File, path: str, names: list[str]) -> dict:
     return arrays
 
 
+def _read_file(path: str) -> tuple[dict, dict]:
+    """(arrays, metadata) of an HDF5 file in the D4RL or Minari layout (unvalidated)."""
+    with h5py.File(path, "r") as f:
+        if FORMAT_ATTR in f.attrs and f.attrs.get(COMPLETE_ATTR, 0) != 1:
+            raise InvalidDatasetError(
+                f"{path}: incomplete rdm_jax dataset (attribute '{COMPLETE_ATTR}' missing); "
+                "expected a file finished by write_d4rl. Regenerate it."
+            )
+        episodes = [k for k in f if _MINARI_EPISODE.match(k)]
+        minari = bool(episodes) and "observations" not in f
+        if minari:
+            arrays = _read_minari_layout(f, path, episodes)
+        else:
+            arrays = _read_d4rl_layout(f, path)
+        return arrays, _read_metadata(f, root_attrs=minari)
+
+
 def load_d4rl(
     path: str | os.PathLike, obs_dim: int | None = None, act_dim: int | None = None
 ) -> TransitionData:
@@ -407,8 +505,11 @@ def load_d4rl(
 
     Raises:
       FileNotFoundError: no such file.
-      InvalidDatasetError (a ValueError): a temporary or incomplete file, not HDF5, a
-        missing key, mismatched lengths, NaN/inf, wrong dims or an empty dataset.
+      DatasetMismatchError (an InvalidDatasetError): the file's size or SHA-256 differs
+        from its card (`check_against_card`), checked before HDF5 opens it.
+      InvalidDatasetError (a ValueError): a temporary or incomplete file, not HDF5 or not
+        readable by HDF5, a missing key, mismatched lengths, NaN/inf, wrong dims or an
+        empty dataset.
     """
     path = os.fspath(path)
     if os.path.isdir(path):
@@ -423,20 +524,16 @@ def load_d4rl(
             f"{path}: this is an unfinished temporary file of write_d4rl; expected the final "
             "file name (the write that made it was interrupted)."
         )
+    check_against_card(path)  # Raises DatasetMismatchError; reads no HDF5.
     if not h5py.is_hdf5(path):
         raise InvalidDatasetError(f"{path}: not an HDF5 file; expected a D4RL-layout .hdf5 file.")
-    with h5py.File(path, "r") as f:
-        if FORMAT_ATTR in f.attrs and f.attrs.get(COMPLETE_ATTR, 0) != 1:
-            raise InvalidDatasetError(
-                f"{path}: incomplete rdm_jax dataset (attribute '{COMPLETE_ATTR}' missing); "
-                "expected a file finished by write_d4rl. Regenerate it."
-            )
-        episodes = [k for k in f if _MINARI_EPISODE.match(k)]
-        minari = bool(episodes) and "observations" not in f
-        if minari:
-            arrays = _read_minari_layout(f, path, episodes)
-        else:
-            arrays = _read_d4rl_layout(f, path)
-        meta = _read_metadata(f, root_attrs=minari)
+    try:
+        arrays, meta = _read_file(path)
+    except (OSError, RuntimeError, KeyError) as e:  # HDF5's errors on damaged files.
+        raise InvalidDatasetError(
+            f"{path}: HDF5 cannot read it ({type(e).__name__}: {e}); expected a complete "
+            "D4RL-layout .hdf5 file (a truncated copy or an interrupted download reads so). "
+            "Regenerate or download it again."
+        ) from e
     fields = validate_arrays(path, obs_dim=obs_dim, act_dim=act_dim, **arrays)
     return TransitionData(**fields, metadata=meta)
