@@ -151,18 +151,22 @@ def save_policy(path: str | os.PathLike, spec: PolicySpec, params: PolicyParams,
     integrity.write_file_sum(path)
 
 
-def read_policy(path: str | os.PathLike) -> PolicyFile:
+def read_policy(path: str | os.PathLike, allow_unverified: bool = False) -> PolicyFile:
     """Reads a file written by `save_policy`.
+
+    `allow_unverified` reads a file without its `<path>.sha256` (with a warning) instead of
+    refusing it.
 
     Raises:
       FileNotFoundError: no such file.
+      integrity.UnverifiedError: no `<path>.sha256` and not `allow_unverified`.
       integrity.ChecksumError: the file's bytes differ from its `<path>.sha256`.
       ValueError: not a policy file of this format.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"Policy file {path!r} does not exist.")
-    integrity.verify_file(path)
+    integrity.verify_file(path, allow_unverified=allow_unverified)
     with open(path, "rb") as f:
         try:
             payload = serialization.msgpack_restore(f.read())
@@ -180,13 +184,14 @@ def read_policy(path: str | os.PathLike) -> PolicyFile:
 
 
 def load_policy(
-    path: str | os.PathLike, deterministic: bool = True
+    path: str | os.PathLike, deterministic: bool = True, allow_unverified: bool = False
 ) -> Callable[[jax.Array, jax.Array], jax.Array]:
     """A jittable `act(obs [.., obs_dim], key) -> action [.., act_dim]` from a policy file.
 
-    With `deterministic`, the key is ignored (pass any key).
+    With `deterministic`, the key is ignored (pass any key). `allow_unverified`: as in
+    `read_policy` (a file without its `.sha256` is refused otherwise).
     """
-    loaded = read_policy(path)
+    loaded = read_policy(path, allow_unverified)
     return lambda obs, key: policy_apply(loaded.spec, loaded.params, obs, key, deterministic)
 
 

@@ -9,7 +9,8 @@ Layout (`<workdir>/checkpoints/<step>/`, written by `orbax.checkpoint.Checkpoint
   and any extra fields (dataset name, env physics, ...).
 * `SHA256SUMS` — the SHA-256 of every file of the step (`integrity`), written after the
   save and verified by `load_checkpoint` / `restore_train_state` (a damaged file is refused
-  with an error naming it).
+  with an error naming it; a step without the file is refused too, unless the caller passes
+  `allow_unverified=True`: `integrity.UnverifiedError`).
 
 A checkpoint alone is enough to rebuild the planner (`load_checkpoint`).
 """
@@ -160,7 +161,9 @@ def read_meta(path: str, step: int | None = None) -> dict[str, Any]:
     return meta
 
 
-def _restore_items(root: str, step: int, names: tuple[str, ...]) -> dict[str, Any]:
+def _restore_items(
+    root: str, step: int, names: tuple[str, ...], allow_unverified: bool = False
+) -> dict[str, Any]:
     step_dir = os.path.join(root, str(step))
     present = set(os.listdir(step_dir))
     missing = [n for n in names if n not in present]
@@ -169,7 +172,8 @@ def _restore_items(root: str, step: int, names: tuple[str, ...]) -> dict[str, An
             f"Checkpoint {step_dir!r} is truncated: items {missing} are missing "
             f"(found {sorted(present)})."
         )
-    integrity.verify_folder(step_dir)  # raises ChecksumError naming a damaged file
+    # Raises ChecksumError naming a damaged file, UnverifiedError without SHA256SUMS.
+    integrity.verify_folder(step_dir, allow_unverified=allow_unverified)
     args = ocp.args.Composite(**{n: ocp.args.StandardRestore() for n in names})
     with _manager(root) as mgr:
         try:
@@ -188,9 +192,18 @@ def _normalizers_from(meta: dict[str, Any], arrays: dict[str, Any]) -> dict[str,
 
 
 def restore_train_state(
-    path: str, template: training.TrainState, step: int | None = None
+    path: str,
+    template: training.TrainState,
+    step: int | None = None,
+    allow_unverified: bool = False,
 ) -> tuple[training.TrainState, dict[str, Any]]:
-    """Restores a TrainState (structure from `template`) and the meta, for resuming."""
+    """Restores a TrainState (structure from `template`) and the meta, for resuming.
+
+    Raises:
+      integrity.UnverifiedError: the step has no SHA256SUMS and not `allow_unverified`.
+      integrity.ChecksumError: a file of the step is missing or damaged.
+      ValueError: an exported planner, or a checkpoint of another model.
+    """
     meta = read_meta(path, step)
     root, step = _resolve_step(path, meta["step"])
     if meta.get("kind") != "train_state":
@@ -198,7 +211,7 @@ def restore_train_state(
             f"Checkpoint {root}/{step} is an exported planner (parameters only); it cannot "
             "resume training. Expected a checkpoint written by save_checkpoint."
         )
-    items = _restore_items(root, step, ("state",))
+    items = _restore_items(root, step, ("state",), allow_unverified)
     try:
         state = serialization.from_state_dict(template, items["state"])
     except (ValueError, KeyError) as e:
@@ -233,17 +246,25 @@ class Checkpoint(NamedTuple):
     meta: dict[str, Any]
 
 
-def load_checkpoint(path: str, step: int | None = None) -> Checkpoint:
+def load_checkpoint(
+    path: str, step: int | None = None, allow_unverified: bool = False
+) -> Checkpoint:
     """Loads the EMA parameters, config and normalizers of a checkpoint for planning.
 
     Args:
       path: a workdir, its `checkpoints/` folder, or an exported planner folder.
       step: a specific step (default: the latest).
+      allow_unverified: load a step without SHA256SUMS (with a warning) instead of
+        refusing it.
+
+    Raises:
+      integrity.UnverifiedError: the step has no SHA256SUMS and not `allow_unverified`.
+      integrity.ChecksumError: a file of the step is missing or damaged.
     """
     meta = read_meta(path, step)
     root, step = _resolve_step(path, meta["step"])
     weights = "state" if meta.get("kind") == "train_state" else "params"
-    items = _restore_items(root, step, (weights, "normalizers"))
+    items = _restore_items(root, step, (weights, "normalizers"), allow_unverified)
     params = items["state"]["ema_params"] if weights == "state" else items["params"]
     # Exports may store weights as float16 (`export_planner(dtype=...)`); plan in float32.
     params = jax.tree.map(lambda x: np.asarray(x, np.float32), params)
@@ -255,7 +276,13 @@ def load_checkpoint(path: str, step: int | None = None) -> Checkpoint:
 EXPORT_DTYPES = ("float32", "float16")
 
 
-def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str = "float32") -> str:
+def export_planner(
+    path: str,
+    out_dir: str,
+    step: int | None = None,
+    dtype: str = "float32",
+    allow_unverified: bool = False,
+) -> str:
     """Writes a small, parameters-only copy (EMA weights + normalizers + meta) for shipping.
 
     Args:
@@ -264,16 +291,18 @@ def export_planner(path: str, out_dir: str, step: int | None = None, dtype: str 
       step: which step (default: the latest).
       dtype: storage dtype of the weights, "float32" or "float16" (half the size; weights
         are cast back to float32 by `load_checkpoint`, a relative change of at most 2^-11).
+      allow_unverified: export a source step without SHA256SUMS (`load_checkpoint`).
 
     Returns:
       The exported step folder.
 
     Raises:
       ValueError: unknown dtype, or the weights do not fit float16's range.
+      integrity.UnverifiedError: the source has no SHA256SUMS and not `allow_unverified`.
     """
     if dtype not in EXPORT_DTYPES:
         raise ValueError(f"Unknown export dtype {dtype!r}; expected one of {EXPORT_DTYPES}.")
-    loaded = load_checkpoint(path, step)
+    loaded = load_checkpoint(path, step, allow_unverified)
     params = loaded.params
     if dtype == "float16":
         biggest = max(float(np.max(np.abs(x))) for x in jax.tree.leaves(params))

@@ -9,8 +9,11 @@ and plan garbage. Every artifact now carries checksums in the `sha256sum` text f
 * a single file (a behavior policy): `<file>.sha256` next to it.
 
 Loading verifies them and raises `ChecksumError` (a ValueError) naming the file whose
-bytes changed. An artifact saved before checksums existed (no sums file) loads with a
-warning.
+bytes changed. An artifact without its sums file cannot be verified and is refused with
+`UnverifiedError` (a ValueError naming it) unless the caller accepts it on purpose:
+`allow_unverified=True` on the load functions, `--allow_unverified` on the entry points
+that load checkpoints; it then loads with a warning. Sums of an artifact known to be good
+are written with `write_folder_sums` / `write_file_sum`.
 
 Every file the project writes goes through `atomic_path` / `write_atomic`: it is built
 under a temporary name beside its target and moved onto it with `os.replace`, so a killed
@@ -32,6 +35,17 @@ SUFFIX = ".sha256"
 
 class ChecksumError(ValueError):
     """A saved file's bytes do not match the SHA-256 recorded when it was written."""
+
+
+class UnverifiedError(ValueError):
+    """An artifact has no sums file, so its bytes cannot be verified; refused by default."""
+
+
+# How to accept an unverified checkpoint folder on purpose, in Python and on the command line.
+FOLDER_HINT = (
+    "pass allow_unverified=True to load it anyway (--allow_unverified on the command line of "
+    "experiments.evaluate, sweep, demo, train and reproduce)"
+)
 
 
 def _fsync(path: str) -> None:
@@ -139,17 +153,30 @@ def write_folder_sums(folder: str) -> str:
     return path
 
 
-def verify_folder(folder: str) -> bool:
+def verify_folder(folder: str, allow_unverified: bool = False) -> bool:
     """Checks every file listed in `<folder>/SHA256SUMS`.
 
+    Args:
+      folder: a checkpoint step or exported planner folder.
+      allow_unverified: accept a folder without a sums file (with a warning) instead of
+        refusing it.
+
     Returns:
-      True if verified; False (with a warning) if the folder has no sums file.
+      True if verified; False (with a warning) if the folder has no sums file and
+      `allow_unverified`.
 
     Raises:
+      UnverifiedError: the folder has no sums file and not `allow_unverified`.
       ChecksumError: a listed file is missing or its bytes changed (the error names it).
     """
     path = os.path.join(folder, SUMS_FILE)
     if not os.path.isfile(path):
+        if not allow_unverified:
+            raise UnverifiedError(
+                f"{folder} has no {SUMS_FILE}, so its files cannot be verified; refusing to "
+                f"load it. If you trust it, {FOLDER_HINT}, or write its sums with "
+                "rdm_jax.integrity.write_folder_sums."
+            )
         logging.warning("%s has no %s: its files cannot be verified.", folder, SUMS_FILE)
         return False
     for rel, digest in _parse(path).items():
@@ -167,14 +194,30 @@ def write_file_sum(path: str) -> str:
     return out
 
 
-def verify_file(path: str) -> bool:
-    """Checks one file against `<path>.sha256` (True; False with a warning if absent).
+def verify_file(path: str, allow_unverified: bool = False) -> bool:
+    """Checks one file against `<path>.sha256`.
+
+    Args:
+      path: the file (a behavior policy).
+      allow_unverified: accept a file without its `.sha256` (with a warning) instead of
+        refusing it.
+
+    Returns:
+      True if verified; False (with a warning) if there is no sums file and
+      `allow_unverified`.
 
     Raises:
+      UnverifiedError: there is no `<path>.sha256` and not `allow_unverified`.
       ChecksumError: the file's bytes changed (the error names the file).
     """
     sums_path = path + SUFFIX
     if not os.path.isfile(sums_path):
+        if not allow_unverified:
+            raise UnverifiedError(
+                f"{path} has no {os.path.basename(sums_path)} beside it, so it cannot be "
+                "verified; refusing to load it. If you trust it, pass allow_unverified=True to "
+                "load it anyway, or write its sum with rdm_jax.integrity.write_file_sum."
+            )
         logging.warning("%s has no %s file: it cannot be verified.", path, SUFFIX)
         return False
     sums = _parse(sums_path)

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdm_jax import behavior
+from rdm_jax import behavior, integrity
 from rdm_jax.data import cache, d4rl, locomotion_data
 from rdm_jax.envs import locomotion, toy
 
@@ -101,8 +101,10 @@ def test_policy_file_errors(tmp_path):
         behavior.read_policy(tmp_path / "missing.msgpack")
     bad = tmp_path / "bad.msgpack"
     bad.write_bytes(b"\x00garbage")
+    with pytest.raises(integrity.UnverifiedError, match=f"{bad} has no bad.msgpack.sha256"):
+        behavior.read_policy(bad)  # no sums file: refused before its bytes are read
     with pytest.raises(ValueError, match="policy file"):
-        behavior.read_policy(bad)
+        behavior.read_policy(bad, allow_unverified=True)
     with pytest.raises(FileNotFoundError, match=r"train_behavior\.py"):
         behavior.read_curve(tmp_path)
     with pytest.raises(ValueError, match="Unknown PPO preset"):

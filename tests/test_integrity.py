@@ -99,3 +99,40 @@ def test_atomic_path_names_a_missing_directory(tmp_path):
     missing = tmp_path / "no"
     with pytest.raises(FileNotFoundError, match=f"directory '{missing}' does not exist"):
         integrity.write_atomic(missing / "a.txt", "x")
+
+
+def _without_sums(tmp_path) -> tuple[str, str]:
+    """A copy of the shipped maze checkpoint whose SHA256SUMS is removed: (copy, step dir)."""
+    copy = str(tmp_path / "maze")
+    shutil.copytree(MAZE, copy)
+    (step,) = os.listdir(copy)
+    os.remove(os.path.join(copy, step, integrity.SUMS_FILE))
+    return copy, os.path.join(copy, step)
+
+
+def test_checkpoint_without_sums_is_refused_unless_allowed(tmp_path):
+    copy, step_dir = _without_sums(tmp_path)
+    for load in (ckpt.load_checkpoint, lambda p: ckpt.export_planner(p, str(tmp_path / "x"))):
+        with pytest.raises(integrity.UnverifiedError, match=f"{step_dir} has no SHA256SUMS") as e:
+            load(copy)
+        assert "allow_unverified=True" in str(e.value) and "--allow_unverified" in str(e.value)
+    assert not os.path.exists(tmp_path / "x")  # refused before anything was written
+    loaded = ckpt.load_checkpoint(copy, allow_unverified=True)  # on purpose: loads
+    assert loaded.config == ckpt.load_checkpoint(MAZE).config
+    # Writing its sums (the checkpoint is known good) makes it verify again.
+    integrity.write_folder_sums(step_dir)
+    assert integrity.verify_folder(step_dir)
+    ckpt.load_checkpoint(copy)
+
+
+def test_policy_without_sum_is_refused_unless_allowed(tmp_path):
+    path = str(tmp_path / os.path.basename(POLICY))
+    shutil.copy(POLICY, path)  # no .sha256 beside it
+    with pytest.raises(integrity.UnverifiedError, match=f"{path} has no .*allow_unverified=True"):
+        behavior.read_policy(path)
+    with pytest.raises(integrity.UnverifiedError, match="allow_unverified=True"):
+        behavior.load_policy(path)
+    assert behavior.read_policy(path, allow_unverified=True).spec == (
+        behavior.read_policy(POLICY).spec
+    )
+    assert not integrity.verify_file(path, allow_unverified=True)
