@@ -14,7 +14,9 @@ results folder (`<workdir>/eval/demo/`) is replaced on every run.
 from __future__ import annotations
 
 import os
+import sys
 import time
+from collections.abc import Sequence
 
 import jax
 from absl import app, flags, logging
@@ -45,8 +47,17 @@ def demo_dataset(workdir: str, env_name: str, steps: int, seed: int) -> str:
     return got.path
 
 
-def run_demo(config, workdir: str, overwrite: bool = False) -> tuple[list[dict], list[str], float]:
+def run_demo(
+    config,
+    workdir: str,
+    overwrite: bool = False,
+    argv: Sequence[str] | None = None,
+    allow_unverified: bool = False,
+) -> tuple[list[dict], list[str], float]:
     """Checkpoint (shipped, or data + training) → evaluation → plots.
+
+    `argv` is the command recorded in the results' meta.json (None: called from Python);
+    `allow_unverified` loads a checkpoint without SHA256SUMS (refused otherwise).
 
     Returns:
       (summary rows, plot paths, seconds).
@@ -64,10 +75,16 @@ def run_demo(config, workdir: str, overwrite: bool = False) -> tuple[list[dict],
         config.dataset = demo_dataset(
             workdir, config.env_name, config.demo.dataset_steps, config.demo.dataset_seed
         )
-        train_lib.train(config, workdir, overwrite=overwrite)
+        train_lib.train(config, workdir, overwrite=overwrite, allow_unverified=allow_unverified)
         checkpoint = workdir
     _, rows, out_dir = evaluate.run_evaluation(
-        config, workdir, checkpoint, name="demo", overwrite=True
+        config,
+        workdir,
+        checkpoint,
+        name="demo",
+        overwrite=True,
+        argv=argv,
+        allow_unverified=allow_unverified,
     )
     paths = plotting.plot_results(out_dir)
     seconds = time.perf_counter() - t0
@@ -83,6 +100,7 @@ def define_flags() -> None:
         False,
         "Retrain from scratch if the workdir holds a checkpoint of another config.",
     )
+    evaluate.define_allow_unverified()
 
 
 def main(argv):
@@ -92,7 +110,10 @@ def main(argv):
     workdir = flags.FLAGS.workdir
     if not jax.config.jax_compilation_cache_dir:  # Re-runs of the demo skip compiling.
         jax.config.update("jax_compilation_cache_dir", os.path.join(workdir, "jax_cache"))
-    _, paths, seconds = run_demo(flags.FLAGS.config, workdir, flags.FLAGS.overwrite)
+    f = flags.FLAGS
+    _, paths, seconds = run_demo(
+        f.config, workdir, f.overwrite, argv=sys.argv, allow_unverified=f.allow_unverified
+    )
     print("Plots:\n  " + "\n  ".join(paths))
     print(f"Demo finished in {seconds:.0f} s (workdir {workdir}).", flush=True)
 

@@ -1,20 +1,26 @@
 """Evaluates a checkpoint: methods × seeds × episodes → JSON/CSV results and a summary table.
 
   python -m experiments.evaluate --config=experiments/configs/maze2d.py \
-      --workdir=workdir/maze2d-umaze [--checkpoint=PATH] [--name=eval] [--overwrite]
+      --workdir=workdir/maze2d-umaze [--checkpoint=PATH] [--name=eval] [--overwrite] \
+      [--allow_unverified]
 
 Writes `<workdir>/eval/<name>/`: episodes.{json,csv} (one row per episode), summary.{json,csv}
-(mean ± SE over seeds per method), meta.json (checkpoint, settings, calibration, timing) and
+(mean ± SE over seeds per method), meta.json (checkpoint, settings, calibration, timing, and
+the command, git commit, versions and machine: `rdm_jax.provenance`) and
 logs/<setting>.npz (per-step logs for `experiments/plot.py`) and, unless `--tensorboard=False`,
 tensorboard/ (per setting score, return, diffusion steps and replans, a KL histogram;
 `rdm_jax.summaries`). RDM/RPDM thresholds are
 calibrated first when `config.eval.calibrate` (on `calibration_seed`, which must not be an
-evaluation seed). Existing results are never replaced without `--overwrite`.
+evaluation seed). Existing results are never replaced without `--overwrite`. A checkpoint
+without its SHA256SUMS is refused unless `--allow_unverified`. `python -m
+experiments.reproduce <results>` reruns the recorded command and compares.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import sys
+from collections.abc import Sequence
 
 import ml_collections
 from absl import app, flags, logging
@@ -31,10 +37,14 @@ def run_evaluation(
     name: str = "eval",
     overwrite: bool = False,
     tensorboard: bool = True,
+    argv: Sequence[str] | None = None,
+    allow_unverified: bool = False,
 ):
     """Calibrates (optionally), evaluates `config.eval.methods`, writes and prints results.
 
     `tensorboard` also writes `<results>/tensorboard/` (`summaries.write_eval_summaries`).
+    `argv` is the command recorded in meta.json (`sys.argv`-style; None: called from
+    Python). `allow_unverified` loads a checkpoint without SHA256SUMS.
 
     Returns:
       (EvalResult, summary rows, results folder).
@@ -45,7 +55,7 @@ def run_evaluation(
     if not e.methods:
         raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
     settings = [from_config.replan_config(config, m) for m in e.methods]  # validates names
-    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir)
+    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir, allow_unverified)
     cal = None
     if e.calibrate and any(s.uses_likelihood for s in settings):
         cal = from_config.calibrate(config, loaded, eval_env, e.seeds)
@@ -73,7 +83,7 @@ def run_evaluation(
     )
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
     meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
-    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
     if tensorboard:
         summaries.write_eval_summaries(out_dir, rows, result.logs)
     table = results_io.format_table(rows)
@@ -96,7 +106,17 @@ def define_flags(name: str = "eval", subdir: str = "eval") -> None:
     flags.DEFINE_bool(
         "tensorboard", True, "Also write TensorBoard summaries to <results>/tensorboard/."
     )
+    define_allow_unverified()
     flags.mark_flags_as_required(["config", "workdir"])
+
+
+def define_allow_unverified() -> None:
+    """`--allow_unverified`: load a checkpoint that has no SHA256SUMS (refused otherwise)."""
+    flags.DEFINE_bool(
+        "allow_unverified",
+        False,
+        "Load a checkpoint without SHA256SUMS (its bytes cannot be verified); refused otherwise.",
+    )
 
 
 def main(argv):
@@ -104,7 +124,16 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     from_config.quiet_library_logs()
     f = flags.FLAGS
-    run_evaluation(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
+    run_evaluation(
+        f.config,
+        f.workdir,
+        f.checkpoint,
+        f.name,
+        f.overwrite,
+        f.tensorboard,
+        argv=sys.argv,
+        allow_unverified=f.allow_unverified,
+    )
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import jax
 import ml_collections
 from absl import logging
 
-from rdm_jax import calibration, evaluation, results_io, scheduler, training
+from rdm_jax import calibration, evaluation, provenance, results_io, scheduler, training
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
@@ -139,17 +139,21 @@ def refuse_existing_results(out_dir: str, overwrite: bool) -> None:
         )
 
 
-def load_for_eval(config: ml_collections.ConfigDict, checkpoint: str):
+def load_for_eval(
+    config: ml_collections.ConfigDict, checkpoint: str, allow_unverified: bool = False
+):
     """Loads a checkpoint and builds its evaluation env.
 
     The env is `config.eval.env_name` if set, else the checkpoint's env; a checkpoint of
     another env than `config.env_name` is refused unless `config.eval.env_name` names the
-    env explicitly (conflicting config and checkpoint).
+    env explicitly (conflicting config and checkpoint). `allow_unverified` loads a
+    checkpoint without its SHA256SUMS (`--allow_unverified`); otherwise such a checkpoint is
+    refused (`integrity.UnverifiedError`).
 
     Returns:
       (Checkpoint, evaluation.EvalEnv).
     """
-    loaded = ckpt.load_checkpoint(checkpoint)
+    loaded = ckpt.load_checkpoint(checkpoint, allow_unverified=allow_unverified)
     if config.eval.get("matmul_dtype"):  # A run-time choice: the weights stay as saved.
         mc = dataclasses.replace(loaded.config, matmul_dtype=config.eval.matmul_dtype)
         loaded = loaded._replace(config=mc)
@@ -283,31 +287,21 @@ def calibration_forwards(settings: dict[str, rp.ReplanConfig], cal) -> dict[str,
     return {k: cal.forwards if used and c.uses_likelihood else 0 for k, c in settings.items()}
 
 
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO_ROOT = provenance.REPO_ROOT
 
 
 def repo_path(path: str) -> str:
     """`path` relative to the repository root when it lies inside it, else as given.
 
-    Results files record repository-relative paths, never one machine's absolute paths.
+    Results files record repository-relative paths, never one machine's absolute paths
+    (`provenance.repo_path`).
     """
-    full = os.path.abspath(path)
-    if os.path.commonpath([full, REPO_ROOT]) == REPO_ROOT:
-        return os.path.relpath(full, REPO_ROOT)
-    return path
+    return provenance.repo_path(path)
 
 
 def repo_argv(argv: Sequence[str]) -> list[str]:
     """A command line with the paths inside the repository made repository-relative."""
-    out = []
-    for arg in argv:
-        key, eq, value = arg.partition("=")
-        if eq and os.path.isabs(value):
-            arg = f"{key}={repo_path(value)}"
-        elif os.path.isabs(arg):
-            arg = repo_path(arg)
-        out.append(arg)
-    return out
+    return provenance.repo_argv(argv)
 
 
 def push_meta(config: ml_collections.ConfigDict) -> dict[str, float] | None:

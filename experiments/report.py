@@ -5,8 +5,10 @@
 Writes `<results>/report.md` and `<results>/report.html`: a title (env, checkpoint and step,
 epsilon, seeds × episodes, mode, date), the summary table (mean ± SE over seeds), the
 calibration (source, thresholds), the plots of `<results>/plots/` (made first with
-`plotting.plot_results` when that folder is missing and `--plots` is on) and the config that
-produced the run. Pure Python: the HTML is written by hand, text escaped with `html.escape`.
+`plotting.plot_results` when that folder is missing and `--plots` is on), the command that
+produced the run with its git commit, versions and machine (meta.json `argv`, `git`,
+`versions`, `machine`: `rdm_jax.provenance`) and its config. Pure Python: the HTML is
+written by hand, text escaped with `html.escape`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any
 
 from absl import app, flags, logging
 
-from rdm_jax import integrity, records, results_io
+from rdm_jax import integrity, provenance, records, results_io
 
 
 def _num(x: Any, fmt: str) -> str:
@@ -112,13 +114,40 @@ def _calibration(meta: dict[str, Any]) -> list[str] | None:
     return out
 
 
+def _command(meta: dict[str, Any]) -> str | None:
+    """The recorded command as a shell line (`cd <cwd> && ` first unless the repo root)."""
+    record = meta.get("argv")
+    if not isinstance(record, dict):
+        return None
+    line = provenance.command_line(record)
+    cwd = record.get("cwd", ".")
+    return line if cwd in (".", "", None) else f"cd {cwd} && {line}"
+
+
+def _provenance(meta: dict[str, Any]) -> list[str]:
+    """Lines of the git commit, versions and machine recorded in meta.json."""
+    out = []
+    git = meta.get("git")
+    if isinstance(git, dict):
+        sha = git.get("sha") or "n/a"
+        dirty = {True: " (uncommitted changes)", False: "", None: ""}[git.get("dirty")]
+        out.append(f"git: {sha}{dirty}")
+    versions = meta.get("versions")
+    if isinstance(versions, dict):
+        out.append("versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v))
+    m = meta.get("machine")
+    if isinstance(m, dict):
+        out.append(
+            f"machine: {m.get('cpu') or 'n/a'}, {m.get('cores')} cores; jax backend "
+            f"{m.get('backend')} ({m.get('device_count')} × {m.get('device_kind')})"
+        )
+    return out
+
+
 def _config(meta: dict[str, Any]) -> str | None:
-    parts = []
-    if meta.get("command"):
-        parts.append(str(meta["command"]))
-    if meta.get("config") is not None:
-        parts.append(json.dumps(meta["config"], indent=2, sort_keys=True, default=str))
-    return "\n\n".join(parts) or None
+    if meta.get("config") is None:
+        return None
+    return json.dumps(meta["config"], indent=2, sort_keys=True, default=str)
 
 
 def _md_cell(text: str) -> str:
@@ -153,6 +182,7 @@ def build_report(results_dir: str, plots: bool = True) -> tuple[str, str]:
     title, facts = _title(meta, results_dir)
     head, cells = table(rows)
     cal = _calibration(meta)
+    command, origin = _command(meta), _provenance(meta)
     config = _config(meta)
 
     md = [f"# {title}", ""] + [f"- {f}" for f in facts] + ["", "## Summary (mean ± SE over seeds)"]
@@ -164,6 +194,10 @@ def build_report(results_dir: str, plots: bool = True) -> tuple[str, str]:
         md += ["", "## Calibration", ""] + [f"- {c}" for c in cal]
     if links:
         md += ["", "## Plots", ""] + [f"![{name}]({url})\n" for url, name in links]
+    if command or origin:
+        md += ["", "## Command", ""]
+        md += ["```sh", command, "```", ""] if command else []
+        md += [f"- {line}" for line in origin]
     if config:
         md += ["", "## Config", "", "```json", config, "```"]
     md_text = "\n".join(md).rstrip() + "\n"
@@ -191,6 +225,10 @@ def build_report(results_dir: str, plots: bool = True) -> tuple[str, str]:
         h += ["<h2>Plots</h2>", "<div>"]
         h += [f'<img src="{e(url)}" alt="{e(name)}" title="{e(name)}">' for url, name in links]
         h += ["</div>"]
+    if command or origin:
+        h += ["<h2>Command</h2>"]
+        h += [f"<pre><code>{e(command)}</code></pre>"] if command else []
+        h += ["<ul>" + "".join(f"<li>{e(line)}</li>" for line in origin) + "</ul>"]
     if config:
         h += ["<h2>Config</h2>", "<details><summary>config (meta.json)</summary>"]
         h += [f"<pre><code>{e(config)}</code></pre>", "</details>"]

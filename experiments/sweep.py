@@ -14,11 +14,15 @@ point runs all seeds × episodes in batched calls; points of one method share on
 runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
 once per point; `meta.json` timing shows compile_s = 0 for the points that reused it).
 Results go to `<workdir>/sweep/<name>/` in the format of `evaluate.py` (with its
-tensorboard/ folder unless `--tensorboard=False`); `plot.py` draws the return-vs-diffusion-steps
-curves.
+tensorboard/ folder unless `--tensorboard=False`; meta.json records the command, git
+commit, versions and machine; a checkpoint without SHA256SUMS needs `--allow_unverified`);
+`plot.py` draws the return-vs-diffusion-steps curves.
 """
 
 from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
 
 import ml_collections
 from absl import app, flags, logging
@@ -36,10 +40,14 @@ def run_sweep(
     name: str = "sweep",
     overwrite: bool = False,
     tensorboard: bool = True,
+    argv: Sequence[str] | None = None,
+    allow_unverified: bool = False,
 ):
     """Calibrates once, runs every grid point, writes and prints results.
 
     `tensorboard` also writes `<results>/tensorboard/` (`summaries.write_eval_summaries`).
+    `argv` is the command recorded in meta.json (`sys.argv`-style; None: called from
+    Python). `allow_unverified` loads a checkpoint without SHA256SUMS.
 
     Returns:
       (EvalResult, summary rows, results folder).
@@ -50,7 +58,7 @@ def run_sweep(
     seeds = tuple(s.seeds) or tuple(e.seeds)
     # Per-method bases: config.replan with config.methods[m]; the grid sets the swept fields.
     bases = {m: from_config.replan_config(config, m) for m in rp.METHODS}
-    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir)
+    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir, allow_unverified)
     cal = None
     rdm, rpdm = (), ()
     if s.rdm_quantiles or s.rpdm_quantiles:
@@ -90,7 +98,7 @@ def run_sweep(
     meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
     meta["episodes_per_seed"] = s.episodes_per_seed
     meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
-    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite)
+    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
     if tensorboard:
         summaries.write_eval_summaries(out_dir, rows, result.logs)
     table = results_io.format_table(rows)
@@ -104,7 +112,16 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     from_config.quiet_library_logs()
     f = flags.FLAGS
-    run_sweep(f.config, f.workdir, f.checkpoint, f.name, f.overwrite, f.tensorboard)
+    run_sweep(
+        f.config,
+        f.workdir,
+        f.checkpoint,
+        f.name,
+        f.overwrite,
+        f.tensorboard,
+        argv=sys.argv,
+        allow_unverified=f.allow_unverified,
+    )
 
 
 if __name__ == "__main__":

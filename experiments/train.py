@@ -7,7 +7,9 @@ Resumes from the latest checkpoint in `--workdir` (exactly: batches and noise de
 the step). A workdir holding a checkpoint of another model, dataset, windowing or optimizer
 config is refused unless `--overwrite`, which deletes `<workdir>/checkpoints/` and starts over
 (results under `<workdir>/eval/` are left alone). Raising `--config.train.num_steps` and
-resuming continues a finished run.
+resuming continues a finished run. A checkpoint without its SHA256SUMS (resumed, `--init_from`
+or exported) is refused unless `--allow_unverified`; a dataset that differs from its card
+(`<file>.card.json`: size, SHA-256) is refused by name before it is opened.
 
 TensorBoard summaries (`train/loss`, its parts, `grad_norm`, `learning_rate`, `ema_decay`,
 `steps_per_s` at every log point) go to `<workdir>/tensorboard/` unless `--tensorboard=False`;
@@ -63,6 +65,7 @@ def train(
     max_wall_s: float | None = None,
     init_from: str | None = None,
     tensorboard: bool = True,
+    allow_unverified: bool = False,
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
 
@@ -71,12 +74,16 @@ def train(
     workdir of the same model config) warm-starts an empty workdir: params = EMA = its
     weights, the step count continues from its step, and Adam starts fresh (exports carry
     no optimizer state), so this is a continuation, not an exact resume. `tensorboard`
-    writes summaries to `<workdir>/tensorboard/` (`rdm_jax.summaries`).
+    writes summaries to `<workdir>/tensorboard/` (`rdm_jax.summaries`). `allow_unverified`
+    resumes from / warm-starts with a checkpoint that has no SHA256SUMS (refused otherwise).
 
     Raises:
       ValueError: no dataset configured, unknown env, or a workdir of another config.
       FileNotFoundError: the dataset file does not exist.
+      data.DatasetMismatchError: the dataset file differs from its card (size or SHA-256).
       ValueError: `init_from` holds a different model config.
+      integrity.UnverifiedError: the checkpoint resumed or warm-started from has no
+        SHA256SUMS and not `allow_unverified`.
     """
     if not config.dataset:
         raise ValueError(
@@ -115,10 +122,10 @@ def train(
     step_fn = training.make_train_step(planner, tc)
     state = training.init_train_state(mc, tc)
     if ckpt.latest_step(workdir) is not None:
-        state, meta = ckpt.restore_train_state(workdir, state)
+        state, meta = ckpt.restore_train_state(workdir, state, allow_unverified=allow_unverified)
         logging.info("Resuming from step %d of %s.", meta["step"], workdir)
     elif init_from:
-        state = _warm_start(state, init_from, mc)
+        state = _warm_start(state, init_from, mc, allow_unverified)
     if int(state.step) >= tc.num_steps:
         logging.info("Already trained to step %d >= num_steps=%d.", int(state.step), tc.num_steps)
         return state
@@ -158,10 +165,13 @@ def train(
 
 
 def _warm_start(
-    state: training.TrainState, init_from: str, mc: model_lib.ModelConfig
+    state: training.TrainState,
+    init_from: str,
+    mc: model_lib.ModelConfig,
+    allow_unverified: bool = False,
 ) -> training.TrainState:
     """`state` with params = EMA = the weights of `init_from` and its step (fresh Adam)."""
-    loaded = ckpt.load_checkpoint(init_from)
+    loaded = ckpt.load_checkpoint(init_from, allow_unverified=allow_unverified)
     if loaded.config != mc:
         raise ValueError(
             f"--init_from={init_from} has model config {loaded.config}; expected {mc}."
@@ -209,6 +219,12 @@ def define_flags() -> None:
         "Warm-start an empty workdir from this export / workdir (same model; fresh Adam).",
     )
     flags.DEFINE_bool("tensorboard", True, "Write TensorBoard summaries to <workdir>/tensorboard/.")
+    flags.DEFINE_bool(
+        "allow_unverified",
+        False,
+        "Resume from / warm-start with / export a checkpoint without SHA256SUMS (its bytes "
+        "cannot be verified); refused otherwise.",
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -217,9 +233,12 @@ def main(argv):
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
     from_config.quiet_library_logs()
     f = flags.FLAGS
-    train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from, f.tensorboard)
+    unverified = f.allow_unverified
+    train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from, f.tensorboard, unverified)
     if f.export_dir:
-        path = ckpt.export_planner(f.workdir, f.export_dir, dtype=f.export_dtype)
+        path = ckpt.export_planner(
+            f.workdir, f.export_dir, dtype=f.export_dtype, allow_unverified=unverified
+        )
         logging.info("Exported the planner to %s", path)
 
 

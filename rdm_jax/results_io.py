@@ -6,7 +6,8 @@ A results folder (`write_results`) holds
 | --- | --- |
 | episodes.json, episodes.csv | one record per episode (`records.RECORD_FIELDS`) |
 | summary.json, summary.csv | per setting, mean ± SE over seeds (`records.summarize`) |
-| meta.json | the caller's meta (checkpoint, env, calibration, ...), settings and timing |
+| meta.json | the caller's meta (checkpoint, env, calibration, ...), settings and timing, and |
+|  | where the results came from: argv, git, versions, machine, env (`provenance`) |
 | logs/<setting>.npz | the per-step `rollout.EpisodeLog` [B, T, ...] and its (seed, episode) pairs |
 
 Files are written atomically (temporary file + rename); JSON writes NaN/inf as null.
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from rdm_jax import evaluation, integrity, rollout
+from rdm_jax import evaluation, integrity, provenance, rollout
 from rdm_jax import records as records_lib
 
 
@@ -61,9 +62,17 @@ RESULT_FILES = ("episodes.json", "episodes.csv", "summary.json", "summary.csv", 
 
 
 def write_results(
-    out_dir: str, result: evaluation.EvalResult, meta: dict[str, Any], overwrite: bool = False
+    out_dir: str,
+    result: evaluation.EvalResult,
+    meta: dict[str, Any],
+    overwrite: bool = False,
+    argv: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Writes episodes/summary (JSON + CSV), meta.json and logs/<setting>.npz to `out_dir`.
+
+    meta.json holds `meta`, the settings, the timing and `provenance.provenance(argv)`:
+    the command (`argv`, `sys.argv`-style; None for a library call), git commit, versions
+    and machine.
 
     Raises:
       FileExistsError: `out_dir` already holds results and `overwrite` is False.
@@ -83,6 +92,7 @@ def write_results(
     write_json(os.path.join(out_dir, "summary.json"), rows)
     write_csv(os.path.join(out_dir, "summary.csv"), rows, list(rows[0]) if rows else [])
     meta = {
+        **provenance.provenance(argv),
         **meta,
         "settings": {k: dataclasses.asdict(v) for k, v in result.settings.items()},
         "timing": result.timing,

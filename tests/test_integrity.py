@@ -125,6 +125,19 @@ def test_checkpoint_without_sums_is_refused_unless_allowed(tmp_path):
     ckpt.load_checkpoint(copy)
 
 
+def test_entry_points_refuse_an_unverified_checkpoint_naming_the_flag(tmp_path):
+    from experiments import from_config
+    from experiments.configs import maze2d
+
+    copy, step_dir = _without_sums(tmp_path)
+    config = maze2d.get_config()
+    with pytest.raises(integrity.UnverifiedError, match="--allow_unverified") as e:
+        from_config.load_for_eval(config, copy)
+    assert step_dir in str(e.value)
+    loaded, _ = from_config.load_for_eval(config, copy, allow_unverified=True)
+    assert loaded.meta["step"] == int(os.path.basename(step_dir))
+
+
 def test_policy_without_sum_is_refused_unless_allowed(tmp_path):
     path = str(tmp_path / os.path.basename(POLICY))
     shutil.copy(POLICY, path)  # no .sha256 beside it

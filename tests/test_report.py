@@ -22,7 +22,15 @@ from toys import EVAL_SEEDS as SEEDS
 from toys import EVAL_SETTINGS as SETTINGS
 
 from experiments import report
-from rdm_jax import evaluation, results_io
+from rdm_jax import evaluation, provenance, results_io
+
+ROOT = provenance.REPO_ROOT
+# The command the fixture's folder records (as `python -m experiments.evaluate` sets argv).
+ARGV = [
+    os.path.join(ROOT, "experiments", "evaluate.py"),
+    f"--config={os.path.join(ROOT, 'experiments', 'configs', 'tiny.py')}",
+    "--workdir=/elsewhere/wd",
+]
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +50,12 @@ def results_dir(tmp_path_factory):
         "calibration": {"source": "in_use", "future_threshold": 0.05, "scratch_threshold": 50.0},
         "config": {"eval": {"methods": ["rdm", "dd", "diffuser"], "note": "<a & b>"}},
     }
-    results_io.write_results(out, result, meta)
+    cwd = os.getcwd()
+    os.chdir(ROOT)  # as the scripts are run: from the repository root
+    try:
+        results_io.write_results(out, result, meta, argv=ARGV)
+    finally:
+        os.chdir(cwd)
     return out
 
 
@@ -91,6 +104,19 @@ def test_report_table_plots_and_config(results_dir):
     for lk in links:
         assert os.path.isfile(os.path.join(results_dir, urllib.parse.unquote(lk))), lk
     assert '"note": "<a & b>"' in md
+    # The recorded command (repository-relative), git commit, versions and machine.
+    meta = results_io.load_results(results_dir)["meta"]
+    assert meta["argv"]["module"] == "experiments.evaluate"
+    assert meta["argv"]["args"][1] == "--workdir=/elsewhere/wd"
+    assert ROOT + os.sep not in pathlib.Path(results_dir, "meta.json").read_text()
+    command = provenance.command_line(meta["argv"])
+    assert command == (
+        "python -m experiments.evaluate --config=experiments/configs/tiny.py "
+        "--workdir=/elsewhere/wd"
+    )
+    assert command in md and "## Command" in md
+    assert f"git: {meta['git']['sha'] or 'n/a'}" in md and f"jax {meta['versions']['jax']}" in md
+    assert f"machine: {meta['machine']['cpu'] or 'n/a'}" in md
 
     page = pathlib.Path(html_path).read_text()
     parser = _Text()
@@ -104,6 +130,7 @@ def test_report_table_plots_and_config(results_dir):
         assert f"{r['return_mean']:.1f} ± " in text
     assert sorted(parser.imgs) == sorted(links)
     assert html.escape("<a & b>") in page and '"note": "<a & b>"' in text
+    assert command in text
 
 
 def test_report_without_plots_flag_writes_no_plots(results_dir, tmp_path):
