@@ -46,6 +46,14 @@ _WAYPOINT_NOISE = flags.DEFINE_float(
     None,
     "Manipulation: σ (m) of the per-episode grasp-point offset, per axis (default 0.008).",
 )
+_WAYPOINT_RULE = flags.DEFINE_enum(
+    "waypoint_rule",
+    None,
+    ["d4rl", "cell"],
+    "Maze2D: when the data controller moves to the next waypoint: d4rl (default; D4RL's "
+    "waypoint_controller.py, within 0.1 of it) or cell (on entering the next cell, the "
+    "rdm_jax v1 data).",
+)
 _POLICY_DIR = flags.DEFINE_string(
     "policy_dir", None, "Locomotion: directory of behavior policies (default rdm_jax/policies)."
 )
@@ -62,6 +70,8 @@ def _options() -> dict:
         options["action_noise"] = _ACTION_NOISE.value
     if _WAYPOINT_NOISE.value is not None:
         options["waypoint_noise"] = _WAYPOINT_NOISE.value
+    if _WAYPOINT_RULE.value is not None:
+        options["waypoint_rule"] = _WAYPOINT_RULE.value
     if _POLICY_DIR.value is not None:
         options["policy_dir"] = _POLICY_DIR.value
     if _NUM_ENVS.value is not None:
