@@ -254,6 +254,7 @@ def model_x0(
     t: jax.Array,
     cond: jax.Array | None = None,
     guidance_w: float | None = None,
+    guided: jax.Array | None = None,
 ) -> jax.Array:
     """The model's estimate of τ⁰ from τ^t, with optional classifier-free guidance.
 
@@ -263,6 +264,8 @@ def model_x0(
 
     Args:
       xt: [B, H, D]; t: [B] network indices; cond: [B, C] or None.
+      guided: optional [B] bool, with guidance only: rows where it is False take the
+        conditional pass alone (out_c of the same forward); None = every row guided.
 
     Returns:
       [B, H, D] estimate of τ⁰ (clipped if `diffusion.clip_value` is set).
@@ -276,6 +279,8 @@ def model_x0(
         out = diffusion.apply_fn(params, x2, t2, c2, m2)
         out_c, out_u = out[:b], out[b:]
         out = out_u + guidance_w * (out_c - out_u)
+        if guided is not None:
+            out = jnp.where(guided.reshape((b,) + (1,) * (out.ndim - 1)), out, out_c)
     else:
         mask = None if cond is None else jnp.ones((b,), xt.dtype)
         out = diffusion.apply_fn(params, xt, t, cond, mask)

@@ -113,8 +113,9 @@ class ReplanStart(NamedTuple):
     """The start of a plan update: denoise `x` [1, H, D] for `n` steps with `inpaint`.
 
     `x` is the iterate the first denoising step reads: the noised plan with the inpainting
-    already applied. `index` is the plan position of the current state once the update is
-    done.
+    already applied; the steps run at network indices n − 1, …, 0 (a repair's noise level
+    and n differ with `repair_depth` "release"). `index` is the plan position of the
+    current state once the update is done.
     """
 
     x: jax.Array
@@ -138,7 +139,8 @@ class PlannerCore(NamedTuple):
     * `likelihood(params, ob) -> []` L_t, the three pieces above over all levels at once;
     * `decide(params, state, ob, kl) -> Decision` (reads the optional `params.knobs`);
     * `start(kind, state, ob) -> ReplanStart` (its `x` already inpainted);
-    * `model_x0(params, x [R, H, D], t [R]) -> [R, H, D]` (guided τ⁰ estimates);
+    * `model_x0(params, x [R, H, D], t [R], kl=False) -> [R, H, D]` (τ⁰ estimates: guided,
+      or the likelihood's model for the rows `kl` marks, `ReplanConfig.kl_guidance`);
     * `reverse(rs, x0_hat [1, H, D], x [1, H, D], t) -> [1, H, D]`: one ancestral step from
       network index t with the update's key and inpainting;
     * `finish(params, state, ob, kl, decision, new_plan, index) -> (action, state, info)`.
@@ -169,7 +171,8 @@ class Planner(NamedTuple):
         (its optional `knobs`: traced thresholds/intervals; default `replan_config`).
       replan_config: the ReplanConfig.
       model: the model_lib.DiffusionModel.
-      kl_forwards: per-sample forwards of one likelihood check (0 if unused).
+      kl_forwards: per-sample forwards of one likelihood check (0 if unused): |I| levels ×
+        (2 guided, 1 with `kl_guidance` off or no guidance).
       branch_forwards: [n_branches] int forwards of each switch branch, in
         `replan_config.branches` order.
       obs_normalizer: the observation normalizer (plans are in its normalized space).
@@ -260,6 +263,10 @@ def make_planner(
     guided = mc.condition == Condition.RETURNS and config.guidance_w is not None
     w = config.guidance_w if guided else None
     passes = 2 if guided else 1
+    # The likelihood check's model (`kl_guidance`): guided as the plans, or the conditional
+    # pass alone (one forward per level).
+    kl_guided = guided and config.kl_guidance
+    kl_passes = 2 if kl_guided else 1
     cmask = model_lib.condition_mask(mc)  # [H, D]
     kl_mask = (~cmask).astype(jnp.float32)
     branches = config.branches
@@ -267,7 +274,7 @@ def make_planner(
     for i, b in enumerate(branches):
         branch_of[int(b)] = i
     table = rp.forwards_table(config, passes)
-    kl_forwards = len(config.kl_steps) * passes if config.uses_likelihood else 0
+    kl_forwards = len(config.kl_steps) * kl_passes if config.uses_likelihood else 0
     obs_slice = slice(o, o + n_obs)
 
     cond1 = (
@@ -357,7 +364,7 @@ def make_planner(
         levels = jnp.arange(len(config.kl_steps))
         xs, ts = jax.vmap(lambda j: kl_input(ob, j))(levels)  # [K, 1, H, D], [K, 1]
         xs, ts = xs[:, 0], ts[:, 0]
-        return kl_value(ob, xs, ts, model_x0(params, xs, ts)).mean()
+        return kl_value(ob, xs, ts, model_x0(params, xs, ts, kl=True)).mean()
 
     def periodic_due(params, state: PlannerState) -> jax.Array:
         """bool: periodic scratch is on and H − 1 steps have passed since the last one."""
@@ -407,7 +414,12 @@ def make_planner(
         else:
             raise ValueError(f"No plan update starts for decision {kind!r}.")
         inpaint = inpaint_for(x, fixed_until, ob.g)
-        st = diff.repair_start(dif.schedule, ob.plan_key, x[None], n, config.renoise_scale, inpaint)
+        # Noised to paper step `level`, then n denoising steps (`ReplanConfig.repair_depth`):
+        # level = n (the paper), or the release's n // 3 + 1 with n steps still run.
+        level, n = config.repair_levels(n)
+        st = diff.repair_start(
+            dif.schedule, ob.plan_key, x[None], level, config.renoise_scale, inpaint
+        )
         return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index)
 
     def reverse(rs: ReplanStart, x0_hat: jax.Array, x: jax.Array, t: jax.Array) -> jax.Array:
@@ -425,10 +437,21 @@ def make_planner(
 
         return jax.lax.fori_loop(0, rs.n, body, rs.x)
 
-    def model_x0(params, x: jax.Array, t: jax.Array) -> jax.Array:
-        """Guided τ⁰ estimates for rows x [R, H, D] at indices t [R] (one batched forward)."""
+    def model_x0(params, x: jax.Array, t: jax.Array, kl: bool | jax.Array = False) -> jax.Array:
+        """τ⁰ estimates for rows x [R, H, D] at indices t [R] (one batched forward).
+
+        `kl` marks the rows of a likelihood check: False (none), True (all) or an [R] bool
+        mask (a scheduler tick mixing both kinds). Plan rows get the guided estimate; the
+        marked rows get the likelihood's model (`kl_guidance`). Where that is the
+        conditional pass alone, True runs only that pass, and a mask takes it from the same
+        guided forward as the other rows.
+        """
         c = None if cond1 is None else jnp.tile(cond1, (x.shape[0], 1))
-        return diff.model_x0(dif, params.denoiser, x, t, c, w)
+        if kl_guided or not guided or (isinstance(kl, bool) and not kl):
+            return diff.model_x0(dif, params.denoiser, x, t, c, w)
+        if isinstance(kl, bool):  # every row a likelihood row: the conditional pass only
+            return diff.model_x0(dif, params.denoiser, x, t, c, None)
+        return diff.model_x0(dif, params.denoiser, x, t, c, w, guided=~jnp.asarray(kl))
 
     def finish(params, state: PlannerState, ob: Observed, kl, decision, new_plan, index):
         action = _action(new_plan, index, ob.obs, params)

@@ -28,6 +28,20 @@ The likelihood scores one of two plans (`kl_context`, DESIGN.md §3):
 * "remaining": the remaining plan re-anchored at the current state and shifted like a
   future-context plan (the public release's choice).
 
+Three options follow the public release (`rainbow979/replandiffuser`, `evaluate.py` and
+`denoising_diffusion_pytorch/denoising_diffusion_pytorch.py`); their defaults are the
+paper's text and change nothing:
+
+* `repair_gap` (release: `--small_interval`, default 10): a repair triggered by the
+  likelihood (RDM, RPDM) or the state error (SDM) waits until enough env steps have passed
+  since the last plan update; before that the plan is kept;
+* `repair_depth` = "release" (`GaussianDiffusion.p_sample_loop` with `samples`): a repair
+  re-noises the plan to the release's level N_f // 3 (a network index: paper step
+  N_f // 3 + 1 here) and then runs N_f denoising steps from network index N_f − 1, instead
+  of noising to N_f and denoising N_f steps;
+* `kl_guidance` = False (`GaussianDiffusion.calc_vlb`): the likelihood check runs the
+  conditional model alone (one pass per level), not the classifier-free-guided pair.
+
 Past-context repair (RPDM) is the paper's by default: every executed state stays fixed
 (inpainted at its own position, the plan is not shifted) and only the future part is
 re-noised to N_p and denoised. `past_shift=True` names the windowed variant this project
@@ -63,8 +77,28 @@ KNOB_FIELDS = types.MappingProxyType(
         "distance_threshold": 0.0,
         "periodic_scratch": False,
         "escalate_within": 0,
+        "repair_gap": 0,
     }
 )
+
+
+class RepairDepth(enum.StrEnum):
+    """How deep a repair (future or past context) re-noises the plan (`repair_depth`).
+
+    With n = N_f (future) or N_p (past), a repair noises the plan to some paper step and
+    then runs n denoising steps at network indices n − 1, …, 0 (`ReplanConfig.repair_levels`).
+    """
+
+    # The paper's text: re-noise to step n, denoise n steps (iterate and network agree).
+    PAPER = "paper"
+    # The public release (`GaussianDiffusion.p_sample_loop(samples=..., diffusion_step=n)`):
+    # `q_sample` at network index n // 3, i.e. paper step n // 3 + 1 here, then the loop
+    # `for i in reversed(range(0, n))`: n denoising steps from network index n − 1, so the
+    # first steps are told a higher noise level than the iterate has.
+    RELEASE = "release"
+
+
+REPAIR_DEPTHS = tuple(d.value for d in RepairDepth)
 
 
 class Decision(enum.IntEnum):
@@ -90,6 +124,8 @@ class ReplanKnobs:
       periodic_scratch: [] bool, replan from scratch once the horizon is used up.
       escalate_within: [] int32, RDM/RPDM: a repair asked for within this many steps of
         the last plan update becomes a plan from scratch (0 = off).
+      repair_gap: [] int32, RDM/RPDM/SDM: a repair needs at least this many env steps
+        since the last plan update (0 = off).
     """
 
     future_threshold: jax.Array
@@ -99,6 +135,7 @@ class ReplanKnobs:
     distance_threshold: jax.Array
     periodic_scratch: jax.Array
     escalate_within: jax.Array
+    repair_gap: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,6 +166,30 @@ class ReplanConfig:
     # 0 = off: Algorithm 1's rule alone. Not in the paper (docs/design.md, "Replanning"). A
     # traced knob.
     escalate_within: int = 0
+    # RDM / RPDM / SDM: a repair triggered by the likelihood (or, SDM, the state error) is
+    # made only when at least this many env steps have passed since the last plan update of
+    # any kind (`since_replan`: the last repair or plan from scratch); before that the plan is
+    # kept. Plans from scratch (scratch threshold, exhausted or periodic) are never held
+    # back. Applied before `escalate_within`: a repair held back is kept, not escalated.
+    # 0 = off. Source: the release's `evaluate.py --small_interval` (default 10), whose
+    # Fast_flag needs `episode_step - last_small_update >= small_interval` with
+    # `last_small_update = episode_step - 1` set by every plan update (scratch or repair):
+    # small_interval = k there is repair_gap = k - 1 here. A traced knob.
+    repair_gap: int = 0
+    # How deep a repair re-noises (REPAIR_DEPTHS): "paper" = noise to N_f (N_p) and denoise
+    # N_f (N_p) steps; "release" = noise to the release's N_f // 3 (its network index; paper
+    # step N_f // 3 + 1 here) and denoise N_f steps from network index N_f − 1, as
+    # `GaussianDiffusion.p_sample_loop(samples=..., diffusion_step=N_f)` does for both of
+    # its repairs. Either way N_f (N_p) denoising steps run and are counted.
+    repair_depth: RepairDepth = RepairDepth.PAPER
+    # The likelihood check's model: True = the planner's own, classifier-free guided with
+    # `guidance_w` (2 passes per level); False = the conditional pass alone (the condition
+    # kept, 1 pass per level), as the release's `GaussianDiffusion.calc_vlb`: it calls
+    # `p_mean_variance` -> `denoise_fn(x, obs, t)` once, with the condition (`evaluate.py`'s
+    # `TemporalUnet`, conditioned on observation features, has no dropout or unconditional
+    # mode; the guided `model_predict` is never called). Plans are still denoised with
+    # guidance. Changes nothing without guidance (no returns condition, guidance_w None).
+    kl_guidance: bool = True
     # Which plan the likelihood scores (KL_CONTEXTS): "observed_prefix" = the whole plan with
     # the executed prefix overwritten by the observed states; "remaining" = the remaining
     # plan re-anchored at the current state (shifted as for a future-context repair).
@@ -157,6 +218,9 @@ class ReplanConfig:
         object.__setattr__(self, "kl_steps", tuple(int(s) for s in self.kl_steps))
         object.__setattr__(self, "method", parse(Method, self.method, "replanning method"))
         object.__setattr__(self, "kl_context", parse(KLContext, self.kl_context, "kl_context"))
+        object.__setattr__(
+            self, "repair_depth", parse(RepairDepth, self.repair_depth, "repair_depth")
+        )
         for name in ("n_scratch", "n_future", "n_past"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}.")
@@ -183,7 +247,13 @@ class ReplanConfig:
                     f"[{MIN_KL_STEP}, N]: step 1 has posterior variance β̃_1 = 0, so its KL "
                     "is ~1e20 whatever the plan."
                 )
-        for name in ("scratch_interval", "future_interval", "past_context", "escalate_within"):
+        for name in (
+            "scratch_interval",
+            "future_interval",
+            "past_context",
+            "escalate_within",
+            "repair_gap",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}.")
         if self.temperature < 0 or self.renoise_scale < 0:
@@ -214,6 +284,7 @@ class ReplanConfig:
             distance_threshold=np.float32(self.distance_threshold),
             periodic_scratch=np.bool_(self.periodic),
             escalate_within=np.int32(self.escalate_within),
+            repair_gap=np.int32(self.repair_gap),
         )
 
     def structure(self) -> ReplanConfig:
@@ -224,6 +295,16 @@ class ReplanConfig:
         decides exactly as one built from the config.
         """
         return dataclasses.replace(self, **KNOB_FIELDS)
+
+    def repair_levels(self, n: int) -> tuple[int, int]:
+        """(noise step, denoising steps) of a repair of n = N_f or N_p steps (`repair_depth`).
+
+        The plan is noised to paper step `noise step` (`diffusion.repair_start`), then
+        `denoising steps` = n reverse steps run at network indices n − 1, …, 0.
+        """
+        if self.repair_depth == RepairDepth.RELEASE:
+            return n // 3 + 1, n  # the release's q_sample index n // 3 is paper step n//3 + 1
+        return n, n
 
     @property
     def periodic(self) -> bool:
@@ -307,13 +388,16 @@ def decide(
 def _likelihood_trigger(repair: Decision):
     """RDM / RPDM: scratch above the scratch threshold, else `repair` above the future one.
 
-    With `escalate_within` = e > 0, a repair due at most e steps after the last plan update
-    (since_replan <= e: that repair or plan did not hold) is a plan from scratch instead.
+    With `repair_gap` = g > 0, a repair due fewer than g steps after the last plan update
+    (since_replan < g) keeps the plan. Then, with `escalate_within` = e > 0, a repair due at
+    most e steps after the last plan update (since_replan <= e: that repair or plan did not
+    hold) is a plan from scratch instead.
     """
 
     def trigger(k, kl, distance, since_scratch, since_replan):
         d = jnp.where(kl > k.scratch_threshold, int(Decision.SCRATCH), int(Decision.KEEP))
-        d = jnp.where((kl > k.future_threshold) & (d == Decision.KEEP), int(repair), d)
+        wants = (kl > k.future_threshold) & (d == Decision.KEEP)
+        d = jnp.where(wants & (since_replan >= k.repair_gap), int(repair), d)
         again = (d == int(repair)) & (since_replan <= k.escalate_within)
         return jnp.where(again, int(Decision.SCRATCH), d)
 
@@ -321,8 +405,10 @@ def _likelihood_trigger(repair: Decision):
 
 
 def _distance_trigger(k, kl, distance, since_scratch, since_replan):
-    """SDM: a future-context repair when the state error exceeds the distance threshold."""
-    return jnp.where(distance > k.distance_threshold, int(Decision.FUTURE), int(Decision.KEEP))
+    """SDM: a future-context repair when the state error exceeds the distance threshold
+    and at least `repair_gap` steps have passed since the last plan update."""
+    due = (distance > k.distance_threshold) & (since_replan >= k.repair_gap)
+    return jnp.where(due, int(Decision.FUTURE), int(Decision.KEEP))
 
 
 def _interval_trigger(repairs: bool):

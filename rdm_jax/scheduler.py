@@ -38,7 +38,9 @@ with `min_rows`, such a tick gathers the needed rows to the front and runs the n
 S/2, S/4, ... of them (the narrowest that holds them; one compiled network call per width).
 
 Accounting: rows needed = alive episodes in KL/DENOISE; rows executed = the rows the
-network ran (S a tick, fewer in narrowed ticks). Both are reported (× passes for guidance).
+network ran (S a tick, fewer in narrowed ticks). Both are reported as per-sample forwards
+(× passes for guidance). With `ReplanConfig.kl_guidance` off, a likelihood row needs one
+pass (the conditional one) though the tick's guided forward runs both for every row.
 """
 
 from __future__ import annotations
@@ -83,7 +85,8 @@ class ScheduleStats(NamedTuple):
 
     Attributes:
       ticks: batched network calls made.
-      rows_needed: rows that did useful work (× passes = per-sample forwards).
+      rows_needed: per-sample forwards of the rows that did useful work (a denoising row ×
+        passes, a likelihood row × its passes: 1 with `kl_guidance` off).
       rows_executed: rows the network ran (× passes): S a tick, fewer in narrowed ticks.
       episodes_started: episodes that got a slot (N unless the tick bound was hit).
     """
@@ -137,6 +140,7 @@ def make_scheduler(
     n_levels = len(config.kl_steps)
     updates = [b for b in config.branches if b != rp.Decision.KEEP]
     passes = 2 if (mc.condition == Condition.RETURNS and config.guidance_w is not None) else 1
+    kl_passes = planner.kl_forwards // n_levels if n_levels else 0  # per likelihood row
     t_max = episode_length
     # Worst case per env step: a full likelihood check, the largest update, one idle tick.
     per_episode = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)
@@ -269,23 +273,24 @@ def make_scheduler(
         while min_rows is not None and widths[-1] // 2 >= max(min_rows, 1):
             widths.append(widths[-1] // 2)
 
-        def network(x, t, need):
+        def network(x, t, need, kl):
             """τ⁰ estimates [S, H, D] of the rows x [S, H, D], t [S]; and the width run.
 
             Only rows with `need` matter: the narrowest width that holds them all runs, on
-            those rows gathered to the front (the others get zeros).
+            those rows gathered to the front (the others get zeros). Rows with `kl` [S] are
+            likelihood rows (the likelihood's model, `core.model_x0`).
             """
             if len(widths) == 1:
-                return core.model_x0(params, x, t), jnp.int32(s)
+                return core.model_x0(params, x, t, kl), jnp.int32(s)
             order = jnp.argsort(~need)  # needed rows first, in slot order
             count = need.sum()
 
             def narrow(w):
                 idx = order[:w]
-                out = core.model_x0(params, x[idx], t[idx])
+                out = core.model_x0(params, x[idx], t[idx], kl[idx])
                 return jnp.zeros_like(x).at[idx].set(out)
 
-            branches = [lambda: core.model_x0(params, x, t)]
+            branches = [lambda: core.model_x0(params, x, t, kl)]
             branches += [lambda w=w: narrow(w) for w in widths[1:]]
             level = sum((count <= w).astype(jnp.int32) for w in widths[1:])
             return jax.lax.switch(level, branches), jnp.asarray(widths)[level]
@@ -323,8 +328,10 @@ def make_scheduler(
 
         def body(c: _Carry):
             row_x, row_t = rows_all(c.slots)  # [S, 1, H, D], [S, 1]
-            busy = c.slots.alive & ((c.slots.phase == KL) | (c.slots.phase == DENOISE))
-            x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy)
+            in_kl = c.slots.alive & (c.slots.phase == KL)
+            in_den = c.slots.alive & (c.slots.phase == DENOISE)
+            busy = in_kl | in_den
+            x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy, c.slots.phase == KL)
             fields, want, action, pstate, info = think_all(
                 params, c.slots, row_x, row_t, x0_hat[:, None]
             )
@@ -355,7 +362,9 @@ def make_scheduler(
                     slots,
                     next_episode,
                 )
-            needed = c.needed + busy.sum(dtype=jnp.int32)  # rows that did useful work
+            # Forwards of the rows that did useful work.
+            needed = c.needed + kl_passes * in_kl.sum(dtype=jnp.int32)
+            needed = needed + passes * in_den.sum(dtype=jnp.int32)
             executed = c.executed + width
             return _Carry(slots, log, next_episode, c.ticks + 1, needed, executed)
 
@@ -364,7 +373,7 @@ def make_scheduler(
         c = jax.lax.while_loop(cond, body, _Carry(first, log, jnp.int32(s), *(jnp.int32(0),) * 3))
         stats = ScheduleStats(
             ticks=c.ticks,
-            rows_needed=c.needed * passes,
+            rows_needed=c.needed,
             rows_executed=c.executed * passes,
             episodes_started=c.next_episode,
         )

@@ -75,6 +75,15 @@ def get_config() -> ml_collections.ConfigDict:
     # RDM / RPDM: a repair due within this many steps of the last plan update replans from
     # scratch instead (0: off, the paper's rule).
     c.replan.escalate_within = 0
+    # RDM / RPDM / SDM: a repair needs at least this many env steps since the last plan
+    # update, else the plan is kept (0: off; RDM release --small_interval k = k - 1 here).
+    c.replan.repair_gap = 0
+    # Repair depth: "paper" (noise to N_f, denoise N_f) or "release" (noise to N_f // 3, then
+    # N_f denoising steps from N_f, as the RDM release's p_sample_loop; also N_p for RPDM).
+    c.replan.repair_depth = "paper"
+    # True: the likelihood check uses the guided model (2 passes a level); False: the
+    # conditional pass alone (1 pass; the RDM release's calc_vlb).
+    c.replan.kl_guidance = True
     c.replan.kl_context = "observed_prefix"  # KL scores: "observed_prefix" or "remaining".
     c.replan.past_shift = False  # RPDM: False = paper (executed states fixed in place).
     c.replan.past_context = 8  # RPDM with past_shift: executed states kept (window).
