@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import resource
+import statistics
 import time
 
 import jax
@@ -80,6 +81,9 @@ _IGNORE_DONE = flags.DEFINE_bool(
     "ignore_done",
     False,
     "Never end an episode on a fall (every episode runs all --steps; for memory checks).",
+)
+_REPEATS = flags.DEFINE_integer(
+    "repeats", 1, "Timed runs per runner (wall_s is their median; the first run is timed too)."
 )
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
@@ -166,8 +170,8 @@ def _calibrated(env, model, norms, params, base: rp.ReplanConfig, quantiles):
     return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
 
 
-def time_runner(name, env, planner, params, keys, steps, slots=None, **scheduler_kw):
-    """AOT-compiles one runner, then times one run of it; returns a result row.
+def time_runner(name, env, planner, params, keys, steps, slots=None, repeats=1, **scheduler_kw):
+    """AOT-compiles one runner, then times `repeats` runs of it (median); returns a result row.
 
     scheduler_kw: `env_slots` / `min_rows` of `scheduler.make_scheduler`.
     """
@@ -178,9 +182,12 @@ def time_runner(name, env, planner, params, keys, steps, slots=None, **scheduler
     t0 = time.perf_counter()
     compiled = fn.lower(params, keys).compile()  # AOT: compile apart from the timed run
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(params, keys))
-    wall = time.perf_counter() - t0
+    runs = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(params, keys))
+        runs.append(time.perf_counter() - t0)
+    wall = statistics.median(runs)
     if name == "scheduler":
         log, stats = out
         needed, executed = int(stats.rows_needed), int(stats.rows_executed)
@@ -193,6 +200,7 @@ def time_runner(name, env, planner, params, keys, steps, slots=None, **scheduler
         runner=name,
         compile_s=compile_s,
         wall_s=wall,
+        runs_s=runs,
         env_steps=env_steps,
         env_steps_per_s=env_steps / wall,
         forwards_needed=needed,
@@ -229,7 +237,9 @@ def main(argv):
     rows = []
     for name in _RUNNERS.value:
         kw = dict(env_slots=_ENV_SLOTS.value, min_rows=_MIN_ROWS.value)
-        row = time_runner(name, env, planner, params, keys, _STEPS.value, _SLOTS.value, **kw)
+        row = time_runner(
+            name, env, planner, params, keys, _STEPS.value, _SLOTS.value, _REPEATS.value, **kw
+        )
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
         row.update(backend=_BACKEND.value, threads=_THREADS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
