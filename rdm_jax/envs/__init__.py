@@ -5,28 +5,9 @@
 
 from __future__ import annotations
 
-import enum
 from typing import Any
 
-
-class PhysicsBackend(enum.StrEnum):
-    """The physics engine behind an env (`make(..., backend=...)`); members equal their values.
-
-    MJX: MuJoCo XLA, runs on any JAX device (every env). NATIVE: MuJoCo's C library through
-    a host callback (hopper / walker2d; CPU), a vmapped batch stepped in a Python loop over
-    threads. NATIVE_BATCHED: NATIVE's results bit for bit, a vmapped batch stepped in one
-    `mujoco.batch` call (MuJoCo's C++ batch stepper; recent MuJoCo, tested with 4.2.0).
-    """
-
-    MJX = "mjx"
-    NATIVE = "native"
-    NATIVE_BATCHED = "native_batched"
-
-    @property
-    def is_native(self) -> bool:
-        """Whether the physics runs in MuJoCo's C library on the host (locomotion only)."""
-        return self in (PhysicsBackend.NATIVE, PhysicsBackend.NATIVE_BATCHED)
-
+from rdm_jax.enums import PhysicsBackend
 
 LOCOMOTION_ENVS = ("hopper", "walker2d")
 MAZE_ENVS = (

@@ -43,7 +43,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from rdm_jax.envs import PhysicsBackend, locomotion
+from rdm_jax.enums import PhysicsBackend
+from rdm_jax.envs import locomotion
 
 _STACK_BYTES = 64 * 1024 * 1024  # C stack of the stepping threads
 
