@@ -59,6 +59,16 @@ class Controller(enum.StrEnum):
     PD = "pd"  # Diffuser's Maze2D PD tracker of the next planned waypoint.
 
 
+class GoalTiming(enum.StrEnum):
+    """Where a goal-conditioned plan update inpaints the goal (`ReplanConfig.goal_timing`)."""
+
+    # At H−1 after every plan update (Diffuser's `plan_maze2d.py` condition for a plan).
+    END = "end"
+    # Where the current plan reaches it (shifted with the plan) and at every later position,
+    # at rest: an update keeps the plan's arrival time instead of pushing it H−1 steps ahead.
+    KEPT = "kept"
+
+
 class Segmentation(enum.StrEnum):
     """Where training episodes end (`SequenceConfig.segmentation`)."""
 

@@ -31,7 +31,7 @@ from flax import struct
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
-from rdm_jax.enums import Condition, Controller, KLContext, parse
+from rdm_jax.enums import Condition, Controller, GoalTiming, KLContext, parse
 
 CONTROLLERS = tuple(c.value for c in Controller)
 
@@ -51,6 +51,8 @@ class PlannerState:
       counts: [4] int32, how often each `Decision` was taken.
       t: int32, env steps taken.
       key: PRNG key of this episode's planner (per-step keys are fold_in(key, t)).
+      goal_index: int32, plan position where the plan reaches the goal (H−1 unless
+        `ReplanConfig.goal_timing` is "kept"; goal-conditioned planners only).
     """
 
     plan: jax.Array
@@ -63,6 +65,7 @@ class PlannerState:
     counts: jax.Array
     t: jax.Array
     key: jax.Array
+    goal_index: jax.Array
 
 
 class StepInfo(NamedTuple):
@@ -94,7 +97,8 @@ class Observed(NamedTuple):
       scored: [H, D] the plan the likelihood scores (`ReplanConfig.kl_context`): `plan`, or
         the remaining plan shifted to start at s;
       distance: ‖s − planned state‖ (NaN before the first plan); exhausted: bool;
-      check: bool, the likelihood is computed this step; kl_key, plan_key: this step's keys.
+      check: bool, the likelihood is computed this step; kl_key, plan_key: this step's keys;
+      goal_index: the goal's position in `plan`.
     """
 
     obs: jax.Array
@@ -107,6 +111,7 @@ class Observed(NamedTuple):
     check: jax.Array
     kl_key: jax.Array
     plan_key: jax.Array
+    goal_index: jax.Array  # [] int32, the goal's position in `plan` (PlannerState's)
 
 
 class ReplanStart(NamedTuple):
@@ -283,16 +288,48 @@ def make_planner(
         else None
     )
 
-    def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array):
-        """Inpaint [1, H, D]: obs channels of positions <= fixed_until, and the goal."""
+    kept = mc.condition == Condition.GOAL and config.goal_timing == GoalTiming.KEPT
+    chan = (jnp.arange(d) >= o) & (jnp.arange(d) < o + n_obs)  # [D] observation channels
+
+    def goal_mask(goal_from: jax.Array | int) -> jax.Array:
+        """[H, D] bool: the observation channels of positions >= goal_from."""
+        return (jnp.arange(h)[:, None] >= goal_from) & chan[None, :]
+
+    def inpaint_for(x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array, goal_from=h - 1):
+        """Inpaint [1, H, D]: obs channels of positions <= fixed_until, and the goal at
+        positions >= goal_from (H−1 unless `goal_timing` is "kept")."""
         pos = jnp.arange(h)[:, None]
-        chan = (jnp.arange(d) >= o) & (jnp.arange(d) < o + n_obs)
         mask = (pos <= fixed_until) & chan[None, :]
         values = x
         if mc.condition == Condition.GOAL:
-            values = values.at[h - 1, obs_slice].set(goal)
-            mask = mask | cmask
+            if kept:
+                at_goal = goal_mask(goal_from)
+                values = jnp.where(at_goal, jnp.zeros_like(x).at[:, obs_slice].set(goal), x)
+                mask = mask | at_goal
+            else:
+                values = values.at[h - 1, obs_slice].set(goal)
+                mask = mask | cmask
         return diff.Inpaint(values=values[None], mask=mask[None])
+
+    def new_goal_index(kind, state: PlannerState) -> jax.Array:
+        """[] int32: the goal's position in the plan that update `kind` makes.
+
+        "end": H−1. "kept": the current plan's arrival, shifted as the update shifts the
+        plan, no earlier than `min_goal_steps` after the new plan's current position (a
+        first plan: H−1).
+        """
+        if not kept or kind == rp.Decision.KEEP:
+            return state.goal_index if kind == rp.Decision.KEEP else jnp.int32(h - 1)
+        gi, k = state.goal_index, state.index
+        if kind in (rp.Decision.SCRATCH, rp.Decision.FUTURE):
+            shift, now = k, jnp.int32(0)
+        elif config.past_shift:  # PAST, windowed: shifted to keep the last p states
+            p = jnp.minimum(k, config.past_context).astype(jnp.int32)
+            shift, now = k - p, p
+        else:  # PAST, the paper's: in place
+            shift, now = jnp.int32(0), k
+        at = jnp.clip(gi - shift, now + config.min_goal_steps, h - 1)
+        return jnp.where(state.has_plan, at, h - 1).astype(jnp.int32)
 
     def init(key: jax.Array) -> PlannerState:
         return PlannerState(
@@ -306,6 +343,7 @@ def make_planner(
             counts=jnp.zeros((len(rp.Decision),), jnp.int32),
             t=jnp.zeros((), jnp.int32),
             key=key,
+            goal_index=jnp.full((), h - 1, jnp.int32),
         )
 
     def observe(params, state: PlannerState, obs: jax.Array, goal: jax.Array | None) -> Observed:
@@ -338,6 +376,7 @@ def make_planner(
             & config.uses_likelihood,
             kl_key=kl_key,
             plan_key=plan_key,
+            goal_index=state.goal_index,
         )
 
     def scored_plan(plan: jax.Array, index: jax.Array, s: jax.Array) -> jax.Array:
@@ -352,12 +391,15 @@ def make_planner(
         Level j's noise is drawn from fold_in(kl_key, j), as `diffusion.plan_kl` draws it.
         """
         step = jnp.asarray(config.kl_steps, jnp.int32)[j]
-        inpaint = inpaint_for(ob.scored, 0, ob.g)
+        inpaint = inpaint_for(ob.scored, 0, ob.g, ob.goal_index)
         return diff.kl_level(dif.schedule, ob.kl_key, ob.scored[None], step, j, inpaint)
 
     def kl_value(ob: Observed, xt: jax.Array, t: jax.Array, x0_hat: jax.Array) -> jax.Array:
         """[R] KL of each row (levels) from the model's τ⁰ estimates x0_hat [R, H, D]."""
-        return diff.step_kl(dif.schedule, ob.scored[None], xt, t, x0_hat, kl_mask[None])
+        weights = kl_mask
+        if kept:  # the inpainted goal positions are left out, as position H−1 is otherwise
+            weights = kl_mask * (~goal_mask(ob.goal_index)).astype(jnp.float32)
+        return diff.step_kl(dif.schedule, ob.scored[None], xt, t, x0_hat, weights[None])
 
     def likelihood(params, ob: Observed) -> jax.Array:
         """L_t: the mean KL over the levels of I, all levels as one batched forward."""
@@ -394,7 +436,7 @@ def make_planner(
         zero = jnp.zeros((), jnp.int32)
         if kind == rp.Decision.SCRATCH:
             x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
-            inpaint = inpaint_for(x, 0, ob.g)
+            inpaint = inpaint_for(x, 0, ob.g, new_goal_index(kind, state))
             st = diff.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
             return ReplanStart(st.x, jnp.int32(config.n_scratch), inpaint, st.loop_key, zero)
         if kind == rp.Decision.FUTURE:
@@ -413,7 +455,7 @@ def make_planner(
             fixed_until, index, n = state.index, state.index, config.n_past
         else:
             raise ValueError(f"No plan update starts for decision {kind!r}.")
-        inpaint = inpaint_for(x, fixed_until, ob.g)
+        inpaint = inpaint_for(x, fixed_until, ob.g, new_goal_index(kind, state))
         # Noised to paper step `level`, then n denoising steps (`ReplanConfig.repair_depth`):
         # level = n (the paper), or the release's n // 3 + 1 with n steps still run.
         level, n = config.repair_levels(n)
@@ -470,6 +512,11 @@ def make_planner(
             counts=state.counts.at[decision].add(1),
             t=state.t + 1,
             key=state.key,
+            goal_index=jnp.select(
+                [decision == int(b) for b in branches],
+                [new_goal_index(b, state) for b in branches],
+                state.goal_index,
+            ).astype(jnp.int32),
         )
         info = StepInfo(
             decision=decision,

@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from rdm_jax.enums import KLContext, Method, parse
+from rdm_jax.enums import GoalTiming, KLContext, Method, parse
 
 METHODS = tuple(m.value for m in Method)
 KL_CONTEXTS = tuple(c.value for c in KLContext)
@@ -210,6 +210,13 @@ class ReplanConfig:
     # (`scripts/plan_maze2d.py`: "we really only need to plan once"): keep the plan and, past
     # its end, hold its last waypoint with zero velocity (the PD tracker's target).
     replan_when_exhausted: bool = True
+    # Goal-conditioned planners (Maze2D): where a plan update puts the goal (`GoalTiming`).
+    # "end" (Diffuser's condition, the default): at H−1, so a planner trained on Diffuser's
+    # windows (the goal reached only at H−1) arrives H−1 steps after every plan from
+    # scratch. "kept": at the position where the current plan reaches it and every later
+    # one (at rest), so an update keeps the arrival time; at least `min_goal_steps` ahead.
+    goal_timing: GoalTiming = GoalTiming.END
+    min_goal_steps: int = 16  # "kept": the goal's earliest position after the current state.
     renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
     target_return: float = 0.9  # returns condition, in the dataset's scaled units.
@@ -218,6 +225,15 @@ class ReplanConfig:
         object.__setattr__(self, "kl_steps", tuple(int(s) for s in self.kl_steps))
         object.__setattr__(self, "method", parse(Method, self.method, "replanning method"))
         object.__setattr__(self, "kl_context", parse(KLContext, self.kl_context, "kl_context"))
+        object.__setattr__(self, "goal_timing", parse(GoalTiming, self.goal_timing, "goal_timing"))
+        if self.goal_timing == GoalTiming.KEPT:
+            if self.kl_context != KLContext.OBSERVED_PREFIX:
+                raise ValueError(
+                    f"goal_timing='kept' scores the plan in place; got kl_context="
+                    f"{self.kl_context.value!r}, expected 'observed_prefix'."
+                )
+            if self.min_goal_steps < 1:
+                raise ValueError(f"min_goal_steps must be >= 1; got {self.min_goal_steps}.")
         object.__setattr__(
             self, "repair_depth", parse(RepairDepth, self.repair_depth, "repair_depth")
         )

@@ -232,3 +232,44 @@ def test_reference_config_sets_each_method_as_its_reference():
     assert seq.segmentation == "eval_goal" and not seq.use_padding
     with pytest.raises(ValueError, match="Unknown maze 'tiny'"):
         maze2d_reference.get_config("tiny")
+
+
+def _goal_planner(timing: str):
+    mc = dataclasses.replace(_oracle4().config, condition="goal")
+    model = dataclasses.replace(_oracle4(), config=mc)
+    norm = {"observations": LimitsNormalizer(mins=-jnp.ones(4), maxs=jnp.ones(4))}
+    cfg = rp.ReplanConfig(
+        method="diffuser",
+        n_scratch=5,
+        scratch_interval=2,
+        temperature=0.0,
+        guidance_w=None,
+        goal_timing=timing,
+        min_goal_steps=1,
+    )
+    return planner_lib.make_planner(model, norm, cfg, controller="pd")
+
+
+def test_kept_goal_timing_keeps_the_arrival_time_across_plans_from_scratch():
+    goal = jnp.array([0.6, 0.3, 0.0, 0.0])
+    obs = X4[0]
+    runs = {}
+    for timing in ("end", "kept"):
+        planner = _goal_planner(timing)
+        state = planner.init(jax.random.PRNGKey(0))
+        seen = []
+        for _ in range(5):  # Diffuser every 2 steps: plans from scratch at t = 0, 2, 4
+            _, state, info = planner.step(P, state, obs, goal)
+            seen.append((int(info.decision), int(state.goal_index)))
+        runs[timing] = (seen, state)
+    # "end": every plan puts the goal at H−1 = 5. "kept": the first plan arrives at 5; the
+    # plan made 2 steps later keeps that arrival (position 3), the next one position 1.
+    assert [g for _, g in runs["end"][0]] == [5] * 5
+    assert [g for _, g in runs["kept"][0]] == [5, 5, 3, 3, 1]
+    assert [d for d, _ in runs["kept"][0]] == [rp.Decision.SCRATCH, 0, rp.Decision.SCRATCH, 0, 2]
+    plan = runs["kept"][1].plan  # the last plan: the goal at positions >= 1, at rest
+    np.testing.assert_allclose(plan[1:], np.tile(np.asarray(goal), (H4 - 1, 1)), atol=1e-6)
+    with pytest.raises(ValueError, match="goal_timing='kept' scores the plan in place"):
+        rp.ReplanConfig(goal_timing="kept", kl_context="remaining")
+    with pytest.raises(ValueError, match="Unknown goal_timing 'late'"):
+        rp.ReplanConfig(goal_timing="late")

@@ -93,6 +93,10 @@ def get_config() -> ml_collections.ConfigDict:
     # An exhausted plan: True = plan again from scratch; False = Diffuser's open loop (hold
     # the last waypoint at zero velocity).
     c.replan.replan_when_exhausted = True
+    # Goal-conditioned (maze) plan updates: "end" = the goal at H-1 (Diffuser's condition);
+    # "kept" = where the current plan reaches it, so an update keeps the arrival time.
+    c.replan.goal_timing = "end"
+    c.replan.min_goal_steps = 16  # "kept": the goal at least this many steps ahead.
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
     c.replan.target_return = 0.9  # returns condition (returns planners only).
