@@ -7,8 +7,11 @@ Uses a checkpoint shipped with the package (`rdm_jax/checkpoints/<name>/`, writt
 (D4RL's waypoint-controller recipe, `rdm_jax.data.cache`), trains a small planner
 (resuming if the workdir already holds part of the run), then evaluates RDM (calibrated
 thresholds), Diffuser (open loop: replans only when the plan is exhausted) and DD (fixed
-intervals) on the same episode seeds, prints the table and writes the plots. The demo's own
-results folder (`<workdir>/eval/demo/`) is replaced on every run.
+intervals) on the same episode seeds, prints the table and writes the plots. The KL curves
+and maze plots show the evaluated episode whose start is farthest from the goal along the
+maze's shortest path (`farthest_episode`; the first episode of seed 100 starts on the goal),
+and name its seed and episode; the full tables are in docs/results.md. The demo's own results
+folder (`<workdir>/eval/demo/`) is replaced on every run.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import time
 from collections.abc import Sequence
 
 import jax
+import numpy as np
 from absl import app, flags, logging
 from ml_collections import config_flags
 
@@ -27,8 +31,11 @@ from experiments import evaluate, from_config
 from experiments import train as train_lib
 from rdm_jax import plotting
 from rdm_jax.data import cache
+from rdm_jax.envs import mazes
 
 _DEFAULT_CONFIG = os.path.join(os.path.dirname(__file__), "configs", "demo.py")
+# Where the demo's table and plots point for the full tables (every maze, 5 seeds × 20).
+FULL_TABLES = "docs/results.md"
 
 
 def shipped_checkpoint(name: str) -> str | None:
@@ -45,6 +52,71 @@ def demo_dataset(workdir: str, env_name: str, steps: int, seed: int) -> str:
     got = cache.get_or_create(env_name, steps, seed, out=path, progress=progress)
     logging.info("%s the dataset %s", "Generated" if got.created else "Reusing", got.path)
     return got.path
+
+
+def _goal_cell(maze: mazes.MazeSpec, env_name: str, log, row: int) -> tuple[int, int] | None:
+    """The goal cell of logged episode `row`: Maze2D's fixed goal, else the first plan's end.
+
+    Multi2D resamples the goal per episode; its planner inpaints it at the first plan's last
+    position, so that position is the goal where plans are logged (None where they are not).
+    """
+    if env_name.startswith("maze2d-") and maze.goal_cell is not None:
+        return maze.goal_cell
+    plan = np.asarray(log.plan)
+    if plan.ndim == 4 and plan.shape[0] > row and plan.shape[2] > 0:
+        return tuple(int(c) for c in mazes.xy_to_cell(plan[row, 0, -1, :2]))
+    return None
+
+
+def farthest_episode(logs: dict, pairs: np.ndarray, env_name: str, rows: int) -> dict[str, int]:
+    """The logged episode whose start is farthest from its goal, in cells of the shortest path.
+
+    Every setting runs the same episodes (keys `fold_in(PRNGKey(seed), episode)`), so the
+    first setting's log gives the starts. Only the first `rows` rows are candidates (those
+    whose plans are logged, `config.eval.plan_episodes`, so the maze plot can draw them);
+    ties go to the first row.
+
+    Args:
+      logs: setting label -> numpy `EpisodeLog` [B, T, ...] (`EvalResult.logs`).
+      pairs: [B, 2] (seed, episode) of the logs' rows.
+      env_name: the evaluation env ("maze2d-umaze", "multi2d-medium", ...).
+      rows: how many leading rows to choose from.
+
+    Returns:
+      {"row", "seed", "episode", "cells", "candidates"}: the logs' row (seed-major), its seed
+      and episode, the start's distance to the goal in cells (-1 where unknown) and the number
+      of rows compared. Row 0 when `logs` is empty.
+    """
+    pairs = np.asarray(pairs)
+    n = max(1, min(int(rows), len(pairs)))
+    best = {"row": 0, "cells": -1}
+    if logs and env_name.startswith(("maze2d-", "multi2d-")):
+        log = next(iter(logs.values()))
+        maze = mazes.get_maze(env_name)
+        for row in range(n):
+            goal = _goal_cell(maze, env_name, log, row)
+            start = tuple(int(c) for c in mazes.xy_to_cell(np.asarray(log.obs)[row, 0, :2]))
+            try:
+                cells = len(mazes.shortest_path(maze, start, goal)) - 1 if goal else -1
+            except ValueError:  # a start or goal outside the open cells
+                cells = -1
+            if cells > best["cells"]:
+                best = {"row": row, "cells": cells}
+    seed, episode = (int(v) for v in pairs[best["row"]]) if len(pairs) else (0, 0)
+    return {**best, "seed": seed, "episode": episode, "candidates": n}
+
+
+def demo_episode_line(shown: dict[str, int], evaluated: int) -> str:
+    """The printed line naming the episode the plots show (`farthest_episode`'s choice)."""
+    line = f"Plots show seed {shown['seed']}, episode {shown['episode']}"
+    if shown["cells"] >= 0:
+        of = f"{shown['candidates']} of the {evaluated}"
+        of = f"the {evaluated}" if shown["candidates"] >= evaluated else of
+        line += (
+            f": its start is {shown['cells']} cells from the goal along the maze's shortest "
+            f"path, the farthest of {of} evaluated episodes"
+        )
+    return f"{line}. Full tables: {FULL_TABLES}."
 
 
 def run_demo(
@@ -64,6 +136,9 @@ def run_demo(
     """
     t0 = time.perf_counter()
     config = config.copy_and_resolve_references()  # The caller's config stays as it was.
+    # Plans of every episode: the maze plot shows the one that starts farthest from the goal.
+    episodes = len(config.eval.seeds) * config.eval.episodes_per_seed
+    config.eval.plan_episodes = max(config.eval.plan_episodes, episodes)
     checkpoint = shipped_checkpoint(config.demo.checkpoint_name)
     if checkpoint:
         logging.info("Using the shipped checkpoint %s", checkpoint)
@@ -77,7 +152,7 @@ def run_demo(
         )
         train_lib.train(config, workdir, overwrite=overwrite, allow_unverified=allow_unverified)
         checkpoint = workdir
-    _, rows, out_dir = evaluate.run_evaluation(
+    result, rows, out_dir = evaluate.run_evaluation(
         config,
         workdir,
         checkpoint,
@@ -86,7 +161,16 @@ def run_demo(
         argv=argv,
         allow_unverified=allow_unverified,
     )
-    paths = plotting.plot_results(out_dir)
+    env_name = config.eval.env_name or config.env_name
+    plan_rows = config.eval.plan_episodes if config.eval.log_plans else len(result.pairs)
+    shown = farthest_episode(result.logs, result.pairs, env_name, plan_rows)
+    print(demo_episode_line(shown, len(result.pairs)), flush=True)
+    n_seeds, per_seed = len(config.eval.seeds), config.eval.episodes_per_seed
+    note = f"demo, {n_seeds} seeds × {per_seed}; full table: {FULL_TABLES}"
+    far = f"start {shown['cells']} cells from the goal, the farthest of {shown['candidates']}"
+    paths = plotting.plot_results(
+        out_dir, episode=shown["row"], note=note, episode_note=far if shown["cells"] >= 0 else ""
+    )
     seconds = time.perf_counter() - t0
     return rows, paths, seconds
 

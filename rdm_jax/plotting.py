@@ -372,7 +372,9 @@ def replanned(decision: np.ndarray, alive: np.ndarray | None = None) -> np.ndarr
     return np.flatnonzero(keep)
 
 
-def plot_results(results_dir: str, episode: int = 0) -> list[str]:
+def plot_results(
+    results_dir: str, episode: int = 0, note: str = "", episode_note: str = ""
+) -> list[str]:
     """Writes every plot of an evaluate/sweep results folder into `<results_dir>/plots/`.
 
     * `budget.png` — normalized return (manipulation: success rate) vs diffusion steps per
@@ -387,11 +389,16 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     Args:
       results_dir: a folder written by `results_io.write_results`.
       episode: row of the logs (seed-major: seed i, episode j is row i × episodes + j).
+      note: a last title line of every plot (e.g. where the full table is), if not empty.
+      episode_note: a title line of the plots of `episode` (KL curve, maze), if not empty.
 
     Returns:
       The PNG paths written.
     """
     from rdm_jax import envs, results_io  # Late: keeps `plotting` importable on its own.
+
+    def titled(text: str, *lines: str) -> str:
+        return "\n".join(t for t in (text, *lines, note) if t)
 
     res = results_io.load_results(results_dir)
     meta, rows = res["meta"], res["summary"]
@@ -399,13 +406,13 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
     env_name = envs.env_name_from_dataset(meta["env_name"])
     y = "success" if env_name in envs.MANIPULATION_ENVS else "normalized_score"
     budget = os.path.join(out, "budget.png")
-    paths = [plot_budget(budget, rows, y=y, title=f"{env_name}: budget")]
+    paths = [plot_budget(budget, rows, y=y, title=titled(f"{env_name}: budget"))]
     if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (newer results)
-        title = f"{env_name}: budget without likelihood checks"
+        title = titled(f"{env_name}: budget without likelihood checks")
         path = os.path.join(out, "budget_plan.png")
         paths.append(plot_budget(path, rows, x="plan_forwards", y=y, title=title))
     if rows and "diffusion_steps_per_step_mean" in rows[0]:  # newer results
-        title = f"{env_name}: budget per env step"
+        title = titled(f"{env_name}: budget per env step")
         path = os.path.join(out, "budget_per_step.png")
         paths.append(plot_budget(path, rows, x="diffusion_steps_per_step", y=y, title=title))
     for label, setting in meta["settings"].items():
@@ -424,7 +431,7 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
                     alive,
                     future_threshold=setting.get("future_threshold"),
                     scratch_threshold=setting.get("scratch_threshold"),
-                    title=f"{label}: seed {seed}, episode {ep}",
+                    title=titled(f"{label}: seed {seed}, episode {ep}", episode_note),
                 )
             )
         has_plans = log.plan.ndim == 4 and log.plan.shape[0] > episode and log.plan.shape[2] > 0
@@ -441,7 +448,7 @@ def plot_results(results_dir: str, episode: int = 0) -> list[str]:
                     steps,
                     log.decision[episode][steps],
                     goal,
-                    title=f"{label}: seed {seed}, episode {ep}",
+                    title=titled(f"{label}: seed {seed}, episode {ep}", episode_note),
                 )
             )
     return paths

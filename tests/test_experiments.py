@@ -25,7 +25,7 @@ from experiments import sweep as sweep_script
 from experiments import train as train_script
 from experiments.configs import tiny
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import plotting, results_io, summaries
+from rdm_jax import evaluation, plotting, results_io, summaries
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import generate, write_d4rl
@@ -301,17 +301,19 @@ def test_demo_trains_when_nothing_is_shipped_and_uses_a_shipped_checkpoint(
     # (run_evaluation itself is tested above, so it is recorded here, not run again).
     calls = []
     monkeypatch.setattr(demo_script, "shipped_checkpoint", lambda name: "/shipped/planner")
+    nothing = evaluation.EvalResult([], {}, {}, {}, np.array([[100, 0]]))
     monkeypatch.setattr(
         evaluate_script,
         "run_evaluation",
-        lambda *args, **kw: calls.append((args, kw)) or (None, [], "/out"),
+        lambda *args, **kw: calls.append((args, kw)) or (nothing, [], "/out"),
     )
-    monkeypatch.setattr(plotting, "plot_results", lambda out: [out])
+    monkeypatch.setattr(plotting, "plot_results", lambda out, **kw: calls.append(kw) or [out])
     other = str(tmp_path / "demo2")
     cfg.demo.shipped_replan = ml_collections.ConfigDict({"n_future": 3})
     assert demo_script.run_demo(cfg, other)[:2] == ([], ["/out"])
     assert calls[0][0][1:3] == (other, "/shipped/planner")
     assert calls[0][0][0].replan.n_future == 3  # the shipped model's replanning settings
+    assert calls[1]["episode"] == 0 and "docs/results.md" in calls[1]["note"]  # no logs: row 0
     assert not os.path.exists(other)  # nothing generated, trained or written
 
 
