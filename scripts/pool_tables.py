@@ -5,8 +5,9 @@ call), so a run that stops loses one piece, not the table. This reads each piece
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
 that every piece has the same checkpoint (path and step: a retrained planner keeps its path),
 env, episode length, epsilon and random pushes, and writes `summary.json`, `summary.csv`,
-`episodes.json` and `sources.json` (the pieces, as given) to `--out`, then prints the table.
-`--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
+`episodes.json`, `sources.json` (the pieces, as given) and `meta.json` (the command, the git
+commit, the versions and the machine: `provenance.provenance`) to `--out`, then prints the
+table. `--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
 
   python scripts/pool_tables.py --out=results/maze2d-large/eval/table20 \
       results/maze2d-large/eval/table20_s100 results/maze2d-large/eval/table20_s101 ...
@@ -17,11 +18,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 
 import numpy as np
 from absl import app, flags
 
-from rdm_jax import records, results_io
+from rdm_jax import provenance, records, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.enums import Method
@@ -182,6 +184,7 @@ def main(argv):
     results_io.write_json(summary_path, rows)
     results_io.write_csv(os.path.join(out, "summary.csv"), rows, list(rows[0]))
     results_io.write_json(os.path.join(out, "sources.json"), {"pieces": folders})
+    results_io.write_json(os.path.join(out, "meta.json"), provenance.provenance(sys.argv))
     print(results_io.format_table(rows))
     pairs = []
     for a, b in specs:

@@ -5,10 +5,13 @@ import importlib.util
 import json
 import math
 import os
+import sys
 
 import pytest
+from absl import flags
+from absl.testing import flagsaver
 
-from rdm_jax import records
+from rdm_jax import provenance, records
 from rdm_jax import replan as rp
 
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
@@ -126,3 +129,28 @@ def test_paired_difference_over_shared_episodes_with_se_over_seeds(tmp_path):
     # A setting label names one of the two RDM settings.
     plain = next(r["setting"] for r in pooled if r["method"] == "rdm" and r["episode"] != 5)
     assert pt.paired_difference(pooled, plain, "dd")["mean"] == pytest.approx(3.5)
+
+
+def test_main_writes_the_pooled_table_with_its_command_in_meta(tmp_path, monkeypatch):
+    a = _piece(tmp_path / "a", {"rdm": RDM}, [1, 2], [0, 1], _score)
+    b = _piece(tmp_path / "b", {"dd": DD}, [1, 2], [0, 1], _score)
+    out = str(tmp_path / "pooled")
+    script = os.path.join(provenance.REPO_ROOT, "scripts", "pool_tables.py")
+    argv = [script, f"--out={out}", "--paired=rdm:dd", a, b]
+    monkeypatch.setattr(sys, "argv", argv)
+    if not flags.FLAGS.is_parsed():
+        flags.FLAGS.mark_as_parsed()
+    with flagsaver.flagsaver(out=out, paired=["rdm:dd"], overwrite=False):
+        pt.main([script, a, b])
+    for name in ("summary.json", "summary.csv", "episodes.json", "sources.json", "paired.json"):
+        assert os.path.isfile(os.path.join(out, name))
+    with open(os.path.join(out, "meta.json")) as f:
+        meta = json.load(f)
+    # Paths outside the repository (tmp_path) are recorded as given.
+    assert meta["argv"] == {
+        "module": "scripts.pool_tables",
+        "args": argv[1:],
+        "cwd": provenance.repo_path(os.getcwd()),
+    }
+    assert set(meta["git"]) == {"sha", "dirty"}
+    assert {"versions", "machine", "env"} <= set(meta)
