@@ -294,17 +294,12 @@ def _step(params, cfg: MazeDataConfig, keys: _Keys, carry: _Carry) -> tuple[_Car
     goal_cell = state.info["goal_cell"]
     target = mazes.cell_to_xy(goal_cell)  # [2] nominal point of the goal cell
     xy, vel = state.obs[:2], state.obs[2:]
-    wp = d4rl_waypoint_step(
-        params,
-        xy,
-        goal_cell,
-        carry.wp_cell,
-        carry.wp_xy,
-        carry.new_goal,
-        draws.jitter,
-        cfg.solve_thresh,
-    )
+    wp_cell, wp_xy = carry.wp_cell, carry.wp_xy  # only the "d4rl" rule tracks waypoints
     if cfg.waypoint_rule == WaypointRule.D4RL:
+        wp = d4rl_waypoint_step(
+            params, xy, goal_cell, wp_cell, wp_xy, carry.new_goal, draws.jitter, cfg.solve_thresh
+        )
+        wp_cell, wp_xy = wp.wp_cell, wp.wp_xy
         pd = jnp.clip(cfg.p_gain * (wp.aim - xy) - cfg.d_gain * vel, -1.0, 1.0)
     else:
         pd = maze2d.maze_waypoint_action(params, state.obs, target, cfg.p_gain, cfg.d_gain)
@@ -322,8 +317,8 @@ def _step(params, cfg: MazeDataConfig, keys: _Keys, carry: _Carry) -> tuple[_Car
         state=nxt.replace(info=info),
         t=carry.t + 1,
         seg_t=jnp.where(timeout, 0, carry.seg_t + 1),
-        wp_cell=wp.wp_cell,
-        wp_xy=wp.wp_xy,
+        wp_cell=wp_cell,
+        wp_xy=wp_xy,
         new_goal=timeout,
     )
     return carry, record
@@ -383,25 +378,24 @@ def _native_chunk(
         obs = np.concatenate([data.qpos, data.qvel]).astype(np.float32)
         xy, vel = obs[:2], obs[2:]
         target = goal_cell.astype(np.float32)
-        # D4RL's waypoints (see `d4rl_waypoint_step`), kept up to date under both rules.
-        if fresh:
-            begin = np.round(xy).astype(np.int64)
-            is_wall = np.all(_native_next_cell(table, begin, goal_cell) == begin) and np.any(
-                begin != goal_cell
-            )
-            begin = mazes.xy_to_cell(xy) if is_wall else begin
-            wp_cell = _native_next_cell(table, begin, goal_cell)
-            wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 0])
         solved = np.linalg.norm(xy - target) < cfg.solve_thresh
-        if cfg.waypoint_rule == WaypointRule.D4RL:
-            target_pd = target if solved else wp_xy
-        else:
+        if cfg.waypoint_rule == WaypointRule.CELL:
             k_next = _native_next_cell(table, mazes.xy_to_cell(xy), goal_cell)
             same = np.all(mazes.xy_to_cell(xy) == goal_cell)
             target_pd = target if same else mazes.cell_center_xy(k_next)
-        if not solved and np.linalg.norm(xy - wp_xy) < cfg.solve_thresh:
-            wp_cell = _native_next_cell(table, wp_cell, goal_cell)
-            wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 1])
+        else:  # D4RL's waypoints (see `d4rl_waypoint_step`)
+            if fresh:
+                begin = np.round(xy).astype(np.int64)
+                is_wall = np.all(_native_next_cell(table, begin, goal_cell) == begin) and np.any(
+                    begin != goal_cell
+                )
+                begin = mazes.xy_to_cell(xy) if is_wall else begin
+                wp_cell = _native_next_cell(table, begin, goal_cell)
+                wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 0])
+            target_pd = target if solved else wp_xy
+            if not solved and np.linalg.norm(xy - wp_xy) < cfg.solve_thresh:
+                wp_cell = _native_next_cell(table, wp_cell, goal_cell)
+                wp_xy = _native_waypoint_xy(wp_cell, goal_cell, jitter[i, 1])
         pd = np.clip(cfg.p_gain * (target_pd - xy) - cfg.d_gain * vel, -1.0, 1.0)
         action = np.clip(pd + noise[i], -1.0, 1.0).astype(np.float32)
         timeout = bool(solved or seg_t + 1 >= cfg.max_segment_steps)
