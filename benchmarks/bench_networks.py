@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from absl import app, flags
 
-from rdm_jax import networks
+from rdm_jax import layers, networks
 
 CONFIGS = {
     "a": dict(horizon=32, transition_dim=14, dim=32, dim_mults=(1, 2, 4, 8), cond_dim=0),
@@ -184,7 +184,7 @@ def layer_shapes(name: str) -> collections.Counter:
     def record(next_fun, args, kwargs, context):
         mod = context.module
         if context.method_name == "__call__" and isinstance(
-            mod, networks.Conv1d | networks.ConvTranspose1d
+            mod, layers.Conv1d | layers.ConvTranspose1d
         ):
             _, length, chans = args[0].shape
             seen[
@@ -202,13 +202,13 @@ def bench_layers(name: str, dtype) -> list[dict]:
     rows, totals = [], collections.defaultdict(float)
     for (module, length, c_in, c_out, k, stride), count in sorted(layer_shapes(name).items()):
         is_up = module == "ConvTranspose1d"
-        impls = networks.UPSAMPLE_IMPLS if is_up else networks.CONV_IMPLS
+        impls = layers.UPSAMPLE_IMPLS if is_up else layers.CONV_IMPLS
         for batch in map(int, _LAYER_BATCHES.value):
             x = jax.random.normal(jax.random.key(0), (batch, length, c_in), dtype)
             w = jax.random.normal(jax.random.key(1), (k, c_in, c_out), dtype) / (k * c_in) ** 0.5
             line = f"{name} {module[:6]} L={length:3d} {c_in:4d}->{c_out:4d} K={k} s={stride}"
             line += f" x{count} B={batch:3d}:"
-            op = networks.conv_transpose1d if is_up else networks.conv1d
+            op = layers.conv_transpose1d if is_up else layers.conv1d
             pad = 1 if is_up else k // 2
             res = time_interleaved(
                 {

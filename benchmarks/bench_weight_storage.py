@@ -12,7 +12,7 @@ alike), against the float32 net:
 A packed conv multiplies im2col windows with chunks of 128 output rows, each widened to
 float32 just before its matmul (`lax.map`), so the float32 copy of a chunk stays in cache.
 Kernels below `--min_scalars` stay float32. The packed layers are a benchmark-only override
-of `networks.Conv1d` (the library does not ship them: docs/performance.md has why).
+of `layers.Conv1d` (the library does not ship them: docs/performance.md has why).
 
 Also reports the largest |Δτ⁰| of each variant's step against `base` (random init, so a
 measure of rounding, not of a trained planner's plans).
@@ -36,8 +36,8 @@ from jax import lax
 from planner_configs import CONFIGS, device_info
 
 from rdm_jax import diffusion as diff
+from rdm_jax import layers, networks
 from rdm_jax import model as model_lib
-from rdm_jax import networks
 
 STORAGES = ("float32", "bfloat16", "int8")
 CHUNK_ROWS = 128
@@ -86,7 +86,7 @@ def packed_conv1d(x: jax.Array, packed: dict, stride: int, padding: int) -> jax.
     n, r, kc = w.shape
     k = kc // x.shape[-1]
     out_len = (x.shape[1] + 2 * padding - k) // stride + 1
-    patches = networks._windows(x, [j - padding for j in range(k)], out_len, stride)
+    patches = layers._windows(x, [j - padding for j in range(k)], out_len, stride)
 
     def chunk(args):
         wc, sc = args
@@ -113,15 +113,15 @@ def pack_params(params: Any, storage: str, min_scalars: int) -> Any:
     return walk(dict(params), "")
 
 
-class Conv1d(networks.Conv1d):  # Same class name: flax names submodules after it.
-    """networks.Conv1d that reads a packed kernel where the params hold one."""
+class Conv1d(layers.Conv1d):  # Same class name: flax names submodules after it.
+    """layers.Conv1d that reads a packed kernel where the params hold one."""
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         if not self.has_variable("params", "packed"):
             return super().__call__(x)
         fan_in = self.kernel_size * x.shape[-1]
-        bias = self.param("bias", networks._torch_uniform(fan_in), (self.features,))
+        bias = self.param("bias", layers._torch_uniform(fan_in), (self.features,))
         pad = self.kernel_size // 2 if self.padding is None else self.padding
         return packed_conv1d(x, self.get_variable("params", "packed"), self.stride, pad) + bias
 
@@ -131,7 +131,7 @@ def run(config: str, rows: list[int], rounds: int, min_scalars: int, dim: int = 
     bad = [n for n in rows if n not in (1, 2)]
     if bad:
         raise ValueError(f"--rows values {bad}; expected 1 (unguided) or 2 (guided).")
-    networks.Conv1d = Conv1d  # TemporalUnet looks the class up when it is called.
+    networks.Conv1d = Conv1d  # TemporalUnet looks the class up in `networks` when called.
     spec = CONFIGS[config]
     mc = model_lib.ModelConfig(**{**spec["model"], **({"dim": dim} if dim else {})})
     dif = model_lib.build_model(mc).diffusion

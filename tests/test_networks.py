@@ -1,4 +1,4 @@
-"""Tests for rdm_jax.networks: conv implementations, the temporal U-Net, inverse dynamics."""
+"""Tests for rdm_jax.layers and networks: conv implementations, the U-Net, inverse dynamics."""
 
 import flax.linen as nn
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdm_jax import networks
+from rdm_jax import layers, networks
 from rdm_jax.networks import InverseDynamics, TemporalUnet, param_count
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
@@ -42,18 +42,18 @@ def test_mish_is_x_tanh_softplus_with_its_gradient():
     x64 = x.astype(np.float64)
     sp = np.logaddexp(0.0, x64)
     want = x64 * np.tanh(sp)
-    got = np.asarray(jax.jit(networks.mish)(jnp.asarray(x, jnp.float32)), np.float64)
+    got = np.asarray(jax.jit(layers.mish)(jnp.asarray(x, jnp.float32)), np.float64)
     np.testing.assert_allclose(got, want, rtol=2e-6, atol=2e-7)
     # d/dx = tanh(sp) + x · sech²(sp) · sigmoid(x).
     sig = 0.5 * (1.0 + np.tanh(0.5 * x64))
     dwant = np.tanh(sp) + x64 * (1.0 - np.tanh(sp) ** 2) * sig
-    dgot = jax.jit(jax.vmap(jax.grad(networks.mish)))(jnp.asarray(x, jnp.float32))
+    dgot = jax.jit(jax.vmap(jax.grad(layers.mish)))(jnp.asarray(x, jnp.float32))
     assert np.all(np.isfinite(np.asarray(dgot)))
     np.testing.assert_allclose(np.asarray(dgot, np.float64), dwant, rtol=1e-5, atol=1e-6)
     # bfloat16 stays finite and close.
     xb = jnp.asarray(x, jnp.bfloat16)
-    gb = np.asarray(networks.mish(xb), np.float64)
-    assert networks.mish(xb).dtype == jnp.bfloat16
+    gb = np.asarray(layers.mish(xb), np.float64)
+    assert layers.mish(xb).dtype == jnp.bfloat16
     np.testing.assert_allclose(gb, want, rtol=2e-2, atol=2e-2)
 
 
@@ -74,19 +74,19 @@ def test_conv1d_impls_match_nn_conv(batch, length, c_in, c_out, k, stride, pad):
     x, w = _normal(0, (batch, length, c_in)), _normal(1, (k, c_in, c_out))
     ref = nn.Conv(c_out, (k,), strides=(stride,), padding=((pad, pad),), use_bias=False)
     expected = ref.apply({"params": {"kernel": w}}, x)
-    for impl in networks.CONV_IMPLS:
-        got = networks.conv1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
+    for impl in layers.CONV_IMPLS:
+        got = layers.conv1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
         assert got.shape == expected.shape
         np.testing.assert_allclose(got, expected, **TOL)
 
 
 def test_conv1d_module_matches_nn_conv_with_same_params():
     x = _normal(2, (2, 10, 4))
-    mod = networks.Conv1d(7, kernel_size=3, stride=2, padding=1)
+    mod = layers.Conv1d(7, kernel_size=3, stride=2, padding=1)
     params = mod.init(jax.random.key(0), x)
     ref = nn.Conv(7, (3,), strides=(2,), padding=((1, 1),))
     np.testing.assert_allclose(mod.apply(params, x), ref.apply(params, x), **TOL)
-    lax_mod = networks.Conv1d(7, kernel_size=3, stride=2, padding=1, impl="lax")
+    lax_mod = layers.Conv1d(7, kernel_size=3, stride=2, padding=1, impl="lax")
     np.testing.assert_allclose(lax_mod.apply(params, x), ref.apply(params, x), **TOL)
 
 
@@ -112,8 +112,8 @@ def test_conv_transpose_impls_match_definition_and_nn_conv_transpose(
     )
     flax_out = flax_ref.apply({"params": {"kernel": w[::-1]}}, x)
     np.testing.assert_allclose(flax_out, expected, **TOL)
-    for impl in networks.UPSAMPLE_IMPLS:
-        got = networks.conv_transpose1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
+    for impl in layers.UPSAMPLE_IMPLS:
+        got = layers.conv_transpose1d(jnp.asarray(x), jnp.asarray(w), stride, pad, impl)
         assert got.shape == expected.shape, impl
         np.testing.assert_allclose(got, expected, **TOL)
 
@@ -121,7 +121,7 @@ def test_conv_transpose_impls_match_definition_and_nn_conv_transpose(
 def test_auto_avoids_lax_conv_for_inputs_shorter_than_the_kernel():
     def uses_lax_conv(length, k):
         x, w = jnp.zeros((1, length, 8)), jnp.zeros((k, 8, 8))
-        jaxpr = jax.make_jaxpr(lambda x, w: networks.conv1d(x, w, 1, k // 2, "auto"))(x, w)
+        jaxpr = jax.make_jaxpr(lambda x, w: layers.conv1d(x, w, 1, k // 2, "auto"))(x, w)
         return "conv_general_dilated" in str(jaxpr)
 
     assert uses_lax_conv(8, 5) and uses_lax_conv(5, 5)
@@ -131,9 +131,9 @@ def test_auto_avoids_lax_conv_for_inputs_shorter_than_the_kernel():
 def test_unknown_impls_raise():
     x = jnp.zeros((1, 4, 8))
     with pytest.raises(ValueError, match=r"'fft'.*expected one of"):
-        networks.Conv1d(8, impl="fft").init(jax.random.key(0), x)
+        layers.Conv1d(8, impl="fft").init(jax.random.key(0), x)
     with pytest.raises(ValueError, match=r"'nearest'.*expected one of"):
-        networks.ConvTranspose1d(8, impl="nearest").init(jax.random.key(0), x)
+        layers.ConvTranspose1d(8, impl="nearest").init(jax.random.key(0), x)
 
 
 # ---------------------------------------------------------------- temporal U-Net
@@ -303,7 +303,7 @@ def test_time_changes_the_output(tiny):
     steps = np.array([0, 1, 7, 19])
     args = steps[:, None] * 10000.0 ** (-np.arange(4) / 3)
     want = np.concatenate([np.sin(args), np.cos(args)], axis=-1)
-    got = networks.sinusoidal_embedding(jnp.asarray(steps), 8)
+    got = layers.sinusoidal_embedding(jnp.asarray(steps), 8)
     np.testing.assert_allclose(got, want, atol=1e-6)
     np.testing.assert_array_equal(got[0], [0, 0, 0, 0, 1, 1, 1, 1])  # t = 0
     assert float(got[1, 0]) == pytest.approx(0.8414710, abs=1e-6)  # sin(1)
@@ -438,10 +438,10 @@ def test_bf16_matmul_convs_are_f32_convs_of_rounded_operands():
     # Every path rounds x and the kernel to bf16 and sums in f32: the f32 conv of the
     # rounded operands, up to f32 summation order, and not the unrounded conv.
     x, w = _normal(7, (2, 8, 16)), _normal(8, (5, 16, 12))
-    exact = networks.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, "im2col")
-    rounded = networks.conv1d(_bf16_rounded(x), _bf16_rounded(w), 1, 2, "im2col")
-    for impl in networks.CONV_IMPLS:
-        got = networks.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, impl, jnp.bfloat16)
+    exact = layers.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, "im2col")
+    rounded = layers.conv1d(_bf16_rounded(x), _bf16_rounded(w), 1, 2, "im2col")
+    for impl in layers.CONV_IMPLS:
+        got = layers.conv1d(jnp.asarray(x), jnp.asarray(w), 1, 2, impl, jnp.bfloat16)
         assert got.dtype == jnp.float32, impl
         np.testing.assert_allclose(got, rounded, rtol=1e-5, atol=1e-5, err_msg=impl)
         assert float(jnp.max(jnp.abs(got - exact))) > 1e-3, impl  # the rounding happened
@@ -450,8 +450,8 @@ def test_bf16_matmul_convs_are_f32_convs_of_rounded_operands():
     rounded_t = _transpose_conv_by_definition(
         np.asarray(_bf16_rounded(x)), np.asarray(_bf16_rounded(wt)), 2, 1
     )
-    for impl in networks.UPSAMPLE_IMPLS:
-        got = networks.conv_transpose1d(jnp.asarray(x), jnp.asarray(wt), 2, 1, impl, jnp.bfloat16)
+    for impl in layers.UPSAMPLE_IMPLS:
+        got = layers.conv_transpose1d(jnp.asarray(x), jnp.asarray(wt), 2, 1, impl, jnp.bfloat16)
         assert got.dtype == jnp.float32, impl
         np.testing.assert_allclose(got, rounded_t, rtol=1e-5, atol=1e-5, err_msg=impl)
         assert float(np.max(np.abs(np.asarray(got) - exact_t))) > 1e-3, impl
