@@ -149,7 +149,7 @@ class PlannerParams:
     Attributes:
       denoiser: the denoiser's flax variables (`{"params": ...}`).
       inverse_dynamics: the inverse-dynamics model's variables (`{}` when the model has none).
-      knobs: `replan.ReplanKnobs` or None. When set, the planner takes its thresholds and
+      knobs: `replan_config.ReplanKnobs` or None. When set, the planner takes its thresholds and
         intervals from these traced values instead of its `ReplanConfig`, so settings of one
         structure share one compile. Not trained and never saved in checkpoints.
       normalizers: `{"observations": ..., "actions": ...}` (normalizer pytrees) or None.

@@ -18,7 +18,7 @@ from toys import IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 from rdm_jax import diffusion as diff
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout, scheduler
+from rdm_jax import replan_config, rollout, scheduler
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 F, S, K, PAST = rp.Decision.FUTURE, rp.Decision.SCRATCH, rp.Decision.KEEP, rp.Decision.PAST
@@ -96,15 +96,19 @@ def off_plan_state(planner, index=3, since=3):
 
 def test_defaults_and_validation():
     c = rp.ReplanConfig()
-    assert (c.repair_gap, c.repair_depth, c.kl_guidance) == (0, rp.RepairDepth.PAPER, True)
+    assert (c.repair_gap, c.repair_depth, c.kl_guidance) == (
+        0,
+        replan_config.RepairDepth.PAPER,
+        True,
+    )
     assert c.knobs().repair_gap == 0 and c.knobs().repair_gap.dtype == np.int32
-    assert rp.KNOB_FIELDS["repair_gap"] == 0
+    assert replan_config.KNOB_FIELDS["repair_gap"] == 0
     # The gap is a knob; the depth and the KL model are structure.
     a, b = rp.ReplanConfig(repair_gap=2), rp.ReplanConfig(repair_gap=9)
     assert a != b and a.structure() == b.structure()
     assert c.structure() != rp.ReplanConfig(repair_depth="release").structure()
     assert c.structure() != rp.ReplanConfig(kl_guidance=False).structure()
-    assert rp.ReplanConfig(repair_depth="release").repair_depth is rp.RepairDepth.RELEASE
+    assert rp.ReplanConfig(repair_depth="release").repair_depth is replan_config.RepairDepth.RELEASE
     assert rp.ReplanConfig().repair_levels(80) == (80, 80)
     assert rp.ReplanConfig(repair_depth="release").repair_levels(80) == (27, 80)  # 80 // 3 + 1
     assert rp.ReplanConfig(repair_depth="release").repair_levels(2) == (1, 2)
@@ -271,7 +275,7 @@ def test_release_depth_noises_to_a_third_and_denoises_n_steps(method, kind):
     n = 9
     obs = X_STAR[3] + 0.3
     starts, calls_of, infos = {}, {}, {}
-    for depth in rp.REPAIR_DEPTHS:
+    for depth in replan_config.REPAIR_DEPTHS:
         calls = []
         cfg = make(method, n_future=n, n_past=n, repair_depth=depth).replan_config
         planner = build(cfg, recording(oracle_model(), calls))
@@ -305,7 +309,7 @@ def test_release_depth_noises_to_a_third_and_denoises_n_steps(method, kind):
 
 
 def test_release_depth_forwards_table_counts_the_steps_run():
-    for depth in rp.REPAIR_DEPTHS:
+    for depth in replan_config.REPAIR_DEPTHS:
         cfg = rp.ReplanConfig(method="rpdm", n_future=80, n_past=40, repair_depth=depth)
         np.testing.assert_array_equal(rp.forwards_table(cfg, 2), [0, 160, 400, 80])
 
