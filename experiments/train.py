@@ -33,7 +33,7 @@ from experiments import from_config
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
-from rdm_jax.data import load_d4rl, make_sequence_dataset, maze_data
+from rdm_jax.data import load_d4rl, make_sequence_dataset, maze_segments
 from rdm_jax.enums import Segmentation
 
 # TrainConfig fields that may change between a run and its resumption.
@@ -95,7 +95,7 @@ def train(
     data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
     seq = from_config.sequence_config(config)
     if seq.segmentation == Segmentation.EVAL_GOAL:
-        data = maze_data.segment_at_eval_goal(data, config.env_name)
+        data = maze_segments.segment_at_eval_goal(data, config.env_name)
     mc = from_config.model_config(config, data.obs_dim, data.act_dim)
     tc = from_config.train_config(config)
     extra = {

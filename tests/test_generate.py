@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rdm_jax.data import d4rl, generate, maze_data
+from rdm_jax.data import d4rl, generate, maze_data, maze_segments
 from rdm_jax.envs import maze2d, mazes
 
 pytestmark = pytest.mark.slow
@@ -150,5 +150,5 @@ def test_fixed_goal_timeouts_hand_made():
     data = d4rl.TransitionData(
         obs, np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
     )
-    got = maze_data.fixed_goal_timeouts(data, "maze2d-umaze")
+    got = maze_segments.fixed_goal_timeouts(data, "maze2d-umaze")
     np.testing.assert_array_equal(got, [False, False, True, False, False])

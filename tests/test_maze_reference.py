@@ -16,7 +16,14 @@ from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax.data import LimitsNormalizer, SequenceConfig, TransitionData, maze_data
+from rdm_jax.data import (
+    LimitsNormalizer,
+    SequenceConfig,
+    TransitionData,
+    maze_controller,
+    maze_data,
+    maze_segments,
+)
 from rdm_jax.data.sequence import make_sequence_dataset
 from rdm_jax.envs import maze2d
 
@@ -39,7 +46,7 @@ def test_segment_at_eval_goal_ends_paths_where_the_mass_leaves_the_goal():
     # maze2d_set_terminals ends a path at 4 and at 10; the run's last step ends the third.
     away, at = [3.0, 1.0], [1.1, 1.0]
     xy = np.array([away] * 3 + [at] * 2 + [away] * 5 + [at] + [away] * 3, np.float32)
-    data = maze_data.segment_at_eval_goal(_maze_data(xy), "maze2d-umaze")
+    data = maze_segments.segment_at_eval_goal(_maze_data(xy), "maze2d-umaze")
     np.testing.assert_array_equal(np.flatnonzero(data.timeouts), [4, 10, 13])
     assert not data.terminals.any() and data.metadata["segmentation"] == "eval_goal"
     # Without padding every window of H = 4 lies inside a path: paths of 5, 6 and 3 steps
@@ -71,7 +78,7 @@ _JITTER = jnp.array([[0.05, 0.15], [0.1, 0.02]], jnp.float32)
 
 
 def _wp_step(xy, wp_cell, wp_xy, new_goal):
-    return maze_data.d4rl_waypoint_step(
+    return maze_controller.d4rl_waypoint_step(
         _UMAZE,
         jnp.asarray(xy, jnp.float32),
         _GOAL_CELL,
@@ -111,20 +118,20 @@ def test_d4rl_rule_moves_on_only_within_solve_thresh_of_the_waypoint():
 def test_d4rl_start_cell_is_the_rounded_position_unless_that_is_a_wall():
     goal = _GOAL_CELL
     np.testing.assert_array_equal(
-        maze_data.d4rl_start_cell(_UMAZE, jnp.array([2.6, 1.4]), goal), [3, 1]
+        maze_controller.d4rl_start_cell(_UMAZE, jnp.array([2.6, 1.4]), goal), [3, 1]
     )
     # (2.45, 1.0) rounds to (2, 1), a wall (row 2 is "###O#"); the mass is in cell (3, 1)
     # by the wall geometry (walls sit 0.2 below the nominal grid).
     np.testing.assert_array_equal(
-        maze_data.d4rl_start_cell(_UMAZE, jnp.array([2.45, 1.0]), goal), [3, 1]
+        maze_controller.d4rl_start_cell(_UMAZE, jnp.array([2.45, 1.0]), goal), [3, 1]
     )
 
 
 def test_waypoint_rule_names_are_checked():
-    assert maze_data.MazeDataConfig().waypoint_rule == maze_data.WaypointRule.D4RL
+    assert maze_controller.MazeDataConfig().waypoint_rule == maze_controller.WaypointRule.D4RL
     assert maze_data.data_options("maze2d-umaze", {})["waypoint_rule"] == "d4rl"
     with pytest.raises(ValueError, match="Unknown waypoint_rule 'fast'"):
-        maze_data.MazeDataConfig(waypoint_rule="fast")
+        maze_controller.MazeDataConfig(waypoint_rule="fast")
 
 
 # --- True open loop and the two temperatures ---------------------------------------------------

@@ -80,7 +80,7 @@ class SequenceConfig:
     rest_dims: tuple[int, ...] = ()
     # Where episodes end (`enums.Segmentation`): "timeouts" (the file's terminals /
     # timeouts) or, for Maze2D, "eval_goal" (Diffuser's `maze2d_set_terminals`: where the
-    # mass leaves the evaluation goal; applied by `maze_data.segment_at_eval_goal` before
+    # mass leaves the evaluation goal; applied by `maze_segments.segment_at_eval_goal` before
     # the windows are made, since it needs the layout).
     segmentation: str = "timeouts"
 
