@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rdm_jax import behavior, integrity
-from rdm_jax.data import cache, d4rl, locomotion_data
+from rdm_jax.data import cache, locomotion_data, transitions
 from rdm_jax.envs import locomotion, toy
 
 SPEC = behavior.PolicySpec("hopper", "gym", 11, 3, (16, 16))
@@ -202,7 +202,7 @@ def test_generation_from_saved_policies(policy_dir):
     data = _gen("hopper-medium", 300, policy_dir, num_envs=4)
     assert data.observations.shape == (300, 11) and data.actions.shape == (300, 3)
     assert np.all(np.abs(data.actions) <= 1.0)
-    bounds = d4rl.episode_bounds(data.terminals, data.timeouts)
+    bounds = transitions.episode_bounds(data.terminals, data.timeouts)
     assert len(bounds) >= 2 and data.terminals.any()  # random-init hoppers fall
     assert not np.any(data.terminals & data.timeouts) and (data.terminals | data.timeouts)[-1]
     # Within an episode next_observations[t] == observations[t + 1].

@@ -10,17 +10,17 @@ import os
 import numpy as np
 import pytest
 
-from rdm_jax.data import cache, card, d4rl, generate
+from rdm_jax.data import cache, card, d4rl, generate, transitions
 
 
-def _hand_made(n_steps: int = 8, seed: int = 0) -> d4rl.TransitionData:
+def _hand_made(n_steps: int = 8, seed: int = 0) -> transitions.TransitionData:
     """Two episodes: steps 0-4 end in a terminal at 4, steps 5-7 in a timeout at 7."""
     rng = np.random.default_rng(seed)
     terminals = np.zeros(n_steps, bool)
     timeouts = np.zeros(n_steps, bool)
     terminals[4] = True
     timeouts[-1] = True
-    return d4rl.TransitionData(
+    return transitions.TransitionData(
         observations=rng.normal(size=(n_steps, 3)),
         actions=rng.uniform(-1, 1, size=(n_steps, 2)),
         rewards=np.arange(n_steps, dtype=np.float32),

@@ -1,4 +1,4 @@
-"""Tests for rdm_jax.data.d4rl: layouts, validation errors, atomic writes."""
+"""Tests for rdm_jax.data.d4rl and transitions: layouts, validation errors, atomic writes."""
 
 import os
 
@@ -7,13 +7,8 @@ import numpy as np
 import pytest
 
 from rdm_jax.data import d4rl
-from rdm_jax.data.d4rl import (
-    InvalidDatasetError,
-    TransitionData,
-    episode_bounds,
-    load_d4rl,
-    write_d4rl,
-)
+from rdm_jax.data.d4rl import load_d4rl, write_d4rl
+from rdm_jax.data.transitions import InvalidDatasetError, TransitionData, episode_bounds
 
 N, OBS, ACT = 7, 4, 2
 

@@ -12,16 +12,16 @@ import pytest
 from experiments import train as train_script
 from experiments.configs import tiny
 from rdm_jax import integrity
-from rdm_jax.data import card, d4rl
+from rdm_jax.data import card, d4rl, transitions
 
 STEPS = 3000  # ~150 kB: well above the 30 kB a truncated copy keeps
 
 
-def _data() -> d4rl.TransitionData:
+def _data() -> transitions.TransitionData:
     rng = np.random.default_rng(0)
     done = np.zeros(STEPS, bool)
     done[299::300] = True
-    return d4rl.TransitionData(
+    return transitions.TransitionData(
         observations=rng.uniform(0.5, 3.5, size=(STEPS, 4)).astype(np.float32),
         actions=rng.uniform(-1, 1, size=(STEPS, 2)).astype(np.float32),
         rewards=rng.uniform(size=STEPS).astype(np.float32),
@@ -77,7 +77,7 @@ def test_truncated_file_is_refused_by_name_before_hdf5(carded, no_hdf5):
     msg = str(e.value)
     assert msg.startswith(f"{path} has 30000 bytes, but its card {card.card_path(path)}")
     assert f"records {c['file']['size']} bytes (SHA-256 {c['file']['sha256']})" in msg
-    assert isinstance(e.value, d4rl.InvalidDatasetError)  # the cache regenerates such files
+    assert isinstance(e.value, transitions.InvalidDatasetError)  # the cache regenerates such files
 
 
 def test_same_size_other_bytes_is_refused_naming_both_digests(carded, no_hdf5):
@@ -109,7 +109,7 @@ def test_without_a_card_hdf5_errors_are_ours_naming_the_file(carded):
     path, _ = carded
     os.remove(card.card_path(path))
     _cut(path)
-    with pytest.raises(d4rl.InvalidDatasetError, match="HDF5 cannot read it") as e:
+    with pytest.raises(transitions.InvalidDatasetError, match="HDF5 cannot read it") as e:
         d4rl.load_d4rl(path)
     assert str(e.value).startswith(f"{path}: ")
     assert not isinstance(e.value, d4rl.DatasetMismatchError)

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rdm_jax.data import d4rl, generate, maze_data, maze_segments
+from rdm_jax.data import d4rl, generate, maze_data, maze_segments, transitions
 from rdm_jax.envs import maze2d, mazes
 
 pytestmark = pytest.mark.slow
@@ -26,7 +26,9 @@ def umaze():
     return _gen()
 
 
-def _assert_same(a: d4rl.TransitionData, b: d4rl.TransitionData, n: int | None = None):
+def _assert_same(
+    a: transitions.TransitionData, b: transitions.TransitionData, n: int | None = None
+):
     for key in ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations"):
         np.testing.assert_array_equal(getattr(a, key)[:n], getattr(b, key)[:n], err_msg=key)
     np.testing.assert_array_equal(a.infos["goal"][:n], b.infos["goal"][:n])
@@ -67,7 +69,7 @@ def test_goal_switches(umaze):
     assert len(ends) >= 4, len(ends)
     goal = umaze.infos["goal"]
     # One goal per segment, a new one after every switch (goals are continuous draws).
-    bounds = d4rl.episode_bounds(umaze.terminals, umaze.timeouts)
+    bounds = transitions.episode_bounds(umaze.terminals, umaze.timeouts)
     for start, end in bounds:
         assert np.all(goal[start:end] == goal[start])
     assert np.all(np.any(goal[ends] != goal[ends + 1], axis=1))
@@ -147,7 +149,7 @@ def test_fixed_goal_timeouts_hand_made():
     xy = np.array([[3.0, 1.0], [1.0, 1.1], [1.2, 1.0], [2.0, 1.0], [1.0, 1.0]], np.float32)
     obs = np.concatenate([xy, np.zeros_like(xy)], axis=1)
     n = len(obs)
-    data = d4rl.TransitionData(
+    data = transitions.TransitionData(
         obs, np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
     )
     got = maze_segments.fixed_goal_timeouts(data, "maze2d-umaze")

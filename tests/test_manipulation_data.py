@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from rdm_jax.data import cache, card, d4rl, generate, manipulation_data
+from rdm_jax.data import cache, card, d4rl, generate, manipulation_data, transitions
 
 pytestmark = pytest.mark.slow
 
@@ -35,7 +35,7 @@ def test_layout_flags_and_metadata(demos):
     assert demos.infos["success"].dtype == bool and demos.infos["phase"].dtype == np.int32
     assert not demos.terminals.any()
     np.testing.assert_array_equal(np.flatnonzero(demos.timeouts), [199, 399, 449])
-    bounds = d4rl.episode_bounds(demos.terminals, demos.timeouts)
+    bounds = transitions.episode_bounds(demos.terminals, demos.timeouts)
     np.testing.assert_array_equal(bounds, [[0, 200], [200, 400], [400, 450]])
     assert np.all(np.abs(demos.actions) <= 1.0)
     for start, end in bounds:  # one continuous episode between the flags

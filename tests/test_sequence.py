@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rdm_jax.data.d4rl import TransitionData
 from rdm_jax.data.sequence import (
     SequenceConfig,
     discounted_returns_to_go,
     make_sequence_dataset,
     sample_batch,
 )
+from rdm_jax.data.transitions import TransitionData
 
 
 def _tagged_data(lengths, end_flags) -> TransitionData:

@@ -1,14 +1,6 @@
 """Datasets: D4RL-layout HDF5 files, normalizers and diffusion training windows."""
 
-from rdm_jax.data.d4rl import (
-    DatasetMismatchError,
-    InvalidDatasetError,
-    TransitionData,
-    episode_bounds,
-    load_d4rl,
-    validate_arrays,
-    write_d4rl,
-)
+from rdm_jax.data.d4rl import DatasetMismatchError, load_d4rl, write_d4rl
 from rdm_jax.data.normalizers import (
     NORMALIZERS,
     CDFNormalizer,
@@ -25,6 +17,12 @@ from rdm_jax.data.sequence import (
     discounted_returns_to_go,
     make_sequence_dataset,
     sample_batch,
+)
+from rdm_jax.data.transitions import (
+    InvalidDatasetError,
+    TransitionData,
+    episode_bounds,
+    validate_arrays,
 )
 
 __all__ = [

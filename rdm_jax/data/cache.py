@@ -27,7 +27,8 @@ from typing import Any, NamedTuple
 
 from rdm_jax.data import card as card_lib
 from rdm_jax.data import generate
-from rdm_jax.data.d4rl import InvalidDatasetError, TransitionData, load_d4rl, write_d4rl
+from rdm_jax.data.d4rl import load_d4rl, write_d4rl
+from rdm_jax.data.transitions import InvalidDatasetError, TransitionData
 
 _LOG = logging.getLogger(__name__)
 

@@ -26,7 +26,8 @@ import os
 import numpy as np
 
 from rdm_jax import integrity
-from rdm_jax.data.d4rl import CARD_SUFFIX, TransitionData, episode_bounds
+from rdm_jax.data.d4rl import CARD_SUFFIX
+from rdm_jax.data.transitions import TransitionData, episode_bounds
 from rdm_jax.envs import env_name_from_dataset
 from rdm_jax.envs import scores as scores_lib
 

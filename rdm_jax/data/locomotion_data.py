@@ -36,8 +36,8 @@ import mujoco
 import numpy as np
 
 from rdm_jax import behavior
-from rdm_jax.data.d4rl import TransitionData
 from rdm_jax.data.names import LOCOMOTION_KINDS, ProgressFn, code_version
+from rdm_jax.data.transitions import TransitionData
 from rdm_jax.envs import locomotion
 
 GENERATOR_VERSION = 1

@@ -42,8 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
 
-from rdm_jax.data.d4rl import TransitionData
 from rdm_jax.data.names import DEFAULT_STEPS, ProgressFn, code_version
+from rdm_jax.data.transitions import TransitionData
 from rdm_jax.envs import manipulation
 
 GENERATOR_VERSION = 1  # Bump when the generated data for a given request changes.

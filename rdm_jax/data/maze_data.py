@@ -57,7 +57,6 @@ import mujoco
 import numpy as np
 from brax.envs.base import State
 
-from rdm_jax.data.d4rl import TransitionData
 from rdm_jax.data.maze_controller import (
     DEFAULT_WAYPOINT_RULE,
     WAYPOINT_JITTER,
@@ -68,6 +67,7 @@ from rdm_jax.data.maze_controller import (
     d4rl_waypoint_step,
 )
 from rdm_jax.data.names import DEFAULT_STEPS, ProgressFn, code_version
+from rdm_jax.data.transitions import TransitionData
 from rdm_jax.envs import maze2d, mazes
 
 _LOG = logging.getLogger(__name__)

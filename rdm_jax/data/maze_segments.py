@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from rdm_jax.data.d4rl import TransitionData
+from rdm_jax.data.transitions import TransitionData
 from rdm_jax.envs import mazes
 
 

@@ -39,8 +39,8 @@ import numpy as np
 from flax import struct
 from scipy import signal
 
-from rdm_jax.data.d4rl import TransitionData, episode_bounds
 from rdm_jax.data.normalizers import NORMALIZERS, Normalizer, fit_normalizer
+from rdm_jax.data.transitions import TransitionData, episode_bounds
 from rdm_jax.enums import Segmentation, parse
 
 _LOG = logging.getLogger(__name__)
