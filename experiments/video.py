@@ -20,7 +20,7 @@ import numpy as np
 from absl import app, flags, logging
 
 from rdm_jax import envs, plotting, results_io
-from rdm_jax.envs import manipulation, render
+from rdm_jax.envs import manipulation, manipulation_disturbance, render
 
 
 def define_flags() -> None:
@@ -34,9 +34,11 @@ def define_flags() -> None:
 
 
 def disturbance_markers(kind: str) -> list[tuple[float, str]]:
-    """(step, label) of the disturbances of `kind` (one of `manipulation.DISTURBANCES`)."""
+    """(step, label) of the disturbances of `kind` (`manipulation_disturbance.DISTURBANCES`)."""
     labels = {"grasp": "grasp pulled", "nudge": "hinge nudged"}
-    return [(step, labels[name]) for step, name in manipulation.disturbance_events(kind)]
+    return [
+        (step, labels[name]) for step, name in manipulation_disturbance.disturbance_events(kind)
+    ]
 
 
 def write_episode_media(

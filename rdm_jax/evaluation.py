@@ -68,8 +68,8 @@ def make_eval_env(
       epsilon: probability of a uniform random action per step (paper locomotion: 0.03).
       episode_length: T (default: the env's D4RL length, Maze2D 300/600/800, else 1000).
       goal_conditioned: pass the maze goal (`rollout.maze_goal`) to the planner.
-      disturbance: manipulation only: one of `manipulation.DISTURBANCES` ("none", "grasp",
-        "nudge", "both"; `manipulation.DisturbanceWrapper`).
+      disturbance: manipulation only: one of `manipulation_disturbance.DISTURBANCES` ("none",
+        "grasp", "nudge", "both"; `manipulation_disturbance.DisturbanceWrapper`).
       push_prob: random pushes (mazes and MJX locomotion): per-step probability that
         qvel += push_scale * N(0, I) after the physics (`envs.wrappers.RandomIntervention`,
         kind "push"; the observation the step returns is the pushed state). 0 = none.
@@ -85,9 +85,9 @@ def make_eval_env(
                 f"disturbance={disturbance!r} exists for {list(envs.MANIPULATION_ENVS)}, not "
                 f"{name!r}; expected 'none' (locomotion uses epsilon, mazes interventions)."
             )
-        from rdm_jax.envs import manipulation
+        from rdm_jax.envs import manipulation_disturbance
 
-        env = manipulation.DisturbanceWrapper(env, disturbance)
+        env = manipulation_disturbance.DisturbanceWrapper(env, disturbance)
     if push_prob or push_scale:
         env = _with_pushes(env, name, push_prob, push_scale)
     length = episode_length or getattr(env, "episode_length", None) or 1000

@@ -12,6 +12,7 @@ from mujoco import mjx
 from rdm_jax import envs, evaluation, results_io
 from rdm_jax import records as records_lib
 from rdm_jax.envs import manipulation as m
+from rdm_jax.envs import manipulation_disturbance as md
 
 
 @pytest.fixture(scope="module")
@@ -29,35 +30,35 @@ def test_grasp_pull_moves_the_gripper_toward_its_start_and_opens(box):
     start = np.asarray(box.spec.gripper_start)
     grip = start + np.array([0.0, 0.06, -0.08])  # 10 cm from the start
     data = _data(box, 0.7, grip)
-    out = m.disturb(box.params, data, jnp.asarray(True), jnp.asarray(False))
+    out = md.disturb(box.params, data, jnp.asarray(True), jnp.asarray(False))
     moved = np.asarray(out.qpos[m.GRIPPER]) - grip
-    np.testing.assert_allclose(np.linalg.norm(moved), m.GRASP_PULL, rtol=1e-5)
-    np.testing.assert_allclose(moved / m.GRASP_PULL, [0.0, -0.6, 0.8], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(moved), md.GRASP_PULL, rtol=1e-5)
+    np.testing.assert_allclose(moved / md.GRASP_PULL, [0.0, -0.6, 0.8], atol=1e-5)
     np.testing.assert_allclose(out.qpos[m.FINGERS], [m.MAX_FINGER] * 2)
     np.testing.assert_allclose(out.qvel[m.GRIPPER], 0.0)
     assert float(out.qpos[m.HINGE]) == pytest.approx(0.7)  # the hinge is not touched
     assert float(out.qvel[m.HINGE]) == 1.0
     # Near the start, the pull stops on it (never past it).
-    near = m.disturb(box.params, _data(box, 0.7, start + 0.01), jnp.asarray(True), False)
+    near = md.disturb(box.params, _data(box, 0.7, start + 0.01), jnp.asarray(True), False)
     np.testing.assert_allclose(near.qpos[m.GRIPPER], start, atol=1e-6)
 
 
 def test_nudge_turns_the_hinge_against_the_task_and_clips(box):
-    out = m.disturb(box.params, _data(box, 0.1, [0, 0, 0.3]), jnp.asarray(False), True)
-    assert float(out.qpos[m.HINGE]) == pytest.approx(0.1 + m.NUDGE_ANGLE)  # close-box: reopens
+    out = md.disturb(box.params, _data(box, 0.1, [0, 0, 0.3]), jnp.asarray(False), True)
+    assert float(out.qpos[m.HINGE]) == pytest.approx(0.1 + md.NUDGE_ANGLE)  # close-box: reopens
     assert float(out.qvel[m.HINGE]) == 0.0
     opener = m.make_manipulation("open-box")
-    low = m.disturb(opener.params, _data(opener, 0.1, [0, 0, 0.3]), False, jnp.asarray(True))
+    low = md.disturb(opener.params, _data(opener, 0.1, [0, 0, 0.3]), False, jnp.asarray(True))
     assert float(low.qpos[m.HINGE]) == 0.0  # open-box: 0.1 - 0.3 clipped at the range
-    same = m.disturb(box.params, _data(box, 0.4, [0, 0, 0.3]), False, False)
+    same = md.disturb(box.params, _data(box, 0.4, [0, 0, 0.3]), False, False)
     np.testing.assert_array_equal(same.qpos, _data(box, 0.4, [0, 0, 0.3]).qpos)
 
 
 @pytest.mark.slow
 def test_wrapper_fires_at_its_steps_and_is_deterministic(box, monkeypatch):
-    monkeypatch.setattr(m, "GRASP_STEP", 2)
-    monkeypatch.setattr(m, "NUDGE_STEP", 3)
-    wrapped = m.DisturbanceWrapper(box, "both")
+    monkeypatch.setattr(md, "GRASP_STEP", 2)
+    monkeypatch.setattr(md, "NUDGE_STEP", 3)
+    wrapped = md.DisturbanceWrapper(box, "both")
     action = jnp.asarray([0.3, -0.2, -0.5, 1.0])
 
     @functools.partial(jax.jit, static_argnums=0)  # one compile per env, not op by op
@@ -87,13 +88,13 @@ def test_wrapper_fires_at_its_steps_and_is_deterministic(box, monkeypatch):
 
 def test_wrapper_and_eval_env_reject_bad_input(box):
     with pytest.raises(ValueError, match="disturbance kind='shake'"):
-        m.DisturbanceWrapper(box, "shake")
+        md.DisturbanceWrapper(box, "shake")
     with pytest.raises(ValueError, match="wraps a ManipulationEnv"):
-        m.DisturbanceWrapper(envs.make("maze2d-umaze"), "both")
+        md.DisturbanceWrapper(envs.make("maze2d-umaze"), "both")
     with pytest.raises(ValueError, match="disturbance='nudge' exists for"):
         evaluation.make_eval_env("maze2d-umaze", disturbance="nudge")
     ev = evaluation.make_eval_env("close-box-demos", disturbance="grasp")
-    assert isinstance(ev.env, m.DisturbanceWrapper) and ev.env.kind == "grasp"
+    assert isinstance(ev.env, md.DisturbanceWrapper) and ev.env.kind == "grasp"
     assert ev.episode_length == m.EPISODE_LENGTH and ev.env.observation_size == m.OBS_SIZE
 
 
@@ -179,8 +180,8 @@ def test_episode_video_renders_every_logged_step(tmp_path):
     assert not np.array_equal(frames[0], frames[-1])  # the lid moved
     assert os.path.getsize(kl) > 0
     assert video.disturbance_markers("both") == [
-        (m.GRASP_STEP, "grasp pulled"),
-        (m.NUDGE_STEP, "hinge nudged"),
+        (md.GRASP_STEP, "grasp pulled"),
+        (md.NUDGE_STEP, "hinge nudged"),
     ]
     assert video.disturbance_markers("none") == []
     with pytest.raises(ValueError, match="episode=3 is outside the 1 logged"):
