@@ -1,4 +1,4 @@
-"""Likelihood calibration (fresh plans, plans in use) and how well the KL predicts failures.
+"""Likelihood calibration: RDM thresholds from fresh plans or from plans in use.
 
 `calibrate_thresholds` calibrates on fresh plans (one step old) from `calibration_starts`
 (env resets). A plan in use
@@ -10,7 +10,9 @@ these records:
 
 * `in_use_thresholds`: (future, scratch) thresholds from quantiles of the in-use KL;
 * `quantiles_by_age`: the KL quantile per plan-age bin (thresholds per age);
-* `failure_within` + `roc_auc`: how well L_t predicts a failure in the next k steps.
+* `with_age_normalized`: L_t over the median L of its plan-age bin.
+
+How well L_t predicts a failure in the next k steps is `failure_prediction`'s job.
 
 The probe that records the KL does not change the episode: it runs before the planner's
 own step, on the same planner state, with the planner's own likelihood code
@@ -28,7 +30,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.stats
 
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
@@ -267,57 +268,6 @@ def with_age_normalized(rec: InUseKL, edges: Sequence[int]) -> InUseKL:
     return rec._replace(contexts=names, kl=np.concatenate([rec.kl, np.stack(extra, -1)], -1))
 
 
-def failure_within(fail: np.ndarray, alive: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Labels "a failure happens in the next k steps" and where the label is known.
-
-    label[b, t] = any(fail[b, t+1 … t+k]) over the steps the episode took. A step without
-    a failure in its window is known only if the whole window lies inside the episode
-    (an episode cut by the time limit says nothing about the steps after it).
-
-    Args:
-      fail: [B, T] bool, a failure at that step (e.g. a wall contact, a fall).
-      alive: [B, T] bool, the step was taken.
-      k: window length (>= 1).
-
-    Returns:
-      (label [B, T] bool, known [B, T] bool).
-    """
-    if k < 1:
-        raise ValueError(f"k={k}; expected a window of >= 1 steps.")
-    fail = np.asarray(fail, bool) & np.asarray(alive, bool)
-    alive = np.asarray(alive, bool)
-    b, t = fail.shape
-    label = np.zeros((b, t), bool)
-    lengths = alive.sum(axis=1)
-    for j in range(1, k + 1):
-        label[:, : t - j] |= fail[:, j:]
-    inside = np.arange(t)[None, :] + k < lengths[:, None]
-    return label, alive & (label | inside)
-
-
-def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Area under the ROC curve of `scores` as a predictor of `labels` (Mann–Whitney U).
-
-    AUC = P(score of a positive > score of a negative) + ½ P(equal), with average ranks
-    for ties. 0.5 = no separation, 1 = perfect. NaN if either class is empty.
-
-    Args:
-      scores: [M] finite floats; labels: [M] bool.
-    """
-    scores = np.asarray(scores, np.float64).ravel()
-    labels = np.asarray(labels, bool).ravel()
-    if scores.shape != labels.shape:
-        raise ValueError(f"scores {scores.shape} and labels {labels.shape} differ in shape.")
-    if not np.all(np.isfinite(scores)):
-        raise ValueError("scores must be finite; drop the steps without a KL first.")
-    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
-    if n_pos == 0 or n_neg == 0:
-        return math.nan
-    ranks = scipy.stats.rankdata(scores)  # average ranks (1-based) for ties
-    u = ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0
-    return float(u / (n_pos * n_neg))
-
-
 def calibrate_in_use(
     loaded,
     base: rp.ReplanConfig,
@@ -364,78 +314,6 @@ def calibrate_in_use(
     kl, _ = _finite(rec, base.kl_context)
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
     return Calibration(future, scratch, kl, rec.forwards, "in_use")
-
-
-def maze_failures(
-    log: rollout.EpisodeLog,
-    maze_name: str,
-    *,
-    tracking_error: float | None = None,
-    tracking_quantile: float = 0.9,
-    wall_margin: float = 0.02,
-) -> tuple[dict[str, np.ndarray], float]:
-    """Per-step failures of Maze2D episodes: wall contacts and large tracking errors.
-
-    A wall contact is an observed position within `PARTICLE_RADIUS + wall_margin` of a
-    wall (`mazes.wall_distance`); a tracking error is ‖s̄_t − s_t‖ (normalized units,
-    `log.distance`) above `tracking_error`, or, where that is None, above the
-    `tracking_quantile` of the episodes' own distances (the PD tracker always lags its
-    plan a little: on the shipped U-Maze planner the distance is ~0.2–0.4 at most steps).
-
-    Args:
-      log: numpy EpisodeLog [B, T, ...] (observations (x, y, vx, vy)).
-      maze_name: e.g. "maze2d-umaze".
-
-    Returns:
-      ({"wall": [B, T] bool, "tracking": [B, T] bool, "any": [B, T] bool}, the tracking
-      threshold used).
-    """
-    from rdm_jax.envs import maze2d, mazes  # MJX only where maze failures are asked for
-
-    alive = np.asarray(log.alive, bool)
-    xy = np.asarray(log.obs)[..., :2]
-    reach = maze2d.PARTICLE_RADIUS + wall_margin
-    wall = (mazes.wall_distance(mazes.get_maze(maze_name), xy) <= reach) & alive
-    dist = np.asarray(log.distance)
-    known = np.isfinite(dist) & alive
-    if tracking_error is None:
-        if not known.any():
-            raise ValueError("No finite tracking distances to take a quantile of.")
-        tracking_error = float(np.quantile(dist[known], tracking_quantile))
-    tracking = known & (np.where(known, dist, 0.0) > tracking_error)
-    return {"wall": wall, "tracking": tracking, "any": wall | tracking}, float(tracking_error)
-
-
-def separation(
-    rec: InUseKL, failures: dict[str, np.ndarray], ks: Sequence[int]
-) -> list[dict[str, Any]]:
-    """ROC AUC of L_t as a predictor of a failure within the next k steps.
-
-    For every failure kind, k and context: the steps with a KL and a known label
-    (`failure_within`), the positives among them and the AUC (`roc_auc`).
-
-    Returns:
-      rows {"failure", "context", "k", "n", "positives", "auc"}.
-    """
-    alive = np.asarray(rec.log.alive, bool)
-    rows = []
-    for kind, fail in failures.items():
-        for k in ks:
-            label, known = failure_within(fail, alive, int(k))
-            for c in rec.contexts:
-                kl = rec.context_kl(c)
-                use = known & np.isfinite(kl)
-                rows.append(
-                    {
-                        "failure": kind,
-                        "context": c,
-                        "k": int(k),
-                        "n": int(use.sum()),
-                        "positives": int(label[use].sum()),
-                        "auc": roc_auc(kl[use], label[use]),
-                    }
-                )
-    return rows
 
 
 def calibration_starts(eval_env: Any, key: jax.Array, m: int):

@@ -27,7 +27,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import calibration, envs, evaluation, results_io
+from rdm_jax import calibration, envs, evaluation, failure_prediction, results_io
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 config_flags.DEFINE_config_file(
@@ -74,7 +74,7 @@ def main(argv):
     name = eval_env.name
     tracking = None
     if envs.env_name_from_dataset(name) in envs.MAZE_ENVS:
-        failures, tracking = calibration.maze_failures(
+        failures, tracking = failure_prediction.maze_failures(
             rec.log,
             name,
             tracking_error=f.tracking_error if f.tracking_error >= 0 else None,
@@ -86,7 +86,7 @@ def main(argv):
     ks = [int(k) for k in f.ks]
     edges = [int(e) for e in f.age_edges]
     # Also each context divided by the median KL of its plan-age bin ("<context>/age").
-    table = calibration.separation(calibration.with_age_normalized(rec, edges), failures, ks)
+    table = failure_prediction.separation(calibration.with_age_normalized(rec, edges), failures, ks)
     by_age = {
         c: {q: calibration.quantiles_by_age(rec, c, q, edges) for q in (0.5, 0.9, 0.99)}
         for c in rec.contexts

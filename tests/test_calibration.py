@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import toys
 
-from rdm_jax import calibration, evaluation, rollout
+from rdm_jax import calibration, evaluation, failure_prediction, rollout
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import replan as rp
 from rdm_jax.envs import mazes
@@ -85,23 +85,23 @@ def test_in_use_thresholds_and_quantiles_by_age():
 def test_failure_within_next_k_steps():
     fail = np.array([[0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 1, 0]], bool)
     alive = np.array([[1, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 0]], bool)
-    label, known = calibration.failure_within(fail, alive, 2)
+    label, known = failure_prediction.failure_within(fail, alive, 2)
     # Row 0: steps 0, 1 see the failure at 2 within 2 steps; steps 4, 5 have a window that
     # leaves the 6-step episode. Row 1 (5 steps): steps 2, 3 see step 4; 3 and 4 are cut.
     np.testing.assert_array_equal(label, [[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0]])
     np.testing.assert_array_equal(known, [[1, 1, 1, 1, 0, 0], [1, 1, 1, 1, 0, 0]])
     with pytest.raises(ValueError, match="k=0"):
-        calibration.failure_within(fail, alive, 0)
+        failure_prediction.failure_within(fail, alive, 0)
 
 
 def test_roc_auc_golden():
     # Positives score 0.35, 0.8; negatives 0.1, 0.4: of the 4 pairs, 3 are ordered right.
-    assert calibration.roc_auc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == 0.75
-    assert calibration.roc_auc([1.0, 1.0], [1, 0]) == 0.5  # a tie counts one half
-    assert calibration.roc_auc([3.0, 2.0, 1.0], [1, 0, 0]) == 1.0
-    assert math.isnan(calibration.roc_auc([1.0, 2.0], [1, 1]))
+    assert failure_prediction.roc_auc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == 0.75
+    assert failure_prediction.roc_auc([1.0, 1.0], [1, 0]) == 0.5  # a tie counts one half
+    assert failure_prediction.roc_auc([3.0, 2.0, 1.0], [1, 0, 0]) == 1.0
+    assert math.isnan(failure_prediction.roc_auc([1.0, 2.0], [1, 1]))
     with pytest.raises(ValueError, match="finite"):
-        calibration.roc_auc([np.nan, 1.0], [1, 0])
+        failure_prediction.roc_auc([np.nan, 1.0], [1, 0])
 
 
 def test_wall_distance_in_the_umaze():
@@ -137,12 +137,12 @@ def test_maze_failures_wall_contact_and_tracking_error():
     log = rollout.EpisodeLog(
         obs, zeros, zeros, zeros, alive, zeros, zeros, dist, zeros, zeros, zeros
     )
-    fails, thr = calibration.maze_failures(log, "maze2d-umaze", tracking_error=0.2)
+    fails, thr = failure_prediction.maze_failures(log, "maze2d-umaze", tracking_error=0.2)
     np.testing.assert_array_equal(fails["wall"], [[False, True, True, False]])
     np.testing.assert_array_equal(fails["tracking"], [[False, False, True, False]])
     np.testing.assert_array_equal(fails["any"], [[False, True, True, False]])
     assert thr == 0.2
     # Without an absolute threshold: the median of the taken steps' distances {0.1, 0.3}.
-    fails, thr = calibration.maze_failures(log, "maze2d-umaze", tracking_quantile=0.5)
+    fails, thr = failure_prediction.maze_failures(log, "maze2d-umaze", tracking_quantile=0.5)
     assert thr == pytest.approx(0.2)
     np.testing.assert_array_equal(fails["tracking"], [[False, False, True, False]])
