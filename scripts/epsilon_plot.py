@@ -20,7 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from rdm_jax import plotting, results_io
+from rdm_jax import plot_style, results_io
 
 
 def collect(workdir: str) -> list[dict]:
@@ -72,7 +72,7 @@ def main(argv: list[str]) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for setting in dict.fromkeys(r["setting"] for r in rows):
         pts = [r for r in rows if r["setting"] == setting]
-        color = plotting.METHOD_COLORS.get(pts[0]["method"])
+        color = plot_style.METHOD_COLORS.get(pts[0]["method"])
         style = "--" if setting.startswith("dd-s8") else "-"
         ax.errorbar(
             [r["epsilon"] for r in pts],

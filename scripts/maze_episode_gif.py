@@ -11,7 +11,7 @@ Runs ONE episode (seed `--seed`, episode 0: key fold_in(PRNGKey(seed), 0)) as
 `log_plans=True, plan_episodes=1`. With the default seed 100 this is the episode that
 `python -m experiments.evaluate` runs as (seed 100, episode 0).
 
-Writes `--out` (the GIF; `plotting.maze_episode_frames`, every `--every`-th step and the
+Writes `--out` (the GIF; `maze_plots.maze_episode_frames`, every `--every`-th step and the
 last, `--size` pixels square) and `episode.json` next to it: return, normalized score,
 length, decision counts, diffusion steps, thresholds (and the calibration they came from),
 the GIF's frames and bytes, timing, the flags and the command line (repository-relative
@@ -38,7 +38,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import envs, evaluation, plotting, results_io
+from rdm_jax import envs, evaluation, maze_plots, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs import mazes, render
@@ -154,7 +154,7 @@ def run_episode_gif(
     decisions = np.asarray(log.decision[0])[alive]  # [T]
     goal = goal_of(env_name, loaded.config.condition, plans)
     title = f"{eval_env.name} {opts.method}, seed {opts.seed}"
-    frames = plotting.maze_episode_frames(
+    frames = maze_plots.maze_episode_frames(
         env_name, executed, plans, decisions, goal, every=opts.every, size_px=opts.size, title=title
     )
     clock.append(("frames", time.perf_counter()))

@@ -21,7 +21,7 @@ import pytest
 import toys
 from toys import DIM, IDENTITY, X_STAR, H, N
 
-from rdm_jax import calibration, evaluation, plotting, results_io, rollout, scheduler
+from rdm_jax import calibration, evaluation, maze_plots, plotting, results_io, rollout, scheduler
 from rdm_jax import planner as planner_lib
 from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
@@ -394,7 +394,7 @@ def test_plots_write_pngs(result, tmp_path):
     np.testing.assert_array_equal(steps, [0, H - 1])  # first plan and the exhausted replan
     plans = np.asarray(log.plan[0][steps])  # [2, H, 2]
     _png_ok(
-        plotting.plot_maze_plans(
+        maze_plots.plot_maze_plans(
             str(tmp_path / "m.png"),
             "umaze",
             log.obs[0],
@@ -407,13 +407,13 @@ def test_plots_write_pngs(result, tmp_path):
     with pytest.raises(ValueError, match=r"must both be \[T\]"):
         plotting.plot_kl_curve(str(tmp_path / "x.png"), log.kl, log.decision[0])
     with pytest.raises(ValueError, match=r"\[K, H, 2\]"):
-        plotting.plot_maze_plans(
+        maze_plots.plot_maze_plans(
             str(tmp_path / "x.png"), "umaze", log.obs[0], plans[0], steps, steps
         )
     with pytest.raises(ValueError, match="no summary rows"):
         plotting.plot_budget(str(tmp_path / "x.png"), [])
     with pytest.raises(ValueError, match="Unknown maze"):
-        plotting.plot_maze_plans(str(tmp_path / "x.png"), "tiny", log.obs[0], plans, steps, steps)
+        maze_plots.plot_maze_plans(str(tmp_path / "x.png"), "tiny", log.obs[0], plans, steps, steps)
 
 
 def test_maze_episode_frames_draw_the_episode_step_by_step():
@@ -421,25 +421,25 @@ def test_maze_episode_frames_draw_the_episode_step_by_step():
     executed = np.stack([np.linspace(1.0, 3.0, t_len), np.ones(t_len)], axis=1)  # [T, 2]
     plans = executed[:, None, :] + np.linspace(0.0, 0.6, h)[None, :, None] * [0.0, 1.0]
     decisions = np.array([2, 0, 0, 1, 0, 2, 0])  # scratch, keep, keep, future, keep, scratch
-    frames = plotting.maze_episode_frames(
+    frames = maze_plots.maze_episode_frames(
         "umaze", executed, plans, decisions, np.array([3.0, 1.0]), every=3, size_px=96
     )
     assert frames.shape == (3, 96, 96, 3) and frames.dtype == np.uint8  # steps 0, 3, 6
     assert all(not np.array_equal(frames[i], frames[i + 1]) for i in range(2))
-    every_step = plotting.maze_episode_frames("umaze", executed, plans, decisions, size_px=64)
+    every_step = maze_plots.maze_episode_frames("umaze", executed, plans, decisions, size_px=64)
     assert every_step.shape == (t_len, 64, 64, 3)
     # The last step is always drawn: T = 7, every = 4 -> steps 0, 4, 6.
-    assert len(plotting.maze_episode_frames("umaze", executed, plans, decisions, every=4)) == 3
+    assert len(maze_plots.maze_episode_frames("umaze", executed, plans, decisions, every=4)) == 3
     with pytest.raises(ValueError, match=r"plans_xy \(6, 4, 2\).*\[T, H, 2\]"):
-        plotting.maze_episode_frames("umaze", executed, plans[1:], decisions)
+        maze_plots.maze_episode_frames("umaze", executed, plans[1:], decisions)
     with pytest.raises(ValueError, match=r"executed_xy \(7, 3\)"):
-        plotting.maze_episode_frames("umaze", np.zeros((t_len, 3)), plans, decisions)
+        maze_plots.maze_episode_frames("umaze", np.zeros((t_len, 3)), plans, decisions)
     with pytest.raises(ValueError, match=r"decisions \(6,\)"):
-        plotting.maze_episode_frames("umaze", executed, plans, decisions[1:])
+        maze_plots.maze_episode_frames("umaze", executed, plans, decisions[1:])
     with pytest.raises(ValueError, match=r"goal_xy \(3,\)"):
-        plotting.maze_episode_frames("umaze", executed, plans, decisions, np.zeros(3))
+        maze_plots.maze_episode_frames("umaze", executed, plans, decisions, np.zeros(3))
     with pytest.raises(ValueError, match="every=0"):
-        plotting.maze_episode_frames("umaze", executed, plans, decisions, every=0)
+        maze_plots.maze_episode_frames("umaze", executed, plans, decisions, every=0)
 
 
 def test_json_writer_rejects_nothing_and_cleans_nan(tmp_path):
