@@ -23,6 +23,7 @@ import dataclasses
 import json
 import resource
 import statistics
+import sys
 import time
 
 import jax
@@ -37,8 +38,8 @@ from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
+from rdm_jax import provenance, rollout, scheduler
 from rdm_jax import replan as rp
-from rdm_jax import rollout, scheduler
 from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import BACKENDS, PhysicsBackend, make
 from rdm_jax.envs.wrappers import StochasticActionWrapper
@@ -85,6 +86,13 @@ _IGNORE_DONE = flags.DEFINE_bool(
 _REPEATS = flags.DEFINE_integer(
     "repeats", 1, "Timed runs per runner (wall_s is their median; the first run is timed too)."
 )
+_SETTING = flags.DEFINE_string(
+    "setting",
+    None,
+    "With --checkpoint: META:NAME, the replanning setting NAME of a sweep's meta.json (its "
+    "thresholds included, so no calibration), e.g. results/hopper-medium-expert/sweep/"
+    "stochastic_table/meta.json:rdm-f0.122-s0.282.",
+)
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
@@ -103,6 +111,23 @@ def make_env(name: str, physics: str, backend: str = "mjx", threads: int | None 
     return make(name, backend, physics=physics, **(dict(num_threads=threads) if native else {}))
 
 
+def setting_from_meta(spec: str) -> rp.ReplanConfig:
+    """`ReplanConfig` of `META:NAME`: the setting NAME recorded in a sweep's meta.json.
+
+    Raises:
+      ValueError: `spec` has no ':', or NAME is not among the file's settings.
+    """
+    path, sep, name = spec.rpartition(":")
+    if not sep:
+        raise ValueError(f"--setting={spec!r}; expected META_JSON:SETTING_NAME.")
+    with open(path) as f:
+        settings = json.load(f)["settings"]
+    if name not in settings:
+        raise ValueError(f"Setting {name!r} is not in {path}; it has {sorted(settings)}.")
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in settings[name].items()}
+    return rp.ReplanConfig(**fields)
+
+
 def build_trained(
     path: str,
     physics: str,
@@ -110,16 +135,22 @@ def build_trained(
     quantiles: tuple[float, float],
     backend: str = "mjx",
     threads: int | None = None,
+    setting: str | None = None,
 ):
-    """Env, calibrated RDM planner and params of a trained locomotion checkpoint.
+    """Env, RDM planner and params of a trained locomotion checkpoint.
 
-    The replanning settings are experiments/configs/locomotion.py's RDM settings (N_s, N_f,
-    I, guidance, target return); the thresholds are `quantiles` of fresh-plan KL.
+    Without `setting`, the replanning settings are experiments/configs/locomotion.py's RDM
+    settings (N_s, N_f, I, guidance, target return) and the thresholds are `quantiles` of
+    fresh-plan KL; with `setting` (META:NAME), a sweep's recorded setting as it ran.
     """
     loaded = ckpt.load_checkpoint(path)
     mc = loaded.config
     env = StochasticActionWrapper(make_env(mc.env_name, physics, backend, threads), epsilon)
     model = model_lib.build_model(mc)
+    if setting:
+        cfg = setting_from_meta(setting)
+        planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
+        return env, planner, loaded.params, (cfg.future_threshold, cfg.scratch_threshold)
     cfg = locomotion.get_config()
     base = from_config.replan_config(cfg, "rdm")
     return _calibrated(env, model, loaded.normalizers, loaded.params, base, quantiles)
@@ -225,7 +256,9 @@ def main(argv):
     q = tuple(float(x) for x in _QUANTILES.value)
     physics = (_BACKEND.value, _THREADS.value)
     if _CHECKPOINT.value:
-        built = build_trained(_CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q, *physics)
+        built = build_trained(
+            _CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q, *physics, _SETTING.value
+        )
         net = _CHECKPOINT.value.rstrip("/")
     else:
         built = build(_NET.value, _PHYSICS.value, _EPSILON.value, q, *physics)
@@ -244,7 +277,7 @@ def main(argv):
         row.update(backend=_BACKEND.value, threads=_THREADS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
         row.update(kw if name == "scheduler" else dict(env_slots=None, min_rows=None))
-        row.update(ignore_done=_IGNORE_DONE.value)
+        row.update(ignore_done=_IGNORE_DONE.value, setting=_SETTING.value)
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}
@@ -267,7 +300,8 @@ def main(argv):
     if _JSON.value:
         env_info = device_info()
         with open(_JSON.value, "w") as f:
-            json.dump(dict(env=env_info, thresholds=thresholds, rows=rows), f, indent=1)
+            meta = provenance.provenance(sys.argv)
+            json.dump(dict(env=env_info, meta=meta, thresholds=thresholds, rows=rows), f, indent=1)
 
 
 if __name__ == "__main__":
