@@ -21,6 +21,8 @@ if ! python3 -c "import mujoco" 2>/dev/null; then
   export PYTHONPATH=/tmp/site:$PWD
 fi
 export PYTHONUNBUFFERED=1
+# Parallel trainers share one GPU: JAX would preallocate 75 % of it in each process.
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.15}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 mkdir -p /tmp/rdm/data /tmp/rdm/wd /tmp/rdm/export
 
@@ -28,16 +30,20 @@ job() { # name maze rule [config overrides...]
   local name=$1 maze=$2 rule=$3
   shift 3
   local data="/tmp/rdm/data/maze2d-$maze-$rule.hdf5"
-  JAX_PLATFORMS=cpu python3 experiments/make_dataset.py --dataset="maze2d-$maze" \
+  # A rerun on the same machine reuses the data and resumes training from the workdir.
+  [ -f "$data" ] || JAX_PLATFORMS=cpu python3 experiments/make_dataset.py --dataset="maze2d-$maze" \
     --waypoint_rule="$rule" --out="$data" ${NUM_STEPS:+--num_steps=$NUM_STEPS} >"/tmp/rdm/gen_$name.log" 2>&1
-  echo "data $name done at $(($(date +%s) - T0)) s, rc $?"
+  echo "data $name ready at $(($(date +%s) - T0)) s, rc $?"
+  rm -rf "/tmp/rdm/export/maze2d-$name-reference"
   local left=$((WALL - ($(date +%s) - T0) - 45))
   python3 -m experiments.train --config="experiments/configs/maze2d_reference.py:$maze" \
     --config.dataset="$data" --workdir="/tmp/rdm/wd/$name" \
-    --config.train.log_every=1000 --config.train.save_every=5000 --max_wall_s="$left" \
+    --config.train.steps_per_call=20 --config.train.log_every=500 --config.train.save_every=2500 \
+    --max_wall_s="$left" \
     --tensorboard=False --export_dir="/tmp/rdm/export/maze2d-$name-reference" "$@" \
     >"/tmp/rdm/train_$name.log" 2>&1
   echo "train $name done at $(($(date +%s) - T0)) s, rc $?"
+  rm -f "$OUT_DIR/maze2d-$name.tgz"
   tar -czf "$OUT_DIR/maze2d-$name.tgz" -C /tmp/rdm "export/maze2d-$name-reference" \
     "wd/$name/train_history.json" "data/maze2d-$maze-$rule.hdf5.card.json" 2>/dev/null
 }
