@@ -213,11 +213,12 @@ def time_runner(name, env, planner, params, keys, steps, slots=None, repeats=1, 
     t0 = time.perf_counter()
     compiled = fn.lower(params, keys).compile()  # AOT: compile apart from the timed run
     compile_s = time.perf_counter() - t0
-    runs = []
+    runs, cpu = [], []
     for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(compiled(params, keys))
         runs.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     wall = statistics.median(runs)
     if name == "scheduler":
         log, stats = out
@@ -232,6 +233,7 @@ def time_runner(name, env, planner, params, keys, steps, slots=None, repeats=1, 
         compile_s=compile_s,
         wall_s=wall,
         runs_s=runs,
+        cpu_s=cpu,  # process CPU time of each run; below its wall time the core was shared
         env_steps=env_steps,
         env_steps_per_s=env_steps / wall,
         forwards_needed=needed,

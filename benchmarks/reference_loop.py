@@ -319,7 +319,8 @@ def run(planner: ReferenceRDM, env, episodes: int, steps: int, epsilon: float, s
         episodes=episodes,
         steps=steps,
         wall_s=wall,
-        cpu_over_wall=cpu / wall,  # below 1: the core was shared
+        cpu_s=cpu,  # process CPU time; below wall_s the core was shared
+        cpu_over_wall=cpu / wall,
         env_steps=n,
         env_steps_per_s=n / wall,
         decisions=n,  # one replanning decision per env step
