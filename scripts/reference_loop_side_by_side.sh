@@ -10,6 +10,7 @@
 # meta.json into out (the runs' logs go to a temporary folder). ~12 min on a 2-core EPYC.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"  # this checkout's rdm_jax, not an install's
 out="${1:-results/benchmarks/cpu/$(date -u +%Y-%m-%d)-reference-loop}"
 tp="${TORCH_PYTHON:-.venv-torch/bin/python}"
 core="${CORE:-1}"
