@@ -162,8 +162,9 @@ def main(argv):
             rs = core.start(kind, pstate, ob._replace(plan_key=jax.random.fold_in(ob.plan_key, j)))
 
             def inner(i, x):
-                tt = rs.n - 1 - i
-                return core.reverse(rs, core.model_x0(params, x, tt[None]), x, tt)
+                r = rs.n - i
+                tt = planner_lib.step_index(rs.steps, r)
+                return core.reverse(rs, core.model_x0(params, x, tt[None]), x, r)
 
             out = jax.lax.fori_loop(0, rs.n, inner, rs.x)
             return acc + out[0, 0, 0], ob

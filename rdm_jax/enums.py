@@ -104,3 +104,13 @@ def parse(cls: type[E], value: str, what: str) -> E:
     except ValueError:
         allowed = tuple(m.value for m in cls)
         raise ValueError(f"Unknown {what} {value!r}; expected one of {allowed}.") from None
+
+
+class Sampler(enum.StrEnum):
+    """How a plan update runs its reverse steps (`ReplanConfig.sampler`)."""
+
+    # Ancestral DDPM (Ho et al. 2020): every network index, posterior variance β̃ (Diffuser).
+    DDPM = "ddpm"
+    # DDIM (Song et al. 2021, eq. 12) on a strided table (`diffusion.strided_steps`), noise
+    # σ scaled by η (0: deterministic; 1: the respaced ancestral DDPM).
+    DDIM = "ddim"

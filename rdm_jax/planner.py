@@ -31,7 +31,7 @@ from flax import struct
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
-from rdm_jax.enums import Condition, Controller, GoalTiming, KLContext, parse
+from rdm_jax.enums import Condition, Controller, GoalTiming, KLContext, Sampler, parse
 
 CONTROLLERS = tuple(c.value for c in Controller)
 
@@ -118,8 +118,9 @@ class ReplanStart(NamedTuple):
     """The start of a plan update: denoise `x` [1, H, D] for `n` steps with `inpaint`.
 
     `x` is the iterate the first denoising step reads: the noised plan with the inpainting
-    already applied; the steps run at network indices n − 1, …, 0 (a repair's noise level
-    and n differ with `repair_depth` "release"). `index` is the plan position of the
+    already applied; the steps run at network indices steps[n − 1], …, steps[0]
+    (`step_index`; with sampler "ddpm" n − 1, …, 0; a repair's noise level and the top
+    index differ with `repair_depth` "release"). `index` is the plan position of the
     current state once the update is done.
     """
 
@@ -128,6 +129,13 @@ class ReplanStart(NamedTuple):
     inpaint: diff.Inpaint
     loop_key: jax.Array
     index: jax.Array
+    # [L] int32 network indices of the steps, ascending (`ReplanConfig.step_table`).
+    steps: jax.Array
+
+
+def step_index(steps: jax.Array, r: jax.Array) -> jax.Array:
+    """[] int32 network index of an update's step when r steps remain (r = n, …, 1)."""
+    return steps[jnp.maximum(r - 1, 0)]
 
 
 class PlannerCore(NamedTuple):
@@ -146,8 +154,9 @@ class PlannerCore(NamedTuple):
     * `start(kind, state, ob) -> ReplanStart` (its `x` already inpainted);
     * `model_x0(params, x [R, H, D], t [R], kl=False) -> [R, H, D]` (τ⁰ estimates: guided,
       or the likelihood's model for the rows `kl` marks, `ReplanConfig.kl_guidance`);
-    * `reverse(rs, x0_hat [1, H, D], x [1, H, D], t) -> [1, H, D]`: one ancestral step from
-      network index t with the update's key and inpainting;
+    * `reverse(rs, x0_hat [1, H, D], x [1, H, D], r) -> [1, H, D]`: the update's step when
+      r steps remain (from network index `step_index(rs.steps, r)`; ancestral, or DDIM to
+      the next lower index of the table), with the update's key and inpainting;
     * `finish(params, state, ob, kl, decision, new_plan, index) -> (action, state, info)`.
     """
 
@@ -279,6 +288,8 @@ def make_planner(
     for i, b in enumerate(branches):
         branch_of[int(b)] = i
     table = rp.forwards_table(config, passes)
+    # [L] int32 step tables of each plan update (`ReplanConfig.step_table`).
+    tables = {k: jnp.asarray(config.step_table(k)) for k in rp.Decision}
     kl_forwards = len(config.kl_steps) * kl_passes if config.uses_likelihood else 0
     obs_slice = slice(o, o + n_obs)
 
@@ -438,7 +449,8 @@ def make_planner(
             x = jnp.zeros((h, d), jnp.float32).at[0, obs_slice].set(ob.s)
             inpaint = inpaint_for(x, 0, ob.g, new_goal_index(kind, state))
             st = diff.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
-            return ReplanStart(st.x, jnp.int32(config.n_scratch), inpaint, st.loop_key, zero)
+            n = config.update_steps(kind)
+            return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, zero, tables[kind])
         if kind == rp.Decision.FUTURE:
             # (s̄_k, s_{k+1}, ..., s_H, s_H, ...): executed states dropped, s̄_k fixed at 0.
             x = rp.shift_plan(ob.plan, state.index).at[0, obs_slice].set(ob.s)
@@ -458,24 +470,45 @@ def make_planner(
         inpaint = inpaint_for(x, fixed_until, ob.g, new_goal_index(kind, state))
         # Noised to paper step `level`, then n denoising steps (`ReplanConfig.repair_depth`):
         # level = n (the paper), or the release's n // 3 + 1 with n steps still run.
-        level, n = config.repair_levels(n)
+        # With sampler "ddim", `update_steps` strided steps over the same span.
+        level, _ = config.repair_levels(n)
         st = diff.repair_start(
             dif.schedule, ob.plan_key, x[None], level, config.renoise_scale, inpaint
         )
-        return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index)
+        n = config.update_steps(kind)
+        return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index, tables[kind])
 
-    def reverse(rs: ReplanStart, x0_hat: jax.Array, x: jax.Array, t: jax.Array) -> jax.Array:
-        """One ancestral step of update `rs` from network index t: [1, H, D] → [1, H, D]."""
-        return diff.reverse_step(
-            dif.schedule, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint
+    def reverse(rs: ReplanStart, x0_hat: jax.Array, x: jax.Array, r: jax.Array) -> jax.Array:
+        """Update `rs`'s step when r steps remain: [1, H, D] → [1, H, D].
+
+        "ddpm": the ancestral step from network index t = step_index(rs.steps, r); "ddim":
+        the DDIM step from t to the table's next lower index (−1, the clean plan, at r = 1).
+        """
+        t = step_index(rs.steps, r)
+        if config.sampler == Sampler.DDPM:
+            return diff.reverse_step(
+                dif.schedule, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint
+            )
+        t_prev = jnp.where(r >= 2, step_index(rs.steps, r - 1), -1)
+        return diff.ddim_step(
+            dif.schedule,
+            rs.loop_key,
+            x0_hat,
+            x,
+            t,
+            t_prev,
+            config.eta,
+            config.temperature,
+            rs.inpaint,
         )
 
     def run_update(params, rs: ReplanStart) -> jax.Array:
-        """Denoises `rs.x` for `rs.n` steps (network indices n−1 … 0): [1, H, D]."""
+        """Denoises `rs.x` for `rs.n` steps (network indices steps[n−1] … steps[0])."""
 
         def body(i, x):
-            t = rs.n - 1 - i
-            return reverse(rs, model_x0(params, x, t[None]), x, t)
+            r = rs.n - i
+            t = step_index(rs.steps, r)
+            return reverse(rs, model_x0(params, x, t[None]), x, r)
 
         return jax.lax.fori_loop(0, rs.n, body, rs.x)
 

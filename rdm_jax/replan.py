@@ -159,14 +159,12 @@ def shift_plan(plan: jax.Array, index: jax.Array, keep_before: jax.Array | int =
 
 
 def forwards_of(config: ReplanConfig, decision: Decision, passes: int) -> int:
-    """Per-sample denoiser forwards of one plan update (`passes` = 2 with guidance)."""
-    steps = {
-        Decision.KEEP: 0,
-        Decision.FUTURE: config.n_future,
-        Decision.SCRATCH: config.n_scratch,
-        Decision.PAST: config.n_past,
-    }[decision]
-    return steps * passes
+    """Per-sample denoiser forwards of one plan update (`passes` = 2 with guidance).
+
+    The reverse steps the update runs (`ReplanConfig.update_steps`: N_s, N_f, N_p with
+    "ddpm"; the strided counts with "ddim") × passes.
+    """
+    return config.update_steps(decision) * passes
 
 
 def forwards_table(config: ReplanConfig, passes: int) -> np.ndarray:

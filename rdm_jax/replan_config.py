@@ -36,13 +36,15 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import types
 
 import jax
 import numpy as np
 from flax import struct
 
-from rdm_jax.enums import GoalTiming, KLContext, Method, parse
+from rdm_jax import diffusion
+from rdm_jax.enums import GoalTiming, KLContext, Method, Sampler, parse
 
 # The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
 MIN_KL_STEP = 2
@@ -198,6 +200,23 @@ class ReplanConfig:
     goal_timing: GoalTiming = GoalTiming.END
     min_goal_steps: int = 16  # "kept": the goal's earliest position after the current state.
     renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
+    # How every plan update runs its reverse steps (`enums.Sampler`). "ddpm": the ancestral
+    # step at every network index (n_scratch, N_f, N_p steps; the rdm_jax default, bit for
+    # bit). "ddim": DDIM (Song et al. 2021, eq. 12) on the strided tables of
+    # `diffusion.strided_steps` ("trailing" spacing), `sample_steps` / `repair_steps` steps.
+    sampler: Sampler = Sampler.DDPM
+    # sampler "ddim": S, the reverse steps of a plan from scratch, evenly spaced over the
+    # n_scratch network indices; 0 = all n_scratch. Must be 0 with "ddpm".
+    sample_steps: int = 0
+    # sampler "ddim": the reverse steps of a repair that spans n = N_f (N_p) indices. 0 = the
+    # scratch plans' stride, ceil(n · S / n_scratch) steps (a repair then moves through the
+    # noise levels at the step size a plan from scratch does); k > 0 = min(k, n) steps. Must
+    # be 0 with "ddpm".
+    repair_steps: int = 0
+    # sampler "ddim": η in [0, 1], the noise of each step (0: deterministic given the start;
+    # 1: the respaced ancestral DDPM); the noise is further scaled by `temperature`. Must be
+    # 0 with "ddpm" (its noise is the posterior variance).
+    eta: float = 0.0
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
     target_return: float = 0.9  # returns condition, in the dataset's scaled units.
 
@@ -217,6 +236,28 @@ class ReplanConfig:
         object.__setattr__(
             self, "repair_depth", parse(RepairDepth, self.repair_depth, "repair_depth")
         )
+        object.__setattr__(self, "sampler", parse(Sampler, self.sampler, "sampler"))
+        for name in ("sample_steps", "repair_steps"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                raise ValueError(
+                    f"{name} must be an integer >= 0 (0 = the default count); got "
+                    f"{getattr(self, name)!r}."
+                )
+        if self.sampler == Sampler.DDPM:
+            for name in ("sample_steps", "repair_steps", "eta"):
+                if getattr(self, name) != 0:
+                    raise ValueError(
+                        f"{name}={getattr(self, name)!r} needs sampler='ddim'; sampler='ddpm' "
+                        f"runs every step (expected {name}=0, or sampler='ddim' with eta=1 "
+                        "for the strided ancestral sampler)."
+                    )
+        if not 0.0 <= self.eta <= 1.0:
+            raise ValueError(f"eta must lie in [0, 1]; got {self.eta!r}.")
+        if self.sample_steps > self.n_scratch:
+            raise ValueError(
+                f"sample_steps (S={self.sample_steps}) exceeds n_scratch "
+                f"(N_s={self.n_scratch}); expected 0 <= S <= N_s."
+            )
         for name in ("n_scratch", "n_future", "n_past"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}.")
@@ -301,6 +342,58 @@ class ReplanConfig:
         if self.repair_depth == RepairDepth.RELEASE:
             return n // 3 + 1, n  # the release's q_sample index n // 3 is paper step n//3 + 1
         return n, n
+
+    def update_steps(self, decision: Decision) -> int:
+        """Reverse steps (denoiser evaluations per pass) of one plan update of `decision`.
+
+        "ddpm": n_scratch, N_f, N_p. "ddim": S (`sample_steps`, 0 = n_scratch) for a plan
+        from scratch; for a repair spanning n indices, `repair_steps` (capped at n) or
+        ceil(n · S / n_scratch). KEEP: 0.
+        """
+        decision = Decision(decision)
+        if decision == Decision.KEEP:
+            return 0
+        n = {
+            Decision.SCRATCH: self.n_scratch,
+            Decision.FUTURE: self.n_future,
+            Decision.PAST: self.n_past,
+        }[decision]
+        if self.sampler == Sampler.DDPM:
+            return n
+        s = self.sample_steps or self.n_scratch
+        if decision == Decision.SCRATCH:
+            return s
+        if self.repair_steps:
+            return min(self.repair_steps, n)
+        return max(1, min(n, math.ceil(n * s / self.n_scratch)))
+
+    @property
+    def table_length(self) -> int:
+        """Length of every update's step table (`step_table`): the longest span."""
+        return max(self.n_scratch, self.n_future, self.n_past)
+
+    def step_table(self, decision: Decision) -> np.ndarray:
+        """[table_length] int32: network indices of an update's reverse steps, ascending.
+
+        Entry r − 1 is the index of the step run when r steps remain (r = `update_steps`,
+        …, 1); a DDIM step from entry r − 1 goes to entry r − 2 (the clean plan at r = 1).
+        The span is n_scratch (scratch) or N_f / N_p (repairs; with `repair_depth`
+        "release" too, as its n steps start at index n − 1). "ddpm": 0, 1, …; "ddim":
+        `diffusion.strided_steps(span, update_steps)`. Entries past `update_steps` are unused.
+        """
+        decision = Decision(decision)
+        table = np.arange(self.table_length, dtype=np.int32)
+        if decision == Decision.KEEP or self.sampler == Sampler.DDPM:
+            return table
+        span = {
+            Decision.SCRATCH: self.n_scratch,
+            Decision.FUTURE: self.n_future,
+            Decision.PAST: self.n_past,
+        }[decision]
+        k = self.update_steps(decision)
+        table[:k] = diffusion.strided_steps(span, k)
+        table[k:] = table[k - 1]
+        return table
 
     @property
     def periodic(self) -> bool:

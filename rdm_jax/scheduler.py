@@ -77,6 +77,7 @@ class Slot(NamedTuple):
     inpaint: diff.Inpaint
     loop_key: jax.Array
     new_index: jax.Array  # int32 plan index once the update is done
+    steps: jax.Array  # [L] int32 network indices of the update's steps (`ReplanStart.steps`)
     pending: Any  # (action, PlannerState, StepInfo) of a decided step waiting in ACT
 
 
@@ -143,7 +144,8 @@ def make_scheduler(
     kl_passes = planner.kl_forwards // n_levels if n_levels else 0  # per likelihood row
     t_max = episode_length
     # Worst case per env step: a full likelihood check, the largest update, one idle tick.
-    per_episode = t_max * (n_levels + max(config.n_scratch, config.n_future, config.n_past) + 1)
+    longest = max(config.update_steps(k) for k in rp.Decision)
+    per_episode = t_max * (n_levels + longest + 1)
 
     def goal_of(env_state):
         return goal_fn(env_state) if goal_fn is not None else None
@@ -164,6 +166,7 @@ def make_scheduler(
             inpaint=rs.inpaint,
             loop_key=rs.loop_key,
             new_index=rs.index,
+            steps=rs.steps,
         )
 
     def after_observe(params, fields, pstate, ob):
@@ -199,22 +202,21 @@ def make_scheduler(
         """This episode's network row: a likelihood level or a reverse step ([1, H, D], [1])."""
         j = jnp.minimum(slot.kl_j, n_levels - 1)
         xk, tk = core.kl_input(slot.ob, j) if n_levels else (slot.x, jnp.zeros((1,), jnp.int32))
-        t_den = jnp.maximum(slot.remaining - 1, 0)
+        t_den = planner_lib.step_index(slot.steps, slot.remaining)
         in_kl = slot.phase == KL
         return jnp.where(in_kl, xk, slot.x), jnp.where(in_kl, tk, t_den[None])
 
     def think(params, slot: Slot, row_x, row_t, x0_hat):
         """Consumes the network's τ⁰ estimate x0_hat [1, H, D] of the row; maybe acts."""
-        t_den = jnp.maximum(slot.remaining - 1, 0)
         in_kl = slot.phase == KL
         level_kl = core.kl_value(slot.ob, row_x, row_t, x0_hat)[0]
         kl_acc = slot.kl_acc + jnp.where(in_kl, level_kl, 0.0)
         kl_j = slot.kl_j + in_kl.astype(jnp.int32)
         in_den = slot.phase == DENOISE
         update = planner_lib.ReplanStart(
-            slot.x, slot.remaining, slot.inpaint, slot.loop_key, slot.new_index
+            slot.x, slot.remaining, slot.inpaint, slot.loop_key, slot.new_index, slot.steps
         )
-        x_new = core.reverse(update, x0_hat, slot.x, t_den)
+        x_new = core.reverse(update, x0_hat, slot.x, slot.remaining)
         remaining = slot.remaining - in_den.astype(jnp.int32)
         fields = slot._asdict()
         fields.update(kl_acc=kl_acc, kl_j=kl_j, x=jnp.where(in_den, x_new, slot.x))

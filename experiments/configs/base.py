@@ -98,6 +98,12 @@ def get_config() -> ml_collections.ConfigDict:
     c.replan.goal_timing = "end"
     c.replan.min_goal_steps = 16  # "kept": the goal at least this many steps ahead.
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
+    # Reverse steps: "ddpm" (ancestral, every step) or "ddim" (strided DDIM, Song et al.).
+    c.replan.sampler = "ddpm"
+    c.replan.sample_steps = 0  # ddim: steps S of a plan from scratch (0: all n_scratch).
+    # ddim: steps of a repair over N_f (N_p); 0: the scratch stride, ceil(N_f * S / N_s).
+    c.replan.repair_steps = 0
+    c.replan.eta = 0.0  # ddim: eta in [0, 1] (0: deterministic, 1: respaced ancestral).
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
     c.replan.target_return = 0.9  # returns condition (returns planners only).
 
