@@ -38,7 +38,7 @@ from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
-from rdm_jax import provenance, rollout, scheduler
+from rdm_jax import provenance, rollout, scheduler, sharding
 from rdm_jax import replan as rp
 from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import BACKENDS, PhysicsBackend, make
@@ -92,6 +92,12 @@ _SETTING = flags.DEFINE_string(
     "With --checkpoint: META:NAME, the replanning setting NAME of a sweep's meta.json (its "
     "thresholds included, so no calibration), e.g. results/hopper-medium-expert/sweep/"
     "stochastic_table/meta.json:rdm-f0.122-s0.282.",
+)
+_SHARD = flags.DEFINE_bool(
+    "shard",
+    False,
+    "Split the batch over all devices (sharding.shard_batched): on a CPU with "
+    "XLA_FLAGS=--xla_force_host_platform_device_count=<cores>, one runner per core.",
 )
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
@@ -201,15 +207,20 @@ def _calibrated(env, model, norms, params, base: rp.ReplanConfig, quantiles):
     return env, planner_lib.make_planner(model, norms, cfg), params, (future, scratch)
 
 
-def time_runner(name, env, planner, params, keys, steps, slots=None, repeats=1, **scheduler_kw):
+def time_runner(
+    name, env, planner, params, keys, steps, slots=None, repeats=1, shard=False, **scheduler_kw
+):
     """AOT-compiles one runner, then times `repeats` runs of it (median); returns a result row.
 
+    shard: split the batch over all devices (`sharding.shard_batched`).
     scheduler_kw: `env_slots` / `min_rows` of `scheduler.make_scheduler`.
     """
     if name == "scheduler":
         fn = scheduler.make_scheduler(env, planner, steps, slots=slots, **scheduler_kw)
     else:
         fn = rollout.make_runner(env, planner, steps, mode=name)
+    if shard:
+        fn = sharding.shard_batched(fn, sharding.make_mesh())
     t0 = time.perf_counter()
     compiled = fn.lower(params, keys).compile()  # AOT: compile apart from the timed run
     compile_s = time.perf_counter() - t0
@@ -222,7 +233,7 @@ def time_runner(name, env, planner, params, keys, steps, slots=None, repeats=1, 
     wall = statistics.median(runs)
     if name == "scheduler":
         log, stats = out
-        needed, executed = int(stats.rows_needed), int(stats.rows_executed)
+        needed, executed = int(np.sum(stats.rows_needed)), int(np.sum(stats.rows_executed))
     else:
         log = out
         s = rollout.summarize(jax.tree.map(np.asarray, log), planner, name)
@@ -273,13 +284,23 @@ def main(argv):
     for name in _RUNNERS.value:
         kw = dict(env_slots=_ENV_SLOTS.value, min_rows=_MIN_ROWS.value)
         row = time_runner(
-            name, env, planner, params, keys, _STEPS.value, _SLOTS.value, _REPEATS.value, **kw
+            name,
+            env,
+            planner,
+            params,
+            keys,
+            _STEPS.value,
+            _SLOTS.value,
+            _REPEATS.value,
+            _SHARD.value,
+            **kw,
         )
         row.update(net=net, batch=_BATCH.value, steps=_STEPS.value, physics=_PHYSICS.value)
         row.update(backend=_BACKEND.value, threads=_THREADS.value)
         row.update(slots=_SLOTS.value if name == "scheduler" else None)
         row.update(kw if name == "scheduler" else dict(env_slots=None, min_rows=None))
         row.update(ignore_done=_IGNORE_DONE.value, setting=_SETTING.value)
+        row.update(shard=_SHARD.value, devices=jax.device_count())
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}

@@ -206,3 +206,50 @@ def run_sharded(
     same episode_fn and batch size do not retrace (the cache keeps episode_fn alive).
     """
     return _cached_runner(episode_fn, mesh, mode)(params, keys)
+
+
+def shard_batched(
+    run: Callable[[Any, jax.Array], Any], mesh: Mesh
+) -> Callable[[Any, jax.Array], Any]:
+    """Splits any batched runner `run(params, keys [B]) -> outputs` over `mesh`.
+
+    For runners that batch episodes themselves, such as the scheduler
+    (`scheduler.make_scheduler`: `(EpisodeLog [B, T, ...], ScheduleStats)`): each device
+    runs `run` on its contiguous block of B / n keys, so a CPU with n host devices
+    (`XLA_FLAGS=--xla_force_host_platform_device_count=n`) steps n schedulers in parallel,
+    one per core. Outputs with a leading axis are taken as batch-major and concatenated in
+    device order (the order of `keys`); scalar outputs (the scheduler's totals) come back
+    as [n], one per device. Each device's block is its own batch, so its network calls are
+    B / n rows wide: results equal those of `run` on each block alone, not of one run over
+    all B (float32 sums depend on the batch width).
+
+    Args:
+      run: a batched runner of (params, keys [B / n]); it is traced once per block size.
+      mesh: from `make_mesh`.
+
+    Returns:
+      `runner(params, keys [B])`, jitted; B must be a multiple of the device count.
+
+    Raises:
+      ValueError: B is not a multiple of the device count (raised when called).
+    """
+    n = num_shards(mesh)
+
+    def local(params, keys):
+        out = run(params, keys)
+        return jax.tree.map(lambda x: x[None] if x.ndim == 0 else x, out)
+
+    per_device = jax.shard_map(
+        local, mesh=mesh, in_specs=(P(), P(DATA_AXIS)), out_specs=P(DATA_AXIS), check_vma=False
+    )
+    jitted = jax.jit(per_device, in_shardings=(replicated(mesh), batch_sharded(mesh)))
+
+    def runner(params, keys: jax.Array):
+        if keys.shape[0] % n:
+            raise ValueError(
+                f"keys has {keys.shape[0]} episodes; expected a multiple of the {n} devices."
+            )
+        return jitted(params, keys)
+
+    runner.lower = jitted.lower  # AOT compile, as for the unsharded runners
+    return runner

@@ -188,6 +188,31 @@ def _child_sweep_checks(mesh) -> dict:
     before = len(traces)
     sharding.run_sharded(counted, toys.P, jax.random.split(jax.random.PRNGKey(4), 6), mesh, "map")
     out["sweep_retraces"] = len(traces) - before
+    out.update(_child_scheduler_checks(mesh, env))
+    return out
+
+
+def _child_scheduler_checks(mesh, env) -> dict:
+    """`shard_batched` over the scheduler vs the scheduler run on each device's block."""
+    import toys
+
+    from rdm_jax import scheduler
+
+    run = scheduler.make_scheduler(env, toys.make("rdm"), 9)
+    keys = jax.random.split(jax.random.PRNGKey(5), 8)
+    log, stats = sharding.shard_batched(run, mesh)(toys.P, keys)
+    per = 8 // N_DEVICES
+    blocks = [run(toys.P, keys[i * per : (i + 1) * per]) for i in range(N_DEVICES)]
+    ref_log = jax.tree.map(lambda *x: np.concatenate(x), *[b[0] for b in blocks])
+    out = {"sched_diff": _max_diff(ref_log, log)}
+    out["sched_rows"] = np.asarray(stats.rows_needed).tolist()
+    out["sched_ref_rows"] = [int(b[1].rows_needed) for b in blocks]
+    out["sched_distinct"] = len({np.asarray(log.obs)[i].tobytes() for i in range(8)})
+    try:
+        sharding.shard_batched(run, mesh)(toys.P, keys[:6])
+        out["sched_bad_batch"] = ""
+    except ValueError as e:
+        out["sched_bad_batch"] = str(e)
     return out
 
 
@@ -291,6 +316,14 @@ def test_sharded_sweep_places_blocks_in_device_order(child):
     assert child["sweep_shard_order_diff"] < TOL
     # A second call (6 keys, padded to the same 8) reuses the compiled runner.
     assert child["sweep_retraces"] == 0
+
+
+def test_sharded_scheduler_equals_the_scheduler_on_each_block(child):
+    assert child["sched_diff"] < TOL
+    assert child["sched_distinct"] == 8  # episodes differ, so a permutation would show
+    assert child["sched_rows"] == child["sched_ref_rows"]  # one total per device, in order
+    assert child["sched_rows"][0] > 0
+    assert "keys has 6 episodes; expected a multiple of the 4 devices" in child["sched_bad_batch"]
 
 
 def test_make_mesh_single_device_and_errors():
