@@ -23,8 +23,6 @@ from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
-pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
-
 
 def run_episode(planner, env, steps, key=0):
     fn = jax.jit(rollout.make_episode_fn(env, planner, steps))
