@@ -19,12 +19,13 @@ import jax
 import ml_collections
 from absl import logging
 
-from rdm_jax import calibration, evaluation, provenance, results_io, scheduler, training
+from rdm_jax import calibration, evaluation, provenance, results_io, rollout, scheduler, training
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.data import SequenceConfig
+from rdm_jax.enums import CalibrationSource, Condition, RunnerMode, parse
 
 EVAL_SUBDIR = "eval"
 SWEEP_SUBDIR = "sweep"
@@ -70,7 +71,7 @@ def sequence_config(config: ml_collections.ConfigDict) -> SequenceConfig:
     return SequenceConfig(
         horizon=config.model.horizon,
         include_actions=config.model.include_actions,
-        goal_conditioned=config.model.condition == "goal",
+        goal_conditioned=parse(Condition, config.model.condition, "condition") is Condition.GOAL,
         **d,
     )
 
@@ -98,9 +99,9 @@ def scheduler_options(config: ml_collections.ConfigDict) -> dict[str, int] | Non
     for k, v in options.items():
         if v < 0:
             raise ValueError(f"eval.{k} must be >= 0 (0 = the scheduler's default); got {v}.")
-        if v and e.mode != "scheduler":
+        if v and rollout.runner_mode(e.mode) is not RunnerMode.SCHEDULER:
             raise ValueError(f"eval.{k}={v} needs eval.mode='scheduler'; got {e.mode!r}.")
-    if e.mode != "scheduler":
+    if rollout.runner_mode(e.mode) is not RunnerMode.SCHEDULER:
         return None
     return {k: v for k, v in options.items() if v}
 
@@ -172,7 +173,7 @@ def load_for_eval(
         push_prob=config.eval.get("push_prob", 0.0),
         push_scale=config.eval.get("push_scale", 0.0),
         episode_length=config.eval.episode_length or None,
-        goal_conditioned=mc.condition == "goal",
+        goal_conditioned=Condition(mc.condition) is Condition.GOAL,
         **_dict(config.get("env_kwargs", {})),
     )
     logging.info(
@@ -188,7 +189,7 @@ def load_for_eval(
     return loaded, eval_env
 
 
-CALIBRATION_SOURCES = ("fresh", "in_use")
+CALIBRATION_SOURCES = tuple(m.value for m in CalibrationSource)
 
 
 def calibrate(
@@ -204,17 +205,13 @@ def calibrate(
     """
     e = config.eval
     settings_lib.check_disjoint_seeds(seeds, e.calibration_seed)
-    source = e.get("calibration_source", "fresh")
-    if source not in CALIBRATION_SOURCES:
-        raise ValueError(
-            f"config.eval.calibration_source={source!r}; expected one of {CALIBRATION_SOURCES}."
-        )
+    source = parse(CalibrationSource, e.get("calibration_source", "fresh"), "calibration_source")
     quantiles = dict(
         future_quantile=e.future_quantile,
         scratch_quantile=e.scratch_quantile,
         scratch_margin=e.scratch_margin,
     )
-    if source == "in_use":
+    if source is CalibrationSource.IN_USE:
         keys, _ = evaluation.episode_keys((e.calibration_seed,), e.get("calibration_episodes", 8))
         base = replan_config(config, "rdm")
         interval = int(e.get("calibration_interval", 0))
@@ -265,9 +262,13 @@ def calibration_meta(config: ml_collections.ConfigDict, cal) -> dict[str, Any] |
         "source": cal.source,
         "forwards": cal.forwards,  # per-sample denoiser forwards, spent once
         "seed": e.calibration_seed,
-        "states": e.calibration_states if cal.source == "fresh" else None,
-        "episodes": e.get("calibration_episodes", None) if cal.source == "in_use" else None,
-        "interval": e.get("calibration_interval", 0) if cal.source == "in_use" else None,
+        "states": e.calibration_states if cal.source == CalibrationSource.FRESH else None,
+        "episodes": e.get("calibration_episodes")
+        if cal.source == CalibrationSource.IN_USE
+        else None,
+        "interval": e.get("calibration_interval", 0)
+        if cal.source == CalibrationSource.IN_USE
+        else None,
         "future_quantile": e.future_quantile,
         "scratch_quantile": e.scratch_quantile,
         "scratch_margin": e.scratch_margin,

@@ -46,6 +46,7 @@ from typing import Any
 from absl import app, flags
 
 from rdm_jax import provenance
+from rdm_jax.enums import Condition
 
 # The flag every results-writing entry point writes under (`<workdir>/eval/<name>/`, ...).
 OUTPUT_FLAG = "workdir"
@@ -426,7 +427,7 @@ def replay(
         epsilon=meta["epsilon"],
         episode_length=meta["episode_length"],
         disturbance=cfg.get("eval", {}).get("disturbance") or "none",
-        goal_conditioned=loaded.config.condition == "goal",
+        goal_conditioned=loaded.config.condition is Condition.GOAL,
         **cfg.get("env_kwargs", {}),
     )
     result = evaluation.evaluate(

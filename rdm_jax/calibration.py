@@ -36,6 +36,7 @@ from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout
+from rdm_jax.enums import CalibrationSource
 
 
 class Calibration(NamedTuple):
@@ -47,14 +48,14 @@ class Calibration(NamedTuple):
         at every age ("in_use", `calibration.calibrate_in_use`).
       forwards: per-sample denoiser forwards the calibration spent (once, for every
         setting whose thresholds come from it).
-      source: "fresh" or "in_use".
+      source: `CalibrationSource.FRESH` or `IN_USE` (equal to "fresh" / "in_use").
     """
 
     future_threshold: float
     scratch_threshold: float
     kl: np.ndarray
     forwards: int = 0
-    source: str = "fresh"
+    source: CalibrationSource = CalibrationSource.FRESH
 
 
 class InUseKL(NamedTuple):
@@ -313,7 +314,7 @@ def calibrate_in_use(
     )
     kl, _ = _finite(rec, base.kl_context)
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
-    return Calibration(future, scratch, kl, rec.forwards, "in_use")
+    return Calibration(future, scratch, kl, rec.forwards, CalibrationSource.IN_USE)
 
 
 def calibration_starts(eval_env: Any, key: jax.Array, m: int):
@@ -375,4 +376,4 @@ def calibrate_thresholds(
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
     scratch_fw = int(planner.branch_forwards[cfg.branches.index(rp.Decision.SCRATCH)])
     forwards = int(obs.shape[0]) * (scratch_fw + planner.kl_forwards)
-    return Calibration(future, scratch, kl, forwards, "fresh")
+    return Calibration(future, scratch, kl, forwards, CalibrationSource.FRESH)

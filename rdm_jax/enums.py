@@ -114,3 +114,27 @@ class Sampler(enum.StrEnum):
     # DDIM (Song et al. 2021, eq. 12) on a strided table (`diffusion.strided_steps`), noise
     # σ scaled by η (0: deterministic; 1: the respaced ancestral DDPM).
     DDIM = "ddim"
+
+
+class RunnerMode(enum.StrEnum):
+    """How a batch of episodes runs (`config.eval.mode`; `evaluation.evaluate(mode=...)`)."""
+
+    MAP = "map"  # `lax.map`: one episode at a time, untaken branches skipped.
+    VMAP = "vmap"  # lock-step: every step of every episode runs every branch.
+    SCHEDULER = "scheduler"  # one batched network call per tick (`scheduler.make_runner`).
+
+
+class CalibrationSource(enum.StrEnum):
+    """Which plans' KL sets RDM's thresholds (`config.eval.calibration_source`)."""
+
+    FRESH = "fresh"  # fresh plans from env resets (`calibration.calibrate`).
+    IN_USE = "in_use"  # plans in use at every age (`calibration.calibrate_in_use`).
+
+
+class SchedulerPhase(enum.IntEnum):
+    """What a scheduler slot does on its next tick (`scheduler.Slots.phase`, int32)."""
+
+    KL = 0  # a likelihood level of the plan in use.
+    DENOISE = 1  # a reverse step of a plan update.
+    IDLE = 2  # nothing to compute: the decision is made (keep) or the update is done.
+    ACT = 3  # waiting for an env slot to step its decided action.

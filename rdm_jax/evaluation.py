@@ -30,6 +30,7 @@ from rdm_jax import records as records_lib
 from rdm_jax import replan as rp
 from rdm_jax import scheduler as scheduler_lib
 from rdm_jax import settings as settings_lib
+from rdm_jax.enums import RunnerMode
 from rdm_jax.envs.wrappers import InterventionWrapper, RandomIntervention, StochasticActionWrapper
 
 
@@ -262,7 +263,7 @@ def evaluate(
                 model, loaded.normalizers, structure, controller=controller, log_plans=log_plans
             )
             args = (env, planner, eval_env.episode_length, eval_env.goal_fn)
-            if mode == "scheduler":
+            if rollout.runner_mode(mode) is RunnerMode.SCHEDULER:
                 runner = scheduler_lib.make_runner(*args, options=scheduler_options)
             else:
                 runner = rollout.make_runner(*args, mode=mode)

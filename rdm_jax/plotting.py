@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from rdm_jax.enums import Condition
 from rdm_jax.maze_plots import plot_maze_plans
 from rdm_jax.plot_style import EVENT_STYLE, METHOD_COLORS, _save, plt
 from rdm_jax.replan import Decision
@@ -216,4 +217,4 @@ def plot_results(
 
 def setting_is_goal(meta: dict[str, Any]) -> bool:
     """Whether the results' planner inpaints a goal at the last plan position."""
-    return meta.get("model_config", {}).get("condition") == "goal"
+    return meta.get("model_config", {}).get("condition") == Condition.GOAL

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdm_jax import planner as planner_lib
+from rdm_jax.enums import RunnerMode, parse
 
 
 class EpisodeLog(NamedTuple):
@@ -171,48 +172,60 @@ def _executed_vmap(planner, needed: np.ndarray, steps: int) -> np.ndarray:
     return np.full_like(needed, steps * per_step)
 
 
-def run_scheduler(episode_fn, params, keys: jax.Array) -> EpisodeLog:
-    """Placeholder: the scheduler runs planner pieces, not `episode_fn`."""
-    raise ValueError(
-        "mode 'scheduler' has no episode_fn runner; build it with scheduler.make_runner."
-    )
-
-
 class Runner(NamedTuple):
-    """A way to batch episodes, with its own accounting of the forwards it executes.
+    """An episode-function runner: a way to batch `episode_fn` over keys.
 
     Attributes:
-      name: "map", "vmap" or "scheduler" (`c.eval.mode`).
+      mode: `RunnerMode.MAP` or `RunnerMode.VMAP`.
       run: `run(episode_fn, params, keys [B]) -> EpisodeLog [B, T, ...]`.
-      executed: `executed(planner, needed [B], steps T) -> [B]` per-sample denoiser
-        forwards the hardware runs for episodes that asked for `needed`.
     """
 
-    name: str
+    mode: RunnerMode
     run: Callable
-    executed: Callable
 
 
 RUNNERS = types.MappingProxyType(
     {
-        "map": Runner("map", run_map, _executed_map),
-        "vmap": Runner("vmap", run_vmap, _executed_vmap),
-        # Per episode the scheduler runs the rows its decisions need; its wasted rows (idle
-        # slots, narrow-tick padding) belong to the batch, not to an episode, and are not
-        # attributed here.
-        "scheduler": Runner("scheduler", run_scheduler, _executed_map),
+        RunnerMode.MAP: Runner(RunnerMode.MAP, run_map),
+        RunnerMode.VMAP: Runner(RunnerMode.VMAP, run_vmap),
+    }
+)
+
+# Denoiser forwards the hardware runs per episode, by runner: `executed(planner, needed [B],
+# steps T) -> [B]`. Per episode the scheduler runs the rows its decisions need; its wasted rows
+# (idle slots, narrow-tick padding) belong to the batch, not to an episode, and are not
+# attributed here.
+EXECUTED = types.MappingProxyType(
+    {
+        RunnerMode.MAP: _executed_map,
+        RunnerMode.VMAP: _executed_vmap,
+        RunnerMode.SCHEDULER: _executed_map,
     }
 )
 
 
-def runner_of(mode: str) -> Runner:
-    """The `Runner` named `mode`, or a ValueError naming the known modes."""
-    if mode not in RUNNERS:
-        raise ValueError(f"Unknown runner mode {mode!r}; expected one of {sorted(RUNNERS)}.")
-    return RUNNERS[mode]
+def runner_mode(mode: str | RunnerMode) -> RunnerMode:
+    """`mode` as a `RunnerMode`, or a ValueError naming it and the known modes."""
+    return parse(RunnerMode, mode, "runner mode")
 
 
-def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
+def runner_of(mode: str | RunnerMode) -> Runner:
+    """The episode-function `Runner` of `mode` ("map" / "vmap").
+
+    Raises:
+      ValueError: an unknown mode, or "scheduler", which batches planner pieces rather than
+        an `episode_fn` (`scheduler.make_runner`).
+    """
+    m = runner_mode(mode)
+    if m not in RUNNERS:
+        raise ValueError(
+            f"mode {m.value!r} has no episode_fn runner; it is built by scheduler.make_runner "
+            f"(same signature, plus its options); rollout runs {[r.value for r in RUNNERS]}."
+        )
+    return RUNNERS[m]
+
+
+def make_runner(env, planner, episode_length, goal_fn=None, mode: str | RunnerMode = "map"):
     """A jitted `runner(params, keys [B]) -> EpisodeLog [B, T, ...]` (compiled once).
 
     `params.knobs` may be set (`ReplanConfig.knobs()`): the planner's thresholds and
@@ -223,11 +236,6 @@ def make_runner(env, planner, episode_length, goal_fn=None, mode: str = "map"):
       ValueError: mode "scheduler", whose runner is `scheduler.make_runner` (the scheduler
         builds on this module), or an unknown mode.
     """
-    if mode == "scheduler":
-        raise ValueError(
-            "mode 'scheduler' is built by scheduler.make_runner (same signature, plus its "
-            "options); rollout.make_runner builds 'map' and 'vmap'."
-        )
     batched = runner_of(mode).run
     episode_fn = make_episode_fn(env, planner, episode_length, goal_fn)
     return jax.jit(lambda params, keys: batched(episode_fn, params, keys))
@@ -255,16 +263,18 @@ class EpisodeSummary(NamedTuple):
     counts: np.ndarray
 
 
-def summarize(log: EpisodeLog, planner: planner_lib.Planner, mode: str) -> EpisodeSummary:
-    """Totals of a batched EpisodeLog [B, T, ...] run by the runner `mode` ("map" / "vmap").
+def summarize(
+    log: EpisodeLog, planner: planner_lib.Planner, mode: str | RunnerMode
+) -> EpisodeSummary:
+    """Totals of a batched EpisodeLog [B, T, ...] run by the runner `mode` (a `RunnerMode`).
 
-    Executed forwards are the runner's (`Runner.executed`): under "map" the needed ones
+    Executed forwards are the runner's (`EXECUTED[mode]`): under "map" the needed ones
     (conds skip untaken branches and ended episodes); under "vmap" T × (kl + Σ branches)
     per episode, as every step of every episode runs the check and all branches.
     """
     alive = np.asarray(log.alive)
     needed = np.asarray(log.forwards).sum(axis=1)
-    executed = runner_of(mode).executed(planner, needed, alive.shape[1])
+    executed = EXECUTED[runner_mode(mode)](planner, needed, alive.shape[1])
     decisions = np.asarray(log.decision)
     counts = np.stack([((decisions == d) & alive).sum(axis=1) for d in range(4)], axis=1)
     # A decision's plan forwards are fixed (`branch_forwards`); the rest are likelihood checks.

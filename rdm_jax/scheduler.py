@@ -54,9 +54,10 @@ from rdm_jax import diffusion as diff
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout
-from rdm_jax.enums import Condition
+from rdm_jax.enums import Condition, SchedulerPhase
 
-KL, DENOISE, IDLE, ACT = 0, 1, 2, 3
+# The slot phases as the int32 values the traced slot state holds.
+KL, DENOISE, IDLE, ACT = (int(SchedulerPhase[n]) for n in ("KL", "DENOISE", "IDLE", "ACT"))
 
 
 class Slot(NamedTuple):
@@ -67,7 +68,7 @@ class Slot(NamedTuple):
     ob: planner_lib.Observed
     episode: jax.Array  # int32 index of the episode (into keys and the output log)
     alive: jax.Array  # bool
-    phase: jax.Array  # int32 KL / DENOISE / IDLE / ACT
+    phase: jax.Array  # int32 `enums.SchedulerPhase` (KL / DENOISE / IDLE / ACT)
     kl_j: jax.Array  # int32 next likelihood level
     kl_acc: jax.Array  # float32 sum of level KLs
     kl: jax.Array  # float32 L_t of the current step
