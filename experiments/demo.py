@@ -29,7 +29,7 @@ from ml_collections import config_flags
 import rdm_jax
 from experiments import evaluate, from_config
 from experiments import train as train_lib
-from rdm_jax import plotting
+from rdm_jax import plotting, tasks
 from rdm_jax.data import cache
 from rdm_jax.envs import mazes
 
@@ -60,7 +60,7 @@ def _goal_cell(maze: mazes.MazeSpec, env_name: str, log, row: int) -> tuple[int,
     Multi2D resamples the goal per episode; its planner inpaints it at the first plan's last
     position, so that position is the goal where plans are logged (None where they are not).
     """
-    if env_name.startswith("maze2d-") and maze.goal_cell is not None:
+    if tasks.task_of(env_name).fixed_goal and maze.goal_cell is not None:
         return maze.goal_cell
     plan = np.asarray(log.plan)
     if plan.ndim == 4 and plan.shape[0] > row and plan.shape[2] > 0:
@@ -90,7 +90,7 @@ def farthest_episode(logs: dict, pairs: np.ndarray, env_name: str, rows: int) ->
     pairs = np.asarray(pairs)
     n = max(1, min(int(rows), len(pairs)))
     best = {"row": 0, "cells": -1}
-    if logs and env_name.startswith(("maze2d-", "multi2d-")):
+    if logs and tasks.task_of(env_name).is_maze:
         log = next(iter(logs.values()))
         maze = mazes.get_maze(env_name)
         for row in range(n):

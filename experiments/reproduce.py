@@ -358,12 +358,12 @@ _LABELS = ("setting", "method", "seed", "episode", "wall_time_s")
 
 def _controller(meta: dict) -> str | None:
     """The controller the folder ran with ("auto" in older configs: PD for the mazes)."""
-    from rdm_jax import envs
+    from rdm_jax import tasks
 
     name = meta.get("config", {}).get("eval", {}).get("controller", "")
     if name in ("", "auto"):
-        maze = envs.env_name_from_dataset(meta["env_name"]) in envs.MAZE_ENVS
-        return "pd" if maze else None
+        task = tasks.find(meta["env_name"])
+        return "pd" if task is not None and task.controller_required else None
     return name
 
 

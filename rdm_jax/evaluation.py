@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import envs, rollout
+from rdm_jax import envs, rollout, tasks
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import progress as progress_lib
@@ -80,11 +80,14 @@ def make_eval_env(
         records flag non-finite episodes instead.
     """
     env = envs.make(name, **env_kwargs)
+    task = tasks.task_of(name)
     if disturbance != "none":
-        if envs.env_name_from_dataset(name) not in envs.MANIPULATION_ENVS:
+        if disturbance not in task.disturbances:
+            where = [t.name for t in tasks.TASKS.values() if disturbance in t.disturbances]
             raise ValueError(
-                f"disturbance={disturbance!r} exists for {list(envs.MANIPULATION_ENVS)}, not "
-                f"{name!r}; expected 'none' (locomotion uses epsilon, mazes interventions)."
+                f"disturbance={disturbance!r} exists for {where}, not {name!r}; expected "
+                f"one of {['none', *task.disturbances]} (locomotion uses epsilon, mazes "
+                "interventions)."
             )
         from rdm_jax.envs import manipulation_disturbance
 
@@ -97,7 +100,7 @@ def make_eval_env(
     if epsilon:
         env = StochasticActionWrapper(env, epsilon)
     goal_fn = rollout.maze_goal if goal_conditioned else None
-    if goal_conditioned and envs.env_name_from_dataset(name) not in envs.MAZE_ENVS:
+    if goal_conditioned and not task.is_maze:
         raise ValueError(f"A goal-conditioned planner needs a maze env; got {name!r}.")
     return EvalEnv(env=env, name=name, episode_length=int(length), goal_fn=goal_fn)
 
@@ -110,8 +113,7 @@ def _with_pushes(env: Any, name: str, prob: float, scale: float) -> Intervention
             f"push_prob={prob}, push_scale={scale}; expected both 0 (no pushes) or a "
             "probability in (0, 1] with a finite scale > 0."
         )
-    base = envs.env_name_from_dataset(name)
-    if base not in envs.MAZE_ENVS + envs.LOCOMOTION_ENVS or env.backend != "mjx":
+    if not tasks.task_of(name).pushes or env.backend != "mjx":
         raise ValueError(
             f"Random pushes exist for MJX maze and locomotion envs; got {name!r} "
             f"(backend {env.backend!r}). Manipulation tasks use disturbance=..."

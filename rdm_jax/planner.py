@@ -31,6 +31,7 @@ from flax import struct
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
+from rdm_jax import tasks
 from rdm_jax.enums import Condition, Controller, GoalTiming, KLContext, Sampler, parse
 
 CONTROLLERS = tuple(c.value for c in Controller)
@@ -213,7 +214,8 @@ def resolve_controller(
     (`"pd"`, as `experiments/configs/maze2d.py` does), and None raises for them.
     """
     if controller is None:
-        if mc.env_name.startswith(("maze2d", "multi2d")):
+        task = tasks.find(mc.env_name)
+        if task is not None and task.controller_required:
             raise ValueError(
                 f"A planner for {mc.env_name!r} needs its controller named: expected "
                 f"controller='pd' (Diffuser's Maze2D tracker) or one of {CONTROLLERS}."

@@ -156,7 +156,7 @@ def plot_results(
     Returns:
       The PNG paths written.
     """
-    from rdm_jax import envs, results_io  # Late: keeps `plotting` importable on its own.
+    from rdm_jax import envs, results_io, tasks  # Late: keeps `plotting` importable alone.
 
     def titled(text: str, *lines: str) -> str:
         return "\n".join(t for t in (text, *lines, note) if t)
@@ -165,7 +165,8 @@ def plot_results(
     meta, rows = res["meta"], res["summary"]
     out = os.path.join(results_dir, "plots")
     env_name = envs.env_name_from_dataset(meta["env_name"])
-    y = "success" if env_name in envs.MANIPULATION_ENVS else "normalized_score"
+    task = tasks.find(env_name)
+    y = task.score if task is not None else "normalized_score"
     budget = os.path.join(out, "budget.png")
     paths = [plot_budget(budget, rows, y=y, title=titled(f"{env_name}: budget"))]
     if rows and "plan_forwards_mean" in rows[0]:  # the paper's count (newer results)
@@ -196,7 +197,7 @@ def plot_results(
                 )
             )
         has_plans = log.plan.ndim == 4 and log.plan.shape[0] > episode and log.plan.shape[2] > 0
-        if env_name in envs.MAZE_ENVS and has_plans:
+        if task is not None and task.is_maze and has_plans:
             steps = replanned(log.decision[episode], alive)
             plans = log.plan[episode][steps][..., :2]  # [K, H, 2]
             goal = plans[0, -1] if setting_is_goal(meta) else None

@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from rdm_jax import envs, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax import rollout, tasks
 from rdm_jax.envs import scores
 
 RECORD_FIELDS = (
@@ -90,13 +90,13 @@ def _score(env_name: str, returns: np.ndarray) -> np.ndarray:
 
 def _success(env_name: str, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(final [B], ever [B]) task success from logged obs [B, T, obs_dim]; NaN if no task."""
-    name = envs.env_name_from_dataset(env_name)
-    if name not in envs.MANIPULATION_ENVS:
+    task = tasks.find(env_name)
+    if task is None or task.score != "success":
         nan = np.full(obs.shape[0], np.nan)
         return nan, nan
     from rdm_jax.envs import manipulation
 
-    return manipulation.success_from_obs(name, obs)
+    return manipulation.success_from_obs(task.name, obs)
 
 
 def episode_records(

@@ -27,7 +27,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import calibration, envs, evaluation, failure_prediction, results_io
+from rdm_jax import calibration, evaluation, failure_prediction, results_io, tasks
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 config_flags.DEFINE_config_file(
@@ -73,7 +73,7 @@ def main(argv):
     wall = time.perf_counter() - t0
     name = eval_env.name
     tracking = None
-    if envs.env_name_from_dataset(name) in envs.MAZE_ENVS:
+    if tasks.task_of(name).is_maze:
         failures, tracking = failure_prediction.maze_failures(
             rec.log,
             name,

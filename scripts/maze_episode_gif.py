@@ -38,7 +38,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import envs, evaluation, maze_plots, results_io
+from rdm_jax import envs, evaluation, maze_plots, results_io, tasks
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs import mazes, render
@@ -90,7 +90,7 @@ class GifOptions:
 def goal_of(env_name: str, condition: str, plans_xy: np.ndarray) -> np.ndarray | None:
     """The goal to star: maze2d's fixed 'G' cell, else a goal planner's inpainted last state."""
     maze = mazes.get_maze(env_name)
-    if env_name.startswith("maze2d") and maze.goal_cell is not None:
+    if tasks.task_of(env_name).fixed_goal and maze.goal_cell is not None:
         return np.asarray(mazes.cell_to_xy(np.array(maze.goal_cell)), np.float64)
     if condition == "goal":
         return np.asarray(plans_xy[0, -1], np.float64)  # inpainted at the last position

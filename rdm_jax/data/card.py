@@ -25,7 +25,7 @@ import os
 
 import numpy as np
 
-from rdm_jax import integrity
+from rdm_jax import integrity, tasks
 from rdm_jax.data.d4rl import CARD_SUFFIX
 from rdm_jax.data.transitions import TransitionData, episode_bounds
 from rdm_jax.envs import env_name_from_dataset
@@ -76,7 +76,8 @@ def dataset_card(data: TransitionData, env_name: str) -> dict:
     """
     returns, lengths = episode_returns(data)
     env = env_name_from_dataset(env_name)
-    if env.startswith(("maze2d-", "multi2d-")):
+    task = tasks.find(env)
+    if task is not None and not task.d4rl_normalized:
         normalized, note = None, _MAZE_NOTE
     elif env not in scores_lib.REF_SCORES:
         normalized, note = None, f"No D4RL reference scores for {env!r}; not computed."

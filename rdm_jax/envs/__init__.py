@@ -7,18 +7,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from rdm_jax import tasks
 from rdm_jax.enums import PhysicsBackend
+from rdm_jax.tasks import Domain
 
-LOCOMOTION_ENVS = ("hopper", "walker2d")
-MAZE_ENVS = (
-    "maze2d-umaze",
-    "maze2d-medium",
-    "maze2d-large",
-    "multi2d-umaze",
-    "multi2d-medium",
-    "multi2d-large",
-)
-MANIPULATION_ENVS = ("open-box", "close-box", "close-fridge")
+# The env names of each domain, from the task registry (`rdm_jax.tasks`).
+LOCOMOTION_ENVS = tasks.names(Domain.LOCOMOTION)
+MAZE_ENVS = tasks.names(Domain.MAZE)
+MANIPULATION_ENVS = tasks.names(Domain.MANIPULATION)
 ENV_NAMES = LOCOMOTION_ENVS + MAZE_ENVS + MANIPULATION_ENVS
 # Physics engines behind `make` (the native ones: locomotion, CPU); `PhysicsBackend` values.
 BACKENDS = tuple(b.value for b in PhysicsBackend)
@@ -103,11 +99,6 @@ def env_name_from_dataset(name: str) -> str:
     """Maps a dataset name ("hopper-medium-expert", "maze2d-umaze-v1") to its env name.
 
     Names that are already env names are returned unchanged; unknown names are returned
-    unchanged too (the caller decides whether that is an error).
+    unchanged too (the caller decides whether that is an error). `tasks.env_name`.
     """
-    if name in ENV_NAMES:
-        return name
-    for env in sorted(ENV_NAMES, key=len, reverse=True):
-        if name.startswith(env + "-"):
-            return env
-    return name
+    return tasks.env_name(name)
