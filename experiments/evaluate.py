@@ -67,21 +67,69 @@ def run_evaluation(
             else s
             for s in settings
         ]
+    return write_evaluation(
+        config,
+        checkpoint or workdir,
+        loaded,
+        eval_env,
+        settings,
+        e.seeds,
+        e.episodes_per_seed,
+        cal,
+        out_dir,
+        log_plans=e.log_plans,
+        first_episode=e.get("first_episode", 0),
+        overwrite=overwrite,
+        tensorboard=tensorboard,
+        argv=argv,
+    )
+
+
+def write_evaluation(
+    config: ml_collections.ConfigDict,
+    checkpoint: str,
+    loaded,
+    eval_env,
+    settings: Sequence,
+    seeds: Sequence[int],
+    episodes_per_seed: int,
+    cal,
+    out_dir: str,
+    *,
+    log_plans: bool,
+    first_episode: int = 0,
+    extra_meta: dict | None = None,
+    overwrite: bool = False,
+    tensorboard: bool = True,
+    argv: Sequence[str] | None = None,
+):
+    """Runs `settings` × seeds × episodes, writes `out_dir` and prints the summary table.
+
+    The shared tail of `run_evaluation` (one setting per method) and `sweep.run_sweep` (a
+    grid of settings): `evaluation.evaluate` with `config.eval`'s runner options, then
+    meta.json (`from_config.eval_meta` plus `extra_meta` and the calibration's forwards),
+    the episode and summary files, and TensorBoard summaries when `tensorboard`.
+
+    Returns:
+      (EvalResult, summary rows, out_dir).
+    """
+    e = config.eval
     result = evaluation.evaluate(
         loaded,
         settings,
         eval_env,
-        e.seeds,
-        e.episodes_per_seed,
+        seeds,
+        episodes_per_seed,
         mode=e.mode,
         batch_size=e.batch_size,
-        log_plans=e.log_plans,
+        log_plans=log_plans,
         plan_episodes=e.plan_episodes,
         controller=from_config.controller(config),
         scheduler_options=from_config.scheduler_options(config),
-        first_episode=e.get("first_episode", 0),
+        first_episode=first_episode,
     )
-    meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, e.seeds, cal)
+    meta = from_config.eval_meta(config, checkpoint, loaded, eval_env, seeds, cal)
+    meta.update(extra_meta or {})
     meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
     if tensorboard:

@@ -28,7 +28,6 @@ import ml_collections
 from absl import app, flags, logging
 
 from experiments import evaluate, from_config
-from rdm_jax import evaluation, results_io, summaries
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 
@@ -82,29 +81,22 @@ def run_sweep(
         len(seeds),
         s.episodes_per_seed,
     )
-    result = evaluation.evaluate(
+    return evaluate.write_evaluation(
+        config,
+        checkpoint or workdir,
         loaded,
-        settings,
         eval_env,
+        settings,
         seeds,
         s.episodes_per_seed,
-        mode=e.mode,
-        batch_size=e.batch_size,
+        cal,
+        out_dir,
         log_plans=s.log_plans,
-        plan_episodes=e.plan_episodes,
-        controller=from_config.controller(config),
-        scheduler_options=from_config.scheduler_options(config),
+        extra_meta={"episodes_per_seed": s.episodes_per_seed},
+        overwrite=overwrite,
+        tensorboard=tensorboard,
+        argv=argv,
     )
-    meta = from_config.eval_meta(config, checkpoint or workdir, loaded, eval_env, seeds, cal)
-    meta["episodes_per_seed"] = s.episodes_per_seed
-    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
-    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
-    if tensorboard:
-        summaries.write_eval_summaries(out_dir, rows, result.logs)
-    table = results_io.format_table(rows)
-    logging.info("Sweep results written to %s", out_dir)
-    print(table, flush=True)
-    return result, rows, out_dir
 
 
 def main(argv):
