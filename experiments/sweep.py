@@ -8,7 +8,8 @@ calibration KL (one calibration, `config.eval.calibration_*`, serves every point
 plans or plans in use, `config.eval.calibration_source`), each RDM pair at every N_f of
 `config.sweep.rdm_n_future` (empty: `config.replan.n_future`) and periodic-scratch setting
 of `config.sweep.rdm_periodic_scratch` (the ablation; empty: the config's) and
-`escalate_within` of `config.sweep.rdm_escalate_within` (empty: the config's), DD
+`escalate_within` of `config.sweep.rdm_escalate_within` and `repair_gap` of
+`config.sweep.rdm_repair_gap` (empty: the config's), DD
 (scratch, future) intervals, Diffuser scratch intervals and SDM distance thresholds. Every
 point runs all seeds × episodes in batched calls; points of one method share one compiled
 runner (thresholds and intervals are traced `ReplanKnobs`, so a method compiles once, not
@@ -74,6 +75,7 @@ def run_sweep(
         rdm_n_future=tuple(s.get("rdm_n_future", ())),
         rdm_periodic_scratch=tuple(s.get("rdm_periodic_scratch", ())),
         rdm_escalate_within=tuple(s.get("rdm_escalate_within", ())),
+        rdm_repair_gap=tuple(s.get("rdm_repair_gap", ())),
     )
     logging.info(
         "Sweep of %d settings × %d seeds × %d episodes.",

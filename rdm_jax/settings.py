@@ -92,6 +92,7 @@ def sweep_settings(
     rdm_n_future: Sequence[int] = (),
     rdm_periodic_scratch: Sequence[bool] = (),
     rdm_escalate_within: Sequence[int] = (),
+    rdm_repair_gap: Sequence[int] = (),
 ) -> list[rp.ReplanConfig]:
     """The grid of a diffusion-budget sweep, one ReplanConfig per point.
 
@@ -109,6 +110,9 @@ def sweep_settings(
         base's).
       rdm_escalate_within: `escalate_within` values of the RDM points (each threshold pair
         × N_f × periodic setting × value; empty = the base's).
+      rdm_repair_gap: `repair_gap` values of the RDM points (the release's minimum gap
+        between repairs, `small_interval` k = k − 1; each point above × value; empty = the
+        base's). A traced knob: the whole axis shares one compiled runner.
 
     Returns:
       ReplanConfigs, all of them (`setting_labels` names them distinctly).
@@ -120,9 +124,11 @@ def sweep_settings(
     n_futures = [dict(n_future=int(n)) for n in rdm_n_future] or [{}]
     periodic = [dict(periodic_scratch=bool(p)) for p in rdm_periodic_scratch] or [{}]
     escalate = [dict(escalate_within=int(e)) for e in rdm_escalate_within] or [{}]
+    gaps = [dict(repair_gap=int(g)) for g in rdm_repair_gap] or [{}]
     grid = [
         *(
-            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf, **ps, **es)
+            dict(method="rdm", future_threshold=f, scratch_threshold=s, **nf, **ps, **es, **gp)
+            for gp in gaps
             for es in escalate
             for ps in periodic
             for nf in n_futures

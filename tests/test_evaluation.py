@@ -328,6 +328,18 @@ def test_sweep_over_n_future_and_labels_never_merge_settings():
         "rdm-f0.1-s0.2-periodic_scratch=True",
         "rdm-f0.1-s0.2-periodic_scratch=False",
     ]
+    # The repair-gap axis: every threshold pair at every gap, gap-major, one structure.
+    grid = settings_lib.sweep_settings(
+        bases, rdm_thresholds=[(0.1, 0.2), (0.3, 0.4)], rdm_repair_gap=[0, 9]
+    )
+    assert [(c.future_threshold, c.repair_gap) for c in grid] == [
+        (0.1, 0),
+        (0.3, 0),
+        (0.1, 9),
+        (0.3, 9),
+    ]
+    assert len({c.structure() for c in grid}) == 1  # traced: one compile serves the axis
+    assert settings_lib.setting_labels(grid)[2] == "rdm-f0.1-s0.2-repair_gap=9"
 
 
 def test_random_pushes_change_the_state_and_bad_push_settings_raise():

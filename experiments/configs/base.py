@@ -160,6 +160,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.sweep.rdm_n_future = ()  # N_f of every RDM point (() = c.replan.n_future).
     c.sweep.rdm_periodic_scratch = ()  # periodic scratch of every RDM point (ablation).
     c.sweep.rdm_escalate_within = ()  # escalate_within of every RDM point (() = the config's).
+    c.sweep.rdm_repair_gap = ()  # repair_gap of every RDM point (() = the config's).
     c.sweep.rpdm_quantiles = ()  # RPDM points, as rdm_quantiles.
     c.sweep.dd_intervals = ((32, 8), (64, 16), (128, 32))  # DD (scratch, future) intervals.
     c.sweep.diffuser_intervals = (0, 32, 64)  # Diffuser scratch intervals (0 = open loop).
