@@ -380,6 +380,42 @@ def _differs(old, new, rtol: float) -> bool:
     return old != new
 
 
+def _recorded_episodes(results_dir: str) -> tuple[list[dict[str, Any]], bool]:
+    """(records, whether they are CSV strings): episodes.json, else episodes.csv.
+
+    episodes.json is git-ignored (results keep summaries only), so a fresh clone has only
+    episodes.csv; its fields are the writer's `str` of each value (floats round-trip).
+
+    Raises:
+      FileNotFoundError: neither file exists (naming both).
+    """
+    path = os.path.join(results_dir, "episodes.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            return json.load(f), False
+    path = os.path.join(results_dir, "episodes.csv")
+    if not os.path.exists(path):
+        raise FileNotFoundError(
+            f"{results_dir} holds neither episodes.json nor episodes.csv; expected a folder "
+            "written by experiments/evaluate.py or experiments/sweep.py."
+        )
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f)), True
+
+
+def _differs_csv(old: str, new, rtol: float) -> bool:
+    """`_differs` for a recorded CSV string against a new value (written the same way)."""
+    text = "" if new is None else str(new)
+    if text == old:
+        return False
+    if rtol:
+        try:
+            return _differs(float(old), float(new), rtol)
+        except (TypeError, ValueError):
+            return True
+    return True
+
+
 def replay(
     results_dir: str,
     seeds: Sequence[int] = (),
@@ -410,8 +446,7 @@ def replay(
     from rdm_jax import replan as rp
 
     meta = read_meta(results_dir)
-    with open(os.path.join(results_dir, "episodes.json")) as f:
-        recorded = json.load(f)
+    recorded, from_csv = _recorded_episodes(results_dir)
     labels = list(settings) or list(meta["settings"])
     unknown = sorted(set(labels) - set(meta["settings"]))
     if unknown:
@@ -434,18 +469,19 @@ def replay(
         loaded, configs, eval_env, seeds, episodes, mode=meta["mode"], controller=_controller(meta)
     )
     fields = [f for f in records_lib.RECORD_FIELDS if f not in _LABELS]
-    by_key = {(r["setting"], r["seed"], r["episode"]): r for r in recorded}
+    by_key = {(r["setting"], int(r["seed"]), int(r["episode"])): r for r in recorded}
     lines = []
     for new in result.records:
-        key = (new["setting"], new["seed"], new["episode"])
+        key = (new["setting"], int(new["seed"]), int(new["episode"]))
         old = by_key.get(key)
         if old is None:
             lines.append(f"{key}: not recorded in {results_dir}")
             continue
+        differs = _differs_csv if from_csv else _differs
         diff = [
             f"{k} {old[k]!r} -> {new[k]!r}"
             for k in fields
-            if k in old and k in new and _differs(old[k], new[k], rtol)
+            if k in old and k in new and differs(old[k], new[k], rtol)
         ]
         lines.append(f"{key}: {'same' if not diff else '; '.join(diff)}")
     return lines

@@ -112,6 +112,33 @@ def test_rerun_matches_then_names_the_changed_key(evaluated, capsys):
     assert f"summary.json [{setting}] return_mean: recorded " in proc.stdout
 
 
+@pytest.mark.slow
+def test_replay_reads_episodes_csv_where_episodes_json_is_not_kept(evaluated, tmp_path):
+    import shutil
+
+    folder, _ = evaluated
+    copy = str(tmp_path / "csv_only")
+    shutil.copytree(folder, copy)
+    os.remove(os.path.join(copy, "episodes.json"))  # git-ignored: absent in a fresh clone
+    lines = reproduce.replay(copy, episodes=1, allow_unverified=True)
+    assert lines and all(x.endswith(": same") for x in lines), lines
+    # A changed recorded return is named, field and values.
+    path = os.path.join(copy, "episodes.csv")
+    with open(path) as f:
+        text = f.read().splitlines()
+    header = text[0].split(",")
+    row = text[1].split(",")
+    col = header.index("return")
+    row[col] = repr(float(row[col]) + 1.0)
+    with open(path, "w") as f:
+        f.write("\n".join([text[0], ",".join(row), *text[2:]]) + "\n")
+    lines = reproduce.replay(copy, episodes=1, allow_unverified=True)
+    assert any("return " in x and not x.endswith(": same") for x in lines), lines
+    os.remove(path)
+    with pytest.raises(FileNotFoundError, match=r"holds neither episodes\.json nor episodes\.csv"):
+        reproduce.replay(copy, episodes=1, allow_unverified=True)
+
+
 def test_folder_without_a_recorded_command_exits_2_naming_it(tmp_path, capsys):
     folder = tmp_path / "old"
     folder.mkdir()
