@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 from brax.envs.base import Wrapper
-from planner_configs import device_info
+from planner_configs import device_info, recorded_setting
 
 from experiments import from_config
 from experiments.configs import locomotion
@@ -123,14 +123,8 @@ def setting_from_meta(spec: str) -> rp.ReplanConfig:
     Raises:
       ValueError: `spec` has no ':', or NAME is not among the file's settings.
     """
-    path, sep, name = spec.rpartition(":")
-    if not sep:
-        raise ValueError(f"--setting={spec!r}; expected META_JSON:SETTING_NAME.")
-    with open(path) as f:
-        settings = json.load(f)["settings"]
-    if name not in settings:
-        raise ValueError(f"Setting {name!r} is not in {path}; it has {sorted(settings)}.")
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in settings[name].items()}
+    setting = recorded_setting(spec)
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in setting.items()}
     return rp.ReplanConfig(**fields)
 
 

@@ -5,6 +5,7 @@ bench_planner.py, bench_training.py and harness.py time these; each entry is a
 and for variants of another entry its name under "reference".
 """
 
+import json
 import statistics
 import time
 
@@ -99,3 +100,21 @@ def device_info() -> dict:
         machine=platform.machine(),
         processor=platform.processor(),
     )
+
+
+def recorded_setting(spec: str) -> dict:
+    """The replanning setting NAME recorded in a sweep's meta.json, as a dict (`META:NAME`).
+
+    Pure Python, so the JAX benchmarks and the torch reference loop read settings alike.
+
+    Raises:
+      ValueError: `spec` has no ':', or NAME is not among the file's settings.
+    """
+    path, sep, name = spec.rpartition(":")
+    if not sep:
+        raise ValueError(f"--setting={spec!r}; expected META_JSON:SETTING_NAME.")
+    with open(path) as f:
+        settings = json.load(f)["settings"]
+    if name not in settings:
+        raise ValueError(f"Setting {name!r} is not in {path}; it has {sorted(settings)}.")
+    return dict(settings[name])

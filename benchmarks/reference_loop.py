@@ -35,6 +35,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+from planner_configs import recorded_setting  # pure Python: no JAX import
 from reference_torch import Schedule, _gather, load_jax_params  # no JAX import
 from torch import nn
 
@@ -158,14 +159,7 @@ class CDFNormalizer:
 
 def load_setting(spec: str) -> dict:
     """The setting NAME of a sweep's meta.json (`META:NAME`), checked against `SUPPORTED`."""
-    path, sep, name = spec.rpartition(":")
-    if not sep:
-        raise ValueError(f"--setting={spec!r}; expected META_JSON:SETTING_NAME.")
-    with open(path) as f:
-        settings = json.load(f)["settings"]
-    if name not in settings:
-        raise ValueError(f"Setting {name!r} is not in {path}; it has {sorted(settings)}.")
-    setting = dict(settings[name])
+    setting = recorded_setting(spec)
     for field, allowed in SUPPORTED.items():
         value = setting.get(field, allowed[0])
         if value not in allowed:
