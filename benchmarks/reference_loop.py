@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 import statistics
 import time
@@ -36,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from planner_configs import recorded_setting  # pure Python: no JAX import
-from reference_torch import Schedule, _gather, load_jax_params  # no JAX import
+from reference_torch import Schedule, _gather, load_jax_params, sinusoidal  # no JAX import
 from torch import nn
 
 KEEP, FUTURE, SCRATCH = 0, 1, 2  # rdm_jax.replan.Decision's values
@@ -79,11 +78,7 @@ class TrajectoryMLP(nn.Module):
 
     def embedding(self, t, cond, mask):
         """Sinusoidal time embedding -> MLP ⊕ the masked returns MLP: [B, 2·dim]."""
-        half = self.dim // 2
-        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / (half - 1))
-        args = t.float()[:, None] * freqs[None]
-        emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
-        emb = self.time_1(nn.functional.mish(self.time_0(emb)))
+        emb = self.time_1(nn.functional.mish(self.time_0(sinusoidal(t, self.dim))))
         if cond is None:  # the unconditional pass: the condition dropped
             c = torch.zeros(t.shape[0], self.dim)
         else:

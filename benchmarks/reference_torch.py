@@ -60,6 +60,14 @@ def _gather(coef: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return coef[t].reshape(-1, 1, 1)
 
 
+def sinusoidal(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Diffuser's sinusoidal step embedding: [B] steps -> [B, dim] (sin half, cos half)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / (half - 1))
+    args = t.float()[:, None] * freqs[None]
+    return torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d (K, 'same') -> GroupNorm(8) -> Mish on [B, C, L]."""
 
@@ -126,11 +134,7 @@ class TemporalUnet(nn.Module):
 
     def embedding(self, t, cond, mask):
         """Sinusoidal time embedding -> MLP, with the masked returns MLP: [B, emb_dim]."""
-        half = self.dim // 2
-        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / (half - 1))
-        args = t.float()[:, None] * freqs[None]
-        emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
-        emb = self.time_1(nn.functional.mish(self.time_0(emb)))
+        emb = self.time_1(nn.functional.mish(self.time_0(sinusoidal(t, self.dim))))
         if self.cond_dim:
             if cond is None:
                 cond = torch.zeros(t.shape[0], self.cond_dim)
