@@ -9,6 +9,9 @@
 # WALL_S: seconds the whole script may take (default 560). JOBs (default all): umaze medium
 # large umaze-cell umaze-v1windows. Needs the wheels in .whl/ (scripts/gpu_wheels.sh) where
 # MuJoCo is missing. NUM_STEPS (env) shortens the datasets for a smoke run.
+# On a fresh 16-core host the datasets take 2.6 / 4.9 / 9.1 min (U-Maze / Medium / Large, side
+# by side), so the first call trains little; a second call on the same warm machine reuses
+# the data and resumes (67-77 steps/s per planner, three side by side on one H200).
 set -u
 OUT_DIR=${1:?usage: gpu_train_mazes.sh OUT_DIR [WALL_S] [JOB ...]}
 WALL=${2:-560}
