@@ -16,7 +16,8 @@ How well L_t predicts a failure in the next k steps is `failure_prediction`'s jo
 
 The probe that records the KL does not change the episode: it runs before the planner's
 own step, on the same planner state, with the planner's own likelihood code
-(`PlannerCore.likelihood`) and the step's likelihood key.
+(`step.context_likelihood`, a pure function of the planner's spec) and the step's
+likelihood key.
 """
 
 from __future__ import annotations
@@ -33,9 +34,10 @@ import numpy as np
 
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
+from rdm_jax import plan_spec, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout
+from rdm_jax import step as step_lib
 from rdm_jax.enums import CalibrationSource
 
 
@@ -104,7 +106,8 @@ def make_kl_probe(
     Args:
       model, normalizers, controller: as for `planner.make_planner` (the probe computes no
         action; the controller is the episode planner's, so it passes the same checks).
-      config: the episode planner's config (its kl_steps, guidance and condition are used).
+      config: the episode planner's config (its kl_steps, guidance and condition are used;
+        any method).
       contexts: likelihood contexts to record.
 
     Returns:
@@ -114,42 +117,20 @@ def make_kl_probe(
     bad = [c for c in contexts if c not in rp.KL_CONTEXTS]
     if bad or not contexts:
         raise ValueError(f"contexts {list(contexts)}; expected a non-empty subset of KL_CONTEXTS.")
-    probes = [
-        planner_lib.make_planner(
-            model,
-            normalizers,
-            dataclasses.replace(
-                config,
-                method="rdm",
-                kl_context=c,
-                periodic_scratch=False,  # record a KL wherever the plan has a next state
-                future_threshold=math.inf,
-                scratch_threshold=math.inf,
-            ),
-            controller=controller,
-        )
-        for c in contexts
-    ]
+    # The checks are RDM's whatever the episodes' method: their kl_steps must fit the model.
+    mc = model.config
+    dataclasses.replace(config, method="rdm").validate_for(mc.n_diffusion_steps, mc.horizon)
+    spec = plan_spec.make_spec(model, normalizers, config, controller=controller)
 
     def probe(params, state: planner_lib.PlannerState, obs: jax.Array, goal):
-        bare = params.with_knobs(None)
-        kls = []
-        for p in probes:
-            ob = p.core.observe(bare, state, obs, goal)
-            kls.append(
-                jax.lax.cond(
-                    ob.check,
-                    lambda p=p, ob=ob: p.core.likelihood(bare, ob),
-                    lambda: jnp.float32(jnp.nan),
-                )
-            )
+        kls = [step_lib.context_likelihood(spec, params, state, obs, goal, c) for c in contexts]
         return {
             "kl": jnp.stack(kls),
             "age": state.since_replan,
             "since_scratch": state.since_scratch,
         }
 
-    return probe, probes[0].kl_forwards
+    return probe, spec.check_forwards
 
 
 def record_in_use_kl(
@@ -367,13 +348,13 @@ def calibrate_thresholds(
     Returns:
       Calibration, with forwards = M × (a scratch plan + one likelihood check).
     """
-    # Infinite thresholds: the second step keeps its plan (no repair is computed).
-    inf = math.inf
-    cfg = dataclasses.replace(base, method="rdm", future_threshold=inf, scratch_threshold=inf)
+    # The first step plans from scratch whatever the thresholds; the second is a check only.
+    cfg = dataclasses.replace(base, method="rdm")
     model = model or model_lib.build_model(loaded.config)
     planner = planner_lib.make_planner(model, loaded.normalizers, cfg, controller=controller)
     kl = np.asarray(planner_lib.fresh_plan_kl(planner, loaded.params, obs, key, goals))
     future, scratch = rp.thresholds_from_kl(kl, future_quantile, scratch_quantile, scratch_margin)
-    scratch_fw = int(planner.branch_forwards[cfg.branches.index(rp.Decision.SCRATCH)])
-    forwards = int(obs.shape[0]) * (scratch_fw + planner.kl_forwards)
+    spec = planner.spec
+    scratch_fw = int(spec.forwards_table[rp.Decision.SCRATCH])
+    forwards = int(obs.shape[0]) * (scratch_fw + spec.kl_forwards)
     return Calibration(future, scratch, kl, forwards, CalibrationSource.FRESH)

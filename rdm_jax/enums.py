@@ -131,10 +131,13 @@ class CalibrationSource(enum.StrEnum):
     IN_USE = "in_use"  # plans in use at every age (`calibration.calibrate_in_use`).
 
 
-class SchedulerPhase(enum.IntEnum):
-    """What a scheduler slot does on its next tick (`scheduler.Slots.phase`, int32)."""
+class StepPhase(enum.IntEnum):
+    """The unit of work a planner step does next (`plan_state.StepWork.phase`, int32).
+
+    The phase machine (`rdm_jax.step`) goes KL → DENOISE → DONE, skipping KL where no
+    likelihood check is due and DENOISE where the decision keeps the plan.
+    """
 
     KL = 0  # a likelihood level of the plan in use.
-    DENOISE = 1  # a reverse step of a plan update.
-    IDLE = 2  # nothing to compute: the decision is made (keep) or the update is done.
-    ACT = 3  # waiting for an env slot to step its decided action.
+    DENOISE = 1  # a reverse step of the decided plan update.
+    DONE = 2  # nothing left to compute: the decision is made and any update is done.

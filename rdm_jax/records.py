@@ -123,7 +123,7 @@ def episode_records(
     for i in range(b):
         rec = {
             "setting": label,
-            "method": planner.replan_config.method,
+            "method": planner.spec.config.method,
             "seed": int(pairs[i, 0]),
             "episode": int(pairs[i, 1]),
             "return": float(summary.returns[i]),

@@ -168,7 +168,7 @@ def _executed_map(planner, needed: np.ndarray, steps: int) -> np.ndarray:
 
 def _executed_vmap(planner, needed: np.ndarray, steps: int) -> np.ndarray:
     # Lock-step: every step of every episode runs the check and all of the method's branches.
-    per_step = planner.kl_forwards + int(planner.branch_forwards.sum())
+    per_step = planner.spec.kl_forwards + int(planner.spec.branch_forwards.sum())
     return np.full_like(needed, steps * per_step)
 
 
@@ -279,7 +279,8 @@ def summarize(
     counts = np.stack([((decisions == d) & alive).sum(axis=1) for d in range(4)], axis=1)
     # A decision's plan forwards are fixed (`branch_forwards`); the rest are likelihood checks.
     per_decision = np.zeros(4, np.int64)
-    for b, fw in zip(planner.replan_config.branches, planner.branch_forwards, strict=True):
+    spec = planner.spec
+    for b, fw in zip(spec.config.branches, spec.branch_forwards, strict=True):
         per_decision[int(b)] = fw
     plan = (per_decision[None, :] * counts).sum(axis=1)
     return EpisodeSummary(

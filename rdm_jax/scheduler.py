@@ -2,22 +2,23 @@
 
 `vmap` over whole episodes makes every episode pay for every replan branch at every step
 (DESIGN.md §4). Here each episode is a small state machine and a *tick* is one batched
-network call of S rows (2S with guidance) in which every episode in flight advances by one
-unit of its own work:
+network call of S rows (2S with guidance) in which every episode in flight advances its
+planner step by one unit of work, in the phase machine of `rdm_jax.step` that
+`planner.step` runs to completion (`step.row`, `step.advance`):
 
-* `KL`: one level j of its likelihood check (|I| ticks per check);
-* `DENOISE`: one reverse step of the plan update it decided on (n ticks per update);
-* `IDLE`: nothing to compute this tick (a non-likelihood method keeping its plan); its
-  row is wasted;
-* `ACT`: its step is decided but no env slot was free this tick (see `env_slots`); it
-  acts on a later tick with the step it stored, its row wasted meanwhile.
+* `StepPhase.KL`: one level j of its likelihood check (|I| ticks per check);
+* `StepPhase.DENOISE`: one reverse step of the plan update it decided on (n ticks per
+  update);
+* `StepPhase.DONE`: nothing to compute: the step acts. An episode whose step was DONE
+  before the tick (a non-likelihood method keeping its plan), or that got no env slot on
+  an earlier tick (see `env_slots`), wastes its row.
 
 When an episode's check ends in "keep", or its update finishes, it acts and steps its env
-in the same tick, observes, and sets up its next work; the step is written straight into
-the output log at (episode, t). The per-episode math and keys are those of `planner.step`
-(same `PlannerCore` pieces), so for the same episode keys the episodes equal the
-single-episode runner's up to float rounding of differently shaped batches, whichever
-slot and tick they run in.
+in the same tick, observes, and begins its next step (`step.begin`); the step is written
+straight into the output log at (episode, t). The per-episode math, keys and sequencing
+are `planner.step`'s, so for the same episode keys the episodes equal the single-episode
+runner's up to float rounding of differently shaped batches, whichever slot and tick they
+run in.
 
 Continuous batching (refill). A run lasts as long as its slowest episode (a scratch plan
 is ~N ticks, a kept step ~|I|), and slots whose episode has ended (died or reached T)
@@ -50,36 +51,31 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rdm_jax import diffusion as diff
+from rdm_jax import phases, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout
-from rdm_jax.enums import Condition, SchedulerPhase
+from rdm_jax import step as step_lib
+from rdm_jax.enums import StepPhase
+from rdm_jax.plan_state import StepWork
 
-# The slot phases as the int32 values the traced slot state holds.
-KL, DENOISE, IDLE, ACT = (int(SchedulerPhase[n]) for n in ("KL", "DENOISE", "IDLE", "ACT"))
+KL, DENOISE, DONE = (int(p) for p in (StepPhase.KL, StepPhase.DENOISE, StepPhase.DONE))
 
 
 class Slot(NamedTuple):
-    """One episode in flight (a leading [S] axis under the scheduler's vmap)."""
+    """One episode in flight (a leading [S] axis under the scheduler's vmap).
+
+    Attributes:
+      env_state: the episode's env state.
+      work: its planner step in progress (`plan_state.StepWork`; `work.state` is the
+        `PlannerState` the step started from).
+      episode: int32 index of the episode (into keys and the output log).
+      alive: bool, the episode has not ended.
+    """
 
     env_state: Any
-    pstate: planner_lib.PlannerState
-    ob: planner_lib.Observed
-    episode: jax.Array  # int32 index of the episode (into keys and the output log)
-    alive: jax.Array  # bool
-    phase: jax.Array  # int32 `enums.SchedulerPhase` (KL / DENOISE / IDLE / ACT)
-    kl_j: jax.Array  # int32 next likelihood level
-    kl_acc: jax.Array  # float32 sum of level KLs
-    kl: jax.Array  # float32 L_t of the current step
-    decision: jax.Array  # int32 decision of the current step
-    x: jax.Array  # [1, H, D] denoising iterate (inpainted, as `core.start` returns it)
-    remaining: jax.Array  # int32 reverse steps left
-    inpaint: diff.Inpaint
-    loop_key: jax.Array
-    new_index: jax.Array  # int32 plan index once the update is done
-    steps: jax.Array  # [L] int32 network indices of the update's steps (`ReplanStart.steps`)
-    pending: Any  # (action, PlannerState, StepInfo) of a decided step waiting in ACT
+    work: StepWork
+    episode: jax.Array
+    alive: jax.Array
 
 
 class ScheduleStats(NamedTuple):
@@ -126,7 +122,7 @@ def make_scheduler(
     flight (None or >= N: all N at once); with S < N, ended episodes' slots are refilled.
     `env_slots` = P: at most P episodes step their env per tick, in one P-row physics call
     (None or >= S: all S rows, on ticks where any episode acts). `min_rows`: on ticks where
-    few episodes need a row (the last wave's tail, episodes waiting in ACT or IDLE), the
+    few episodes need a row (the last wave's tail, episodes whose steps are done), the
     network runs on the narrowest of S, S/2, S/4, ... >= min_rows that holds them (one
     compiled network call per width); None: always S rows.
     """
@@ -136,13 +132,11 @@ def make_scheduler(
         raise ValueError(f"env_slots must be >= 1 or None; got {env_slots}.")
     if min_rows is not None and min_rows < 1:
         raise ValueError(f"min_rows must be >= 1 or None; got {min_rows}.")
-    core = planner.core
-    config = planner.replan_config
-    mc = planner.model.config
-    n_levels = len(config.kl_steps)
-    updates = [b for b in config.branches if b != rp.Decision.KEEP]
-    passes = 2 if (mc.condition == Condition.RETURNS and config.guidance_w is not None) else 1
-    kl_passes = planner.kl_forwards // n_levels if n_levels else 0  # per likelihood row
+    spec = planner.spec
+    config = spec.config
+    n_levels = spec.n_levels
+    passes = spec.passes
+    kl_passes = spec.kl_forwards // n_levels if n_levels else 0  # per likelihood row
     t_max = episode_length
     # Worst case per env step: a full likelihood check, the largest update, one idle tick.
     longest = max(config.update_steps(k) for k in rp.Decision)
@@ -151,111 +145,28 @@ def make_scheduler(
     def goal_of(env_state):
         return goal_fn(env_state) if goal_fn is not None else None
 
-    def plan_work(slot_fields, pstate, ob, kl, decision):
-        """Sets up what follows a decision: an update (DENOISE) or acting next tick (IDLE)."""
-        starts = [core.start(k, pstate, ob) for k in updates]
-        pick = lambda *xs: _select_by(decision, [int(k) for k in updates], xs)
-        rs = jax.tree.map(pick, *starts)
-        keep = decision == int(rp.Decision.KEEP)
-        return dict(
-            slot_fields,
-            phase=jnp.where(keep, IDLE, DENOISE).astype(jnp.int32),
-            kl=kl,
-            decision=decision,
-            x=rs.x,
-            remaining=rs.n,
-            inpaint=rs.inpaint,
-            loop_key=rs.loop_key,
-            new_index=rs.index,
-            steps=rs.steps,
-        )
-
-    def after_observe(params, fields, pstate, ob):
-        """Either start the likelihood check, or decide right away (no check this step)."""
-        nan = jnp.float32(jnp.nan)
-        direct = plan_work(fields, pstate, ob, nan, core.decide(params, pstate, ob, nan))
-        check = dict(direct, phase=jnp.int32(KL), kl_j=jnp.int32(0), kl_acc=jnp.float32(0))
-        return jax.tree.map(lambda a, b: jnp.where(ob.check, a, b), check, direct)
+    def begin(params, pstate, env_state) -> StepWork:
+        """The episode's next step from its env state: observed, in its first phase."""
+        ob = phases.observe(spec, params, pstate, env_state.obs, goal_of(env_state))
+        return step_lib.begin(spec, params, pstate, ob)
 
     def init_slot(params, key, episode):
         """Episode `episode` (int32) from its key, set up for its first tick."""
         env_key, plan_key = jax.random.split(key)
         env_state = env.reset(env_key)
-        pstate = planner.init(plan_key)
-        ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))
-        nan = jnp.float32(jnp.nan)
-        shapes = jax.eval_shape(
-            core.finish, params, pstate, ob, nan, jnp.int32(0), ob.plan, pstate.index
-        )
-        fields = dict(
-            env_state=env_state,
-            pstate=pstate,
-            ob=ob,
-            episode=jnp.asarray(episode, jnp.int32),
-            alive=jnp.ones((), bool),
-            kl_j=jnp.int32(0),
-            kl_acc=jnp.float32(0),
-            pending=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
-        )
-        return Slot(**after_observe(params, fields, pstate, ob))
+        work = begin(params, planner.init(plan_key), env_state)
+        return Slot(env_state, work, jnp.asarray(episode, jnp.int32), jnp.ones((), bool))
 
-    def row(slot: Slot):
-        """This episode's network row: a likelihood level or a reverse step ([1, H, D], [1])."""
-        j = jnp.minimum(slot.kl_j, n_levels - 1)
-        xk, tk = core.kl_input(slot.ob, j) if n_levels else (slot.x, jnp.zeros((1,), jnp.int32))
-        t_den = planner_lib.step_index(slot.steps, slot.remaining)
-        in_kl = slot.phase == KL
-        return jnp.where(in_kl, xk, slot.x), jnp.where(in_kl, tk, t_den[None])
-
-    def think(params, slot: Slot, row_x, row_t, x0_hat):
-        """Consumes the network's τ⁰ estimate x0_hat [1, H, D] of the row; maybe acts."""
-        in_kl = slot.phase == KL
-        level_kl = core.kl_value(slot.ob, row_x, row_t, x0_hat)[0]
-        kl_acc = slot.kl_acc + jnp.where(in_kl, level_kl, 0.0)
-        kl_j = slot.kl_j + in_kl.astype(jnp.int32)
-        in_den = slot.phase == DENOISE
-        update = planner_lib.ReplanStart(
-            slot.x, slot.remaining, slot.inpaint, slot.loop_key, slot.new_index, slot.steps
-        )
-        x_new = core.reverse(update, x0_hat, slot.x, slot.remaining)
-        remaining = slot.remaining - in_den.astype(jnp.int32)
-        fields = slot._asdict()
-        fields.update(kl_acc=kl_acc, kl_j=kl_j, x=jnp.where(in_den, x_new, slot.x))
-        fields.update(remaining=remaining)
-        # A finished likelihood check decides.
-        kl_done = in_kl & (kl_j == n_levels)
-        kl = kl_acc / max(n_levels, 1)
-        decision = core.decide(params, slot.pstate, slot.ob, kl)
-        decided = plan_work(fields, slot.pstate, slot.ob, kl, decision)
-        fields = jax.tree.map(lambda a, b: jnp.where(kl_done, a, b), decided, fields)
-        # Act: after "keep" (now or from IDLE) or a finished update.
-        keep_now = kl_done & (fields["decision"] == int(rp.Decision.KEEP))
-        den_done = in_den & (remaining == 0)
-        act = slot.alive & (keep_now | den_done | (slot.phase == IDLE))
-        use_new = den_done
-        plan_now = jnp.where(use_new, fields["x"][0], slot.ob.plan)
-        index_now = jnp.where(use_new, fields["new_index"], slot.pstate.index)
-        done = core.finish(
-            params, slot.pstate, slot.ob, fields["kl"], fields["decision"], plan_now, index_now
-        )
-        # A step stored while waiting for an env slot acts now, as it was decided.
-        in_act = slot.phase == ACT
-        done = jax.tree.map(lambda a, b: jnp.where(in_act, a, b), slot.pending, done)
-        act = act | (slot.alive & in_act)
-        return fields, act, *done
-
-    def settle(params, slot: Slot, fields, act, action, pstate, info, env_state):
-        """Observes after an acted step and sets up the next work; returns (Slot, log entry)."""
-        t = slot.pstate.t
+    def settle(params, slot: Slot, work, act, action, pstate, info, env_state):
+        """Observes after an acted step and begins the next; returns (Slot, log entry)."""
+        t = slot.work.state.t
         entry = rollout.step_log(
-            slot.ob.obs, action, env_state.reward, env_state.done, jnp.ones((), bool), info
+            work.ob.obs, action, env_state.reward, env_state.done, jnp.ones((), bool), info
         )
         alive = slot.alive & ~(act & ((env_state.done > 0) | (t + 1 >= t_max)))
-        ob = core.observe(params, pstate, env_state.obs, goal_of(env_state))
-        acted = dict(fields, env_state=env_state, pstate=pstate, ob=ob, alive=alive)
-        acted = after_observe(params, acted, pstate, ob)
-        fields = dict(fields, alive=alive)
-        return Slot(**jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, fields)), entry
+        acted = Slot(env_state, begin(params, pstate, env_state), slot.episode, alive)
+        waited = Slot(slot.env_state, work, slot.episode, alive)
+        return jax.tree.map(lambda a, b: jnp.where(act, a, b), acted, waited), entry
 
     def run(params, keys):
         n = keys.shape[0]
@@ -266,8 +177,9 @@ def make_scheduler(
         per_ep = per_episode + (t_max * s if env_slots is not None and env_slots < s else 0)
         max_ticks = per_ep + (0 if s == n else (n - 1) * per_ep // s)
         init_all = jax.vmap(init_slot, in_axes=(None, 0, 0))
-        rows_all = jax.vmap(row)
-        think_all = jax.vmap(think, in_axes=(None, 0, 0, 0, 0))
+        rows_all = jax.vmap(lambda w: step_lib.row(spec, w))
+        advance_all = jax.vmap(lambda w, x, t, x0: step_lib.advance(spec, params, w, x, t, x0))
+        finish_all = jax.vmap(lambda w: step_lib.finish(spec, params, w))
         settle_all = jax.vmap(settle, in_axes=(None,) + (0,) * 7)
         step_all = jax.vmap(env.step)
         p = s if env_slots is None else min(env_slots, s)
@@ -281,19 +193,20 @@ def make_scheduler(
 
             Only rows with `need` matter: the narrowest width that holds them all runs, on
             those rows gathered to the front (the others get zeros). Rows with `kl` [S] are
-            likelihood rows (the likelihood's model, `core.model_x0`).
+            likelihood rows (the likelihood's model, `phases.model_x0`).
             """
+            model_x0 = lambda x, t, kl: phases.model_x0(spec, params, x, t, kl)
             if len(widths) == 1:
-                return core.model_x0(params, x, t, kl), jnp.int32(s)
+                return model_x0(x, t, kl), jnp.int32(s)
             order = jnp.argsort(~need)  # needed rows first, in slot order
             count = need.sum()
 
             def narrow(w):
                 idx = order[:w]
-                out = core.model_x0(params, x[idx], t[idx], kl[idx])
+                out = model_x0(x[idx], t[idx], kl[idx])
                 return jnp.zeros_like(x).at[idx].set(out)
 
-            branches = [lambda: core.model_x0(params, x, t, kl)]
+            branches = [lambda: model_x0(x, t, kl)]
             branches += [lambda w=w: narrow(w) for w in widths[1:]]
             level = sum((count <= w).astype(jnp.int32) for w in widths[1:])
             return jax.lax.switch(level, branches), jnp.asarray(widths)[level]
@@ -330,30 +243,21 @@ def make_scheduler(
             return jnp.any(c.slots.alive) & (c.ticks < max_ticks)
 
         def body(c: _Carry):
-            row_x, row_t = rows_all(c.slots)  # [S, 1, H, D], [S, 1]
-            in_kl = c.slots.alive & (c.slots.phase == KL)
-            in_den = c.slots.alive & (c.slots.phase == DENOISE)
+            work = c.slots.work
+            row_x, row_t, kl_row = rows_all(work)  # [S, 1, H, D], [S, 1], [S]
+            in_kl = c.slots.alive & (work.phase == KL)
+            in_den = c.slots.alive & (work.phase == DENOISE)
             busy = in_kl | in_den
-            x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy, c.slots.phase == KL)
-            fields, want, action, pstate, info = think_all(
-                params, c.slots, row_x, row_t, x0_hat[:, None]
-            )
+            x0_hat, width = network(row_x[:, 0], row_t[:, 0], busy, kl_row)
+            work = advance_all(work, row_x, row_t, x0_hat[:, None])
+            # Done steps act; those that get no env slot stay done and act on a later tick.
+            want = c.slots.alive & (work.phase == DONE)
+            action, pstate, info = finish_all(work)
             act, env_state = step_envs(c.slots.env_state, action, want, c.ticks)
-            # Episodes that got no env slot keep their decided step and wait in ACT.
-            wait = want & ~act
-            fields = dict(
-                fields,
-                phase=jnp.where(wait, ACT, fields["phase"]).astype(jnp.int32),
-                pending=jax.tree.map(
-                    lambda new, old: jnp.where(_rows(wait, new), new, old),
-                    (action, pstate, info),
-                    fields["pending"],
-                ),
-            )
-            slots, entry = settle_all(params, c.slots, fields, act, action, pstate, info, env_state)
+            slots, entry = settle_all(params, c.slots, work, act, action, pstate, info, env_state)
             # Acted steps go to (episode, t); other rows get index N and are dropped.
             row = jnp.where(act, c.slots.episode, n)
-            t = c.slots.pstate.t
+            t = c.slots.work.state.t
             log = jax.tree.map(lambda a, v: a.at[row, t].set(v, mode="drop"), c.log, entry)
             # Refill only on ticks where a slot is free and episodes wait (batch-level cond).
             next_episode = c.next_episode
@@ -412,14 +316,6 @@ def make_runner(env, planner, episode_length, goal_fn=None, options=None):
 def _rows(mask, a):
     """`mask` [S] reshaped to broadcast against `a` [S, ...]."""
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
-
-
-def _select_by(decision, kinds, values):
-    """values[i] where decision == kinds[i] (the first as default)."""
-    out = values[0]
-    for k, v in zip(kinds[1:], values[1:], strict=True):
-        out = jnp.where(decision == k, v, out)
-    return out
 
 
 def _empty_log(env, planner, params, key, t_max, goal_fn, n):

@@ -27,7 +27,7 @@ LOADED = ckpt.Checkpoint(MODEL.config, toys.P, toys.IDENTITY, {"step": 0})
 
 
 def _record(method, env, n=3, **kw):
-    cfg = toys.make(method, **kw).replan_config
+    cfg = toys.make(method, **kw).spec.config
     keys = jax.random.split(jax.random.PRNGKey(2), n)
     eval_env = evaluation.EvalEnv(env, "point", T, None)
     rec = calibration.record_in_use_kl(LOADED, cfg, eval_env, keys, log_plans=True, model=MODEL)
@@ -114,7 +114,7 @@ def test_wall_distance_in_the_umaze():
 def test_calibrate_in_use_counts_its_forwards():
     # One open-loop episode on the exact env (H = 8, T = 9): scratch plans at t = 0 and 7
     # (N = 10 each), likelihood checks at t = 1..6 and 8 (|I| = 3 each): 20 + 21 forwards.
-    base = toys.make("rdm").replan_config
+    base = toys.make("rdm").spec.config
     eval_env = evaluation.EvalEnv(toys.POINT, "point", T, None)
     keys = jax.random.split(jax.random.PRNGKey(2), 1)
     cal = calibration.calibrate_in_use(

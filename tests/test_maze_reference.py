@@ -14,6 +14,7 @@ from experiments import from_config
 from experiments.configs import maze2d_reference
 from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
+from rdm_jax import phases
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax.data import (
@@ -210,17 +211,17 @@ def test_open_loop_keeps_the_plan_and_holds_the_last_waypoint_at_rest():
 def test_initial_temperature_scales_the_scratch_start_and_only_it():
     base = make("rdm", temperature=0.5)
     hot = make("rdm", temperature=0.5, initial_temperature=2.0)
-    assert base.replan_config.scratch_temperature == 0.5
-    assert hot.replan_config.scratch_temperature == 2.0
+    assert base.spec.config.scratch_temperature == 0.5
+    assert hot.spec.config.scratch_temperature == 2.0
     state = base.init(jax.random.PRNGKey(1))
     obs = jnp.array([0.2, -0.1])
-    ob = base.core.observe(P, state, obs, None)
-    x_base = base.core.start(rp.Decision.SCRATCH, state, ob).x  # [1, H, D], s at position 0
-    x_hot = hot.core.start(rp.Decision.SCRATCH, state, ob).x
+    ob = phases.observe(base.spec, P, state, obs, None)
+    x_base = phases.start(base.spec, rp.Decision.SCRATCH, state, ob).x  # [1, H, D], s at position 0
+    x_hot = phases.start(hot.spec, rp.Decision.SCRATCH, state, ob).x
     np.testing.assert_allclose(x_hot[0, 1:], 4.0 * x_base[0, 1:], rtol=1e-6)  # same draw × 4
     np.testing.assert_allclose(x_hot[0, 0], x_base[0, 0])  # the inpainted current state
     # The step temperature is the reverse steps' (unchanged by initial_temperature).
-    assert hot.replan_config.temperature == base.replan_config.temperature == 0.5
+    assert hot.spec.config.temperature == base.spec.config.temperature == 0.5
     with pytest.raises(ValueError, match="initial_temperature"):
         make("rdm", initial_temperature=-1.0)
 

@@ -16,9 +16,9 @@ import pytest
 from toys import DIM, IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 
 from rdm_jax import diffusion as diff
+from rdm_jax import phases, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout
 from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
@@ -73,7 +73,7 @@ def test_future_context_plan_shift_and_current_state_exact():
     past = rp.shift_plan(plan, 5, keep_before=2)
     np.testing.assert_array_equal(past[:3], plan[3:6])
     # The repaired plan of the future branch keeps the observed state exactly at index 0.
-    cfg = make("rdm").replan_config
+    cfg = make("rdm").spec.config
     planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
     log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
     s = TELEPORT_AT
@@ -94,8 +94,8 @@ def test_periodic_scratch_when_the_horizon_is_used_up():
     assert on.decision[H - 1] == rp.Decision.SCRATCH
     assert on.forwards[H - 1] == N  # a scratch plan; no likelihood check at this step
     assert off.decision[H - 1] == rp.Decision.KEEP
-    assert make("rdm").replan_config.periodic and make("rpdm").replan_config.periodic
-    assert not make("dd").replan_config.periodic  # baselines: their intervals decide
+    assert make("rdm").spec.config.periodic and make("rpdm").spec.config.periodic
+    assert not make("dd").spec.config.periodic  # baselines: their intervals decide
 
 
 def test_escalate_within_turns_a_quick_second_repair_into_a_scratch_plan():
@@ -107,7 +107,7 @@ def test_escalate_within_turns_a_quick_second_repair_into_a_scratch_plan():
     )
     env = InterventionWrapper(POINT, schedule=schedule)
     f, s = rp.Decision.FUTURE, rp.Decision.SCRATCH
-    cfg = make("rdm").replan_config
+    cfg = make("rdm").spec.config
     for within, want in ((0, f), (1, f), (2, s)):
         log = run_episode(make("rdm", escalate_within=within), env, 7)
         assert log.decision[TELEPORT_AT] == f, within  # 3 steps after the first plan
@@ -139,7 +139,7 @@ def test_sdm_fires_exactly_when_distance_crosses_threshold():
 def test_rpdm_past_context_keeps_every_executed_state_in_place():
     # The paper's RPDM: after the teleport at step 3 the repair keeps positions 0..3 (the
     # observed states of steps 0..3, in place: no shift) and re-plans positions 4..H-1.
-    cfg = make("rpdm").replan_config
+    cfg = make("rpdm").spec.config
     planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
     log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
     s = TELEPORT_AT
@@ -153,7 +153,7 @@ def test_rpdm_past_context_keeps_every_executed_state_in_place():
 def test_rpdm_windowed_variant_shifts_the_last_states():
     # past_shift=True: the last past_context = 2 executed states and the current one move to
     # the start of the plan.
-    cfg = make("rpdm", past_shift=True).replan_config
+    cfg = make("rpdm", past_shift=True).spec.config
     planner = planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
     log = run_episode(planner, teleport_env([0.3, 0.3]), 5)
     s = TELEPORT_AT
@@ -362,8 +362,8 @@ def _counting(planner):
 )
 def test_structure_planner_with_knobs_equals_planner_of_the_config(method, kw_a, kw_b, delta):
     env = teleport_env(delta)
-    cfg_a = make(method, **kw_a).replan_config
-    cfg_b = make(method, **kw_b).replan_config
+    cfg_a = make(method, **kw_a).spec.config
+    cfg_b = make(method, **kw_b).spec.config
     assert cfg_a.structure() == cfg_b.structure()
     build = lambda cfg: planner_lib.make_planner(oracle_model(), IDENTITY, cfg, log_plans=True)
     (log_a, log_b), _ = _one_trace_serves_all(
@@ -379,7 +379,7 @@ def test_traced_normalizers_plan_as_built_in_ones_with_one_trace():
     wide = LimitsNormalizer(mins=-2.0 * jnp.ones(DIM), maxs=3.0 * jnp.ones(DIM))
     other = {"observations": wide, "actions": wide}
     env = teleport_env([0.15, 0.0])
-    cfg = make("rdm").replan_config
+    cfg = make("rdm").spec.config
     build = lambda norms: planner_lib.make_planner(oracle_model(), norms, cfg, log_plans=True)
     (log_a, log_b), runner = _one_trace_serves_all(
         env, build(IDENTITY), [IDENTITY, other], P.with_normalizers, build, tol=1e-6
@@ -401,7 +401,7 @@ def test_likelihood_of_each_context_equals_plan_kl_of_its_plan(context):
     plan = X_STAR + 0.05 * jnp.arange(H)[:, None] * jnp.array([1.0, -1.0])
     state = state.replace(plan=plan, index=jnp.int32(3), has_plan=jnp.ones((), bool))
     obs = X_STAR[3] + jnp.array([0.1, 0.0])
-    ob = planner.core.observe(P, state, obs, None)
+    ob = phases.observe(planner.spec, P, state, obs, None)
     observed = plan.at[3].set(obs)
     if context == "remaining":  # (s̄_3, s_4, ..., s_7, s_7, s_7, s_7)
         want = jnp.concatenate([obs[None], plan[4:], jnp.tile(plan[-1:], (3, 1))])

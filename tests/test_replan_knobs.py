@@ -16,9 +16,9 @@ import pytest
 from toys import IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 
 from rdm_jax import diffusion as diff
+from rdm_jax import phases, replan_config, rollout, scheduler
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import replan_config, rollout, scheduler
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 F, S, K, PAST = rp.Decision.FUTURE, rp.Decision.SCRATCH, rp.Decision.KEEP, rp.Decision.PAST
@@ -64,7 +64,7 @@ def returns_oracle_model():
 
 
 def returns_config(**kw):
-    return dataclasses.replace(make("rdm").replan_config, guidance_w=W, **kw)
+    return dataclasses.replace(make("rdm").spec.config, guidance_w=W, **kw)
 
 
 def recording(model, calls):
@@ -163,7 +163,7 @@ GAP_DECISIONS = {
 
 @pytest.mark.parametrize("method", sorted(GAP_DECISIONS))
 def test_repair_gap_holds_back_repairs_within_the_gap(method):
-    cfg = make(method).replan_config
+    cfg = make(method).spec.config
     n_r = cfg.n_future if method == "rdm" else cfg.n_past
     for gap, decisions in GAP_DECISIONS[method].items():
         log = run_episode(make(method, repair_gap=gap), TWO_TELEPORTS, 7)
@@ -250,7 +250,7 @@ def test_decide_with_a_traced_gap_equals_the_static_config(method):
 def test_structure_planner_with_a_traced_gap_equals_the_planner_of_the_config():
     # One compiled runner of the structure, fed each config's knobs, runs exactly the
     # episodes of a planner built for that config.
-    configs = [make("rdm", repair_gap=g).replan_config for g in (0, 3, 4)]
+    configs = [make("rdm", repair_gap=g).spec.config for g in (0, 3, 4)]
     shared = build(configs[0].structure())
     runner = rollout.make_runner(TWO_TELEPORTS, shared, 7)
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
@@ -277,11 +277,11 @@ def test_release_depth_noises_to_a_third_and_denoises_n_steps(method, kind):
     starts, calls_of, infos = {}, {}, {}
     for depth in replan_config.REPAIR_DEPTHS:
         calls = []
-        cfg = make(method, n_future=n, n_past=n, repair_depth=depth).replan_config
+        cfg = make(method, n_future=n, n_past=n, repair_depth=depth).spec.config
         planner = build(cfg, recording(oracle_model(), calls))
         state = off_plan_state(planner)
-        ob = planner.core.observe(P, state, obs, None)
-        starts[depth] = planner.core.start(kind, state, ob)  # the same state, keys and ob
+        ob = phases.observe(planner.spec, P, state, obs, None)
+        starts[depth] = phases.start(planner.spec, kind, state, ob)  # the same state, keys and ob
         _, _, info = jax.jit(planner.step)(P, state, obs)
         assert int(info.decision) == kind
         infos[depth], calls_of[depth] = info, calls
@@ -327,16 +327,16 @@ def test_unguided_check_scores_with_the_conditional_pass_alone():
         calls = []
         planner = build(returns_config(kl_guidance=guided), recording(model, calls))
         state = off_plan_state(planner)
-        ob = planner.core.observe(P, state, X_STAR[3], None)
-        kls[guided] = float(planner.core.likelihood(P, ob))
+        ob = phases.observe(planner.spec, P, state, X_STAR[3], None)
+        kls[guided] = float(phases.likelihood(planner.spec, P, ob))
         rows[guided] = sum(len(c) for c in calls)  # rows the network ran in the check
         _, _, info = jax.jit(planner.step)(P, state, X_STAR[3])
         assert int(info.decision) == K
         assert float(info.kl) == pytest.approx(kls[guided], rel=1e-6)
-        forwards[guided] = (int(info.forwards), planner.kl_forwards)
+        forwards[guided] = (int(info.forwards), planner.spec.kl_forwards)
         mask = jnp.ones((H, 2)).at[0].set(0.0)
         inpaint = diff.Inpaint(values=ob.scored[None], mask=(mask == 0)[None])
-        cond = jnp.full((1, 1), planner.replan_config.target_return)
+        cond = jnp.full((1, 1), planner.spec.config.target_return)
         ref = diff.plan_kl(
             model.diffusion,
             {},
@@ -360,7 +360,7 @@ def test_unguided_check_changes_nothing_without_guidance():
     logs = {}
     for guided in (True, False):
         planner = make("rdm", kl_guidance=guided)
-        assert planner.kl_forwards == len(KL_STEPS)
+        assert planner.spec.kl_forwards == len(KL_STEPS)
         logs[guided] = run_episode(planner, TWO_TELEPORTS, 7)
     for field in ("decision", "kl", "forwards", "obs"):
         np.testing.assert_array_equal(getattr(logs[True], field), getattr(logs[False], field))
@@ -368,7 +368,7 @@ def test_unguided_check_changes_nothing_without_guidance():
 
 def test_unguided_check_per_step_forwards_in_an_episode():
     # Plans are still guided (2 passes a step); only the checks cost one pass a level.
-    k, n_s, n_f = len(KL_STEPS), N, make("rdm").replan_config.n_future
+    k, n_s, n_f = len(KL_STEPS), N, make("rdm").spec.config.n_future
     for guided, passes in ((True, 2), (False, 1)):
         planner = build(returns_config(kl_guidance=guided), returns_oracle_model())
         log = run_episode(planner, TWO_TELEPORTS, 7)
@@ -421,7 +421,7 @@ def test_scheduler_agrees_with_map_with_gap_and_release_depth_as_knobs():
         repair_gap=2,
         repair_depth="release",
         periodic_scratch=False,
-    ).replan_config
+    ).spec.config
     by_map, _ = _scheduler_agrees(
         build(cfg.structure()), SHIFTED, P.with_knobs(cfg.knobs()), map_planner=build(cfg)
     )

@@ -227,7 +227,7 @@ def test_planner_ddim_steps_run_and_count_the_strided_forwards():
     calls = []
     planner = _planner("dd", calls, sampler="ddim", sample_steps=4, scratch_interval=3,
                        future_interval=2, eta=0.5)  # fmt: skip
-    assert list(planner.branch_forwards) == [0, 2, 4]  # keep, future ceil(3·4/10), scratch
+    assert list(planner.spec.branch_forwards) == [0, 2, 4]  # keep, future ceil(3·4/10), scratch
     state = planner.init(jax.random.PRNGKey(1))
     step = jax.jit(planner.step)
     obs = toys.X_STAR[0]

@@ -32,7 +32,7 @@ def _compare(method, knobs=False, slots=(None,), env=SHIFTED, env_slots=None, mi
         np.asarray, rollout.make_runner(env, planner, T, mode="map")(toys.P, keys)
     )
     needed = rollout.summarize(by_map, planner, "map").forwards_needed.sum()
-    cfg = planner.replan_config
+    cfg = planner.spec.config
     sched_planner, params = planner, toys.P
     if knobs:
         sched_planner = planner_lib.make_planner(
@@ -151,7 +151,7 @@ def mixing_model():
 
 
 def _mixing_planner(method, **kw):
-    cfg = dataclasses.replace(toys.make(method).replan_config, **kw)
+    cfg = dataclasses.replace(toys.make(method).spec.config, **kw)
     return planner_lib.make_planner(mixing_model(), toys.IDENTITY, cfg)
 
 
