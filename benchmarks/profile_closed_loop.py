@@ -38,7 +38,7 @@ import rdm_jax  # noqa: F401  (quiet start before mujoco.mjx is imported)
 from experiments import from_config
 from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, rollout
+from rdm_jax import evaluation, phases, rollout
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
@@ -118,7 +118,7 @@ def main(argv):
             cfg, future_threshold=thresholds[0], scratch_threshold=thresholds[1]
         )
     planner = planner_lib.make_planner(model, loaded.normalizers, cfg)
-    core = planner.core
+    spec = planner.spec
     params = loaded.params
     n = _INNER.value
     rows: dict[str, dict] = {}
@@ -136,19 +136,19 @@ def main(argv):
     obs = env_state.obs
     pstate = planner.init(jax.random.PRNGKey(1))
     _, pstate, _ = jax.jit(planner.step)(params, pstate, obs)
-    ob = core.observe(params, pstate, obs, None)
+    ob = phases.observe(spec, params, pstate, obs, None)
     x = ob.plan[None]
     t = jnp.zeros((1,), jnp.int32)
 
     def forward(i, x):
-        return core.model_x0(params, x, t)
+        return phases.model_x0(spec, params, x, t)
 
     record("forward", *_per_iteration(forward, x, n), rows=1, passes=2 if cfg.guidance_w else 1)
 
     def likelihood(i, c):
         kl, ob = c
         fresh = ob._replace(kl_key=jax.random.fold_in(ob.kl_key, i))
-        return kl + core.likelihood(params, fresh), ob
+        return kl + phases.likelihood(spec, params, fresh), ob
 
     record(
         "likelihood",
@@ -159,12 +159,13 @@ def main(argv):
     def update(kind, steps):
         def body(j, c):
             acc, ob = c
-            rs = core.start(kind, pstate, ob._replace(plan_key=jax.random.fold_in(ob.plan_key, j)))
+            fresh = ob._replace(plan_key=jax.random.fold_in(ob.plan_key, j))
+            rs = phases.start(spec, kind, pstate, fresh)
 
             def inner(i, x):
                 r = rs.n - i
                 tt = planner_lib.step_index(rs.steps, r)
-                return core.reverse(rs, core.model_x0(params, x, tt[None]), x, r)
+                return phases.reverse(spec, rs, phases.model_x0(spec, params, x, tt[None]), x, r)
 
             out = jax.lax.fori_loop(0, rs.n, inner, rs.x)
             return acc + out[0, 0, 0], ob
