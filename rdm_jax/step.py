@@ -153,12 +153,20 @@ def row(spec: PlannerSpec, work: StepWork) -> tuple[jax.Array, jax.Array, jax.Ar
 
 def advance(spec: PlannerSpec, params, work: StepWork, x, t, x0_hat) -> StepWork:
     """One unit of work: consumes x0_hat [1, H, D], the τ⁰ estimate of `row(work)`'s
-    (x [1, H, D], t [1]): a likelihood level in `KL` (`take_kl`), a reverse step in
-    `DENOISE` (`take_denoise`); a `DONE` step is unchanged."""
-    out = _where(work.phase == DENOISE, take_denoise(spec, work, x0_hat), work)
-    if spec.n_levels:
-        out = _where(work.phase == KL, take_kl(spec, params, work, x, t, x0_hat), out)
-    return out
+    (x [1, H, D], t [1]): a likelihood level in `KL`, a reverse step in `DENOISE`
+    (`take_denoise`); a `DONE` step is unchanged."""
+    in_kl, in_den = work.phase == KL, work.phase == DENOISE
+    out = _where(in_den, take_denoise(spec, work, x0_hat), work)
+    if not spec.n_levels:
+        return out
+    # `take_kl` for one row, masked to the steps in `KL` (this form, not `take_kl` under a
+    # select, keeps the rounding of the level sums that the fused XLA code had).
+    level = phases.kl_value(spec, work.ob, x, t, x0_hat)[0]
+    out = out._replace(
+        kl_acc=work.kl_acc + jnp.where(in_kl, level, 0.0),
+        kl_j=work.kl_j + in_kl.astype(jnp.int32),
+    )
+    return _where(in_kl & (out.kl_j == spec.n_levels), conclude(spec, params, out), out)
 
 
 def finish(spec: PlannerSpec, params, work: StepWork):
