@@ -17,7 +17,6 @@ import jax
 import jax.numpy as jnp
 
 from rdm_jax import diffusion as diff
-from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
 from rdm_jax.enums import Condition, Controller, KLContext, Sampler, parse
 from rdm_jax.plan_spec import PlannerSpec
@@ -70,7 +69,7 @@ def inpaint_for(
             mask = mask | at_goal
         else:
             values = values.at[h - 1, spec.obs_slice].set(goal)
-            mask = mask | model_lib.condition_mask(spec.model.config)
+            mask = mask | spec.arrays.cmask
     return diff.Inpaint(values=values[None], mask=mask[None])
 
 
@@ -185,7 +184,7 @@ def kl_value(
     spec: PlannerSpec, ob: Observed, xt: jax.Array, t: jax.Array, x0_hat: jax.Array
 ) -> jax.Array:
     """[R] KL of each row (levels) of xt [R, H, D] at t [R] from τ⁰ estimates x0_hat."""
-    weights = (~model_lib.condition_mask(spec.model.config)).astype(jnp.float32)
+    weights = (~spec.arrays.cmask).astype(jnp.float32)
     if spec.goal_kept:  # the inpainted goal positions are left out, as H−1 is otherwise
         weights = weights * (~goal_mask(spec, ob.goal_index)).astype(jnp.float32)
     sched = spec.model.diffusion.schedule
@@ -216,10 +215,9 @@ def model_x0(
     conditional pass alone, True runs only that pass, and a mask takes it from the same
     guided forward as the other rows.
     """
-    mc, dif = spec.model.config, spec.model.diffusion
-    c = None
-    if mc.condition == Condition.RETURNS:
-        c = jnp.tile(jnp.full((1, 1), spec.config.target_return, jnp.float32), (x.shape[0], 1))
+    dif = spec.model.diffusion
+    cond = spec.arrays.cond
+    c = None if cond is None else jnp.tile(cond, (x.shape[0], 1))
     w = spec.config.guidance_w if spec.guided else None
     if spec.kl_guided or not spec.guided or (isinstance(kl, bool) and not kl):
         return diff.model_x0(dif, params.denoiser, x, t, c, w)
@@ -251,7 +249,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
     config, h, sl = spec.config, spec.horizon, spec.obs_slice
     d = spec.model.config.transition_dim
     zero = jnp.zeros((), jnp.int32)
-    table = jnp.asarray(config.step_table(kind))
+    table = spec.arrays.tables[int(kind)]
     if kind == rp.Decision.SCRATCH:
         x = jnp.zeros((h, d), jnp.float32).at[0, sl].set(ob.s)
         inpaint = inpaint_for(spec, x, 0, ob.g, new_goal_index(spec, kind, state))

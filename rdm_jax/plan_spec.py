@@ -7,8 +7,9 @@ takes the spec first, and runners read its sizes and costs.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 from rdm_jax import model as model_lib
@@ -17,6 +18,30 @@ from rdm_jax import tasks
 from rdm_jax.enums import Condition, Controller, GoalTiming, parse
 
 CONTROLLERS = tuple(c.value for c in Controller)
+
+
+class SpecArrays(NamedTuple):
+    """A spec's constant arrays, made once when the spec is (outside any trace).
+
+    Attributes:
+      cond: [1, 1] float32 the returns condition (`config.target_return`), or None.
+      tables: per `Decision` (by index) the [L] int32 step table (`config.step_table`).
+      cmask: [H, D] bool the inpainted entries (`model.condition_mask`).
+    """
+
+    cond: Any
+    tables: tuple
+    cmask: Any
+
+
+def spec_arrays(model: model_lib.DiffusionModel, config: rp.ReplanConfig) -> SpecArrays:
+    """The `SpecArrays` of a model and config."""
+    mc = model.config
+    cond = None
+    if mc.condition == Condition.RETURNS:
+        cond = jnp.full((1, 1), config.target_return, jnp.float32)
+    tables = tuple(jnp.asarray(config.step_table(k)) for k in rp.Decision)
+    return SpecArrays(cond, tables, model_lib.condition_mask(mc))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -33,7 +58,12 @@ class PlannerSpec:
       log_plans: put the [H, D] plan into every `StepInfo`.
       obs_norm, act_norm: the built normalizers (`params.normalizers` take their place when
         set); act_norm is None for the PD controller without action normalizer.
+      arrays: the constant arrays (`SpecArrays`; None: made from model and config here).
     """
+
+    def __post_init__(self):
+        if self.arrays is None:
+            object.__setattr__(self, "arrays", spec_arrays(self.model, self.config))
 
     model: model_lib.DiffusionModel
     config: rp.ReplanConfig
@@ -41,6 +71,7 @@ class PlannerSpec:
     log_plans: bool
     obs_norm: Any
     act_norm: Any = None
+    arrays: SpecArrays | None = None
 
     @property
     def horizon(self) -> int:

@@ -55,7 +55,7 @@ class Planner(NamedTuple):
       step: `step(params, state, obs [obs_dim], goal [obs_dim] | None)
         -> (action [act_dim], state, StepInfo)`, with `params` a `model.PlannerParams`
         (its optional `knobs`: traced thresholds/intervals; default `spec.config`).
-      spec: the static `phases.PlannerSpec` (model, ReplanConfig, controller, normalizers,
+      spec: the static `plan_spec.PlannerSpec` (model, ReplanConfig, controller, normalizers,
         sizes and costs) that runners, the scheduler and summaries read.
     """
 
