@@ -18,8 +18,10 @@ import jax.numpy as jnp
 from absl import app, flags
 from planner_configs import CONFIGS, device_info, median_after_warmup
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
+from rdm_jax import likelihood, sampling
 from rdm_jax import model as model_lib
+from rdm_jax import schedule as schedule_lib
 
 _CONFIG = flags.DEFINE_enum("config", "rdm_locomotion", list(CONFIGS), "Planner configuration.")
 _BATCH = flags.DEFINE_list("batch", ["1", "64"], "Batch sizes to time.")
@@ -52,24 +54,26 @@ def _bench_batch(dif, params, mc, spec, b, repeats, kl_steps):
     shape = (b, mc.horizon, mc.transition_dim)
     cond = jnp.ones((b, 1)) if mc.condition == "returns" else None
     start = jnp.zeros((b, mc.obs_dim))
-    inp = diff.inpaint_states(b, mc.horizon, mc.transition_dim, {0: start}, mc.obs_offset)
+    inp = schedule_lib.inpaint_states(b, mc.horizon, mc.transition_dim, {0: start}, mc.obs_offset)
     x = jax.random.normal(jax.random.PRNGKey(1), shape)
     t = jnp.full((b,), 10, jnp.int32)
     key = jax.random.PRNGKey(2)
 
-    fwd = jax.jit(lambda p, x, t: diff.model_x0(dif, p, x, t, cond, w))
-    kl = jax.jit(lambda p, k, x0: diff.plan_kl(dif, p, k, x0, kl_steps, cond=cond, guidance_w=w))
+    fwd = jax.jit(lambda p, x, t: denoiser_lib.model_x0(dif, p, x, t, cond, w))
+    kl = jax.jit(
+        lambda p, k, x0: likelihood.plan_kl(dif, p, k, x0, kl_steps, cond=cond, guidance_w=w)
+    )
     repair = jax.jit(
-        lambda p, k, x0: diff.sample_from_trajectory(
+        lambda p, k, x0: sampling.sample_from_trajectory(
             dif, p, k, x0, spec["repair_steps"], cond=cond, inpaint=inp, guidance_w=w
         )
     )
     scratch = jax.jit(
-        lambda p, k: diff.sample_from_scratch(
+        lambda p, k: sampling.sample_from_scratch(
             dif, p, k, shape, cond=cond, inpaint=inp, temperature=0.5, guidance_w=w
         )
     )
-    passes = diff.forwards_per_step(cond, w)
+    passes = denoiser_lib.forwards_per_step(cond, w)
     row = dict(batch=b)
     measure = set(_MEASURE.value)
     if "forward" in measure:

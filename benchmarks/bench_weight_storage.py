@@ -35,7 +35,7 @@ from absl import app, flags
 from jax import lax
 from planner_configs import CONFIGS, device_info
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import layers, networks
 from rdm_jax import model as model_lib
 
@@ -146,7 +146,7 @@ def run(config: str, rows: list[int], rounds: int, min_scalars: int, dim: int = 
     out = []
     for n_rows in rows:
         w = spec["guidance_w"] if n_rows == 2 else None
-        step = jax.jit(lambda p, x, t=t, c=cond, w=w: diff.model_x0(dif, p, x, t, c, w))
+        step = jax.jit(lambda p, x, t=t, c=cond, w=w: denoiser_lib.model_x0(dif, p, x, t, c, w))
         compiled = {v: step.lower(p, x).compile() for v, p in variants.items()}
         x0 = {v: jax.block_until_ready(compiled[v](p, x)) for v, p in variants.items()}
         times = {v: [] for v in variants}

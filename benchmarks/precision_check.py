@@ -28,8 +28,10 @@ import numpy as np
 from absl import app, flags
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
+from rdm_jax import likelihood, sampling
 from rdm_jax import model as model_lib
+from rdm_jax import schedule as schedule_lib
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Planner checkpoint.", required=True)
 _PLANS = flags.DEFINE_integer("plans", 8, "Plans per comparison (one batch).")
@@ -58,7 +60,7 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
     known = {0: jax.random.uniform(k_start, (b, mc.obs_dim), minval=-0.5, maxval=0.5)}
     if mc.condition == "goal":
         known[h - 1] = jax.random.uniform(k_goal, (b, mc.obs_dim), minval=-0.5, maxval=0.5)
-    inpaint = diff.inpaint_states(b, h, dim, known, mc.obs_offset)
+    inpaint = schedule_lib.inpaint_states(b, h, dim, known, mc.obs_offset)
     cond = jnp.full((b, 1), 0.9) if mc.condition == "returns" else None
     w = 1.2 if cond is not None else None
     n_f = repair_steps or max(2, n // 5)
@@ -67,11 +69,11 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
     res, ref_plan = {}, None
     for prec, m in models.items():  # float32 first: its plan is the one repaired and scored
         dif = m.diffusion
-        fwd = jax.jit(lambda x, t, d=dif: diff.model_x0(d, params, x, t, cond, w))
+        fwd = jax.jit(lambda x, t, d=dif: denoiser_lib.model_x0(d, params, x, t, cond, w))
         x0s = [fwd(x, jnp.full((b,), t, jnp.int32)) for t in ts]
         plan = jax.jit(
             lambda k, d=dif: (
-                diff.sample_from_scratch(
+                sampling.sample_from_scratch(
                     d,
                     params,
                     k,
@@ -86,7 +88,7 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
         ref_plan = plan if ref_plan is None else ref_plan
         rep = jax.jit(
             lambda k, d=dif, p0=ref_plan: (
-                diff.sample_from_trajectory(
+                sampling.sample_from_trajectory(
                     d,
                     params,
                     k,
@@ -101,7 +103,7 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
         )(k_rep)
         kl = jax.jit(
             lambda k, d=dif, p0=ref_plan: (
-                diff.plan_kl(
+                likelihood.plan_kl(
                     d, params, k, p0, (5, 10, 15), cond=cond, inpaint=inpaint, guidance_w=w
                 ).mean
             )

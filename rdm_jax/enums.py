@@ -111,7 +111,7 @@ class Sampler(enum.StrEnum):
 
     # Ancestral DDPM (Ho et al. 2020): every network index, posterior variance β̃ (Diffuser).
     DDPM = "ddpm"
-    # DDIM (Song et al. 2021, eq. 12) on a strided table (`diffusion.strided_steps`), noise
+    # DDIM (Song et al. 2021, eq. 12) on a strided table (`sampling.strided_steps`), noise
     # σ scaled by η (0: deterministic; 1: the respaced ancestral DDPM).
     DDIM = "ddim"
 

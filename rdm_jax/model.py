@@ -19,8 +19,9 @@ import jax
 import jax.numpy as jnp
 from flax import serialization, struct
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import networks
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.enums import Architecture, Condition, parse
 
 CONDITIONS = tuple(c.value for c in Condition)
@@ -138,7 +139,7 @@ class DiffusionModel:
     """
 
     config: ModelConfig = struct.field(pytree_node=False)
-    diffusion: diff.Diffusion
+    diffusion: denoiser_lib.Diffusion
     inv_apply: Any = struct.field(pytree_node=False, default=None)
 
 
@@ -243,8 +244,8 @@ def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.Trajector
 def build_model(config: ModelConfig) -> DiffusionModel:
     """Constructs the U-Net, inverse-dynamics model and schedule described by `config`."""
     net = _denoiser(config)
-    diffusion = diff.Diffusion(
-        schedule=diff.cosine_schedule(config.n_diffusion_steps),
+    diffusion = denoiser_lib.Diffusion(
+        schedule=schedule_lib.cosine_schedule(config.n_diffusion_steps),
         apply_fn=net.apply,
         predict_epsilon=config.predict_epsilon,
         clip_value=1.0 if config.clip_denoised else None,

@@ -16,8 +16,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
+from rdm_jax import likelihood as likelihood_lib
 from rdm_jax import replan as rp
+from rdm_jax import sampling
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.enums import Condition, Controller, KLContext, Sampler, parse
 from rdm_jax.plan_spec import PlannerSpec
 from rdm_jax.plan_state import Observed, PlannerState, ReplanStart, StepInfo, step_index
@@ -55,7 +58,7 @@ def goal_mask(spec: PlannerSpec, goal_from: jax.Array | int) -> jax.Array:
 
 def inpaint_for(
     spec: PlannerSpec, x: jax.Array, fixed_until: jax.Array | int, goal: jax.Array, goal_from=None
-) -> diff.Inpaint:
+) -> schedule_lib.Inpaint:
     """Inpaint [1, H, D] of plan x [H, D]: obs channels of positions <= fixed_until, and the
     goal [obs_dim] at positions >= goal_from (H−1 unless `goal_timing` is "kept")."""
     h = spec.horizon
@@ -70,7 +73,7 @@ def inpaint_for(
         else:
             values = values.at[h - 1, spec.obs_slice].set(goal)
             mask = mask | spec.arrays.cmask
-    return diff.Inpaint(values=values[None], mask=mask[None])
+    return schedule_lib.Inpaint(values=values[None], mask=mask[None])
 
 
 def new_goal_index(spec: PlannerSpec, kind: rp.Decision, state: PlannerState) -> jax.Array:
@@ -171,11 +174,11 @@ def scored_plan(
 def kl_input(spec: PlannerSpec, ob: Observed, j: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Noised, inpainted plan [1, H, D] and network index [1] of likelihood level j.
 
-    Level j's noise is drawn from fold_in(kl_key, j), as `diffusion.plan_kl` draws it.
+    Level j's noise is drawn from fold_in(kl_key, j), as `likelihood.plan_kl` draws it.
     """
     step = jnp.asarray(spec.config.kl_steps, jnp.int32)[j]
     inpaint = inpaint_for(spec, ob.scored, 0, ob.g, ob.goal_index)
-    return diff.kl_level(
+    return likelihood_lib.kl_level(
         spec.model.diffusion.schedule, ob.kl_key, ob.scored[None], step, j, inpaint
     )
 
@@ -188,7 +191,7 @@ def kl_value(
     if spec.goal_kept:  # the inpainted goal positions are left out, as H−1 is otherwise
         weights = weights * (~goal_mask(spec, ob.goal_index)).astype(jnp.float32)
     sched = spec.model.diffusion.schedule
-    return diff.step_kl(sched, ob.scored[None], xt, t, x0_hat, weights[None])
+    return likelihood_lib.step_kl(sched, ob.scored[None], xt, t, x0_hat, weights[None])
 
 
 def mean_kl(spec: PlannerSpec, kl_sum: jax.Array) -> jax.Array:
@@ -220,10 +223,10 @@ def model_x0(
     c = None if cond is None else jnp.tile(cond, (x.shape[0], 1))
     w = spec.config.guidance_w if spec.guided else None
     if spec.kl_guided or not spec.guided or (isinstance(kl, bool) and not kl):
-        return diff.model_x0(dif, params.denoiser, x, t, c, w)
+        return denoiser_lib.model_x0(dif, params.denoiser, x, t, c, w)
     if isinstance(kl, bool):  # every row a likelihood row: the conditional pass only
-        return diff.model_x0(dif, params.denoiser, x, t, c, None)
-    return diff.model_x0(dif, params.denoiser, x, t, c, w, guided=~jnp.asarray(kl))
+        return denoiser_lib.model_x0(dif, params.denoiser, x, t, c, None)
+    return denoiser_lib.model_x0(dif, params.denoiser, x, t, c, w, guided=~jnp.asarray(kl))
 
 
 def decide(spec: PlannerSpec, params, state: PlannerState, ob: Observed, kl) -> jax.Array:
@@ -253,7 +256,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
     if kind == rp.Decision.SCRATCH:
         x = jnp.zeros((h, d), jnp.float32).at[0, sl].set(ob.s)
         inpaint = inpaint_for(spec, x, 0, ob.g, new_goal_index(spec, kind, state))
-        st = diff.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
+        st = sampling.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
         n = config.update_steps(kind)
         return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, zero, table)
     if kind == rp.Decision.FUTURE:
@@ -278,7 +281,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
     # With sampler "ddim", `update_steps` strided steps over the same span.
     level, _ = config.repair_levels(n)
     sched = spec.model.diffusion.schedule
-    st = diff.repair_start(sched, ob.plan_key, x[None], level, config.renoise_scale, inpaint)
+    st = sampling.repair_start(sched, ob.plan_key, x[None], level, config.renoise_scale, inpaint)
     n = config.update_steps(kind)
     return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index, table)
 
@@ -294,9 +297,11 @@ def reverse(
     config, sched = spec.config, spec.model.diffusion.schedule
     t = step_index(rs.steps, r)
     if config.sampler == Sampler.DDPM:
-        return diff.reverse_step(sched, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint)
+        return sampling.reverse_step(
+            sched, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint
+        )
     t_prev = jnp.where(r >= 2, step_index(rs.steps, r - 1), -1)
-    return diff.ddim_step(
+    return sampling.ddim_step(
         sched, rs.loop_key, x0_hat, x, t, t_prev, config.eta, config.temperature, rs.inpaint
     )
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rdm_jax import diffusion as diff
+from rdm_jax import schedule as schedule_lib
 
 
 @struct.dataclass
@@ -112,7 +112,7 @@ class ReplanStart(NamedTuple):
 
     x: jax.Array
     n: jax.Array
-    inpaint: diff.Inpaint
+    inpaint: schedule_lib.Inpaint
     loop_key: jax.Array
     index: jax.Array
     # [L] int32 network indices of the steps, ascending (`ReplanConfig.step_table`).

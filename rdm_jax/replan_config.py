@@ -43,7 +43,7 @@ import jax
 import numpy as np
 from flax import struct
 
-from rdm_jax import diffusion
+from rdm_jax import sampling
 from rdm_jax.enums import GoalTiming, KLContext, Method, Sampler, parse
 
 # The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
@@ -203,7 +203,7 @@ class ReplanConfig:
     # How every plan update runs its reverse steps (`enums.Sampler`). "ddpm": the ancestral
     # step at every network index (n_scratch, N_f, N_p steps; the rdm_jax default, bit for
     # bit). "ddim": DDIM (Song et al. 2021, eq. 12) on the strided tables of
-    # `diffusion.strided_steps` ("trailing" spacing), `sample_steps` / `repair_steps` steps.
+    # `sampling.strided_steps` ("trailing" spacing), `sample_steps` / `repair_steps` steps.
     sampler: Sampler = Sampler.DDPM
     # sampler "ddim": S, the reverse steps of a plan from scratch, evenly spaced over the
     # n_scratch network indices; 0 = all n_scratch. Must be 0 with "ddpm".
@@ -336,7 +336,7 @@ class ReplanConfig:
     def repair_levels(self, n: int) -> tuple[int, int]:
         """(noise step, denoising steps) of a repair of n = N_f or N_p steps (`repair_depth`).
 
-        The plan is noised to paper step `noise step` (`diffusion.repair_start`), then
+        The plan is noised to paper step `noise step` (`sampling.repair_start`), then
         `denoising steps` = n reverse steps run at network indices n − 1, …, 0.
         """
         if self.repair_depth == RepairDepth.RELEASE:
@@ -379,7 +379,7 @@ class ReplanConfig:
         …, 1); a DDIM step from entry r − 1 goes to entry r − 2 (the clean plan at r = 1).
         The span is n_scratch (scratch) or N_f / N_p (repairs; with `repair_depth`
         "release" too, as its n steps start at index n − 1). "ddpm": 0, 1, …; "ddim":
-        `diffusion.strided_steps(span, update_steps)`. Entries past `update_steps` are unused.
+        `sampling.strided_steps(span, update_steps)`. Entries past `update_steps` are unused.
         """
         decision = Decision(decision)
         table = np.arange(self.table_length, dtype=np.int32)
@@ -391,7 +391,7 @@ class ReplanConfig:
             Decision.PAST: self.n_past,
         }[decision]
         k = self.update_steps(decision)
-        table[:k] = diffusion.strided_steps(span, k)
+        table[:k] = sampling.strided_steps(span, k)
         table[k:] = table[k - 1]
         return table
 

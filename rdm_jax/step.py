@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rdm_jax import diffusion as diff
 from rdm_jax import phases
 from rdm_jax import replan as rp
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.enums import StepPhase
 from rdm_jax.plan_spec import PlannerSpec
 from rdm_jax.plan_state import Observed, PlannerState, ReplanStart, StepInfo, StepWork, step_index
@@ -52,7 +52,7 @@ def _no_update(spec: PlannerSpec, ob: Observed) -> ReplanStart:
     h, d = spec.horizon, spec.model.config.transition_dim
     zeros = jnp.zeros((1, h, d), jnp.float32)
     table = jnp.zeros_like(jnp.asarray(spec.config.step_table(rp.Decision.SCRATCH)))
-    inpaint = diff.Inpaint(values=zeros, mask=jnp.zeros((1, h, d), bool))
+    inpaint = schedule_lib.Inpaint(values=zeros, mask=jnp.zeros((1, h, d), bool))
     return ReplanStart(zeros, jnp.int32(0), inpaint, ob.plan_key, jnp.int32(0), table)
 
 

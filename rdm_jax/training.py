@@ -19,9 +19,9 @@ import optax
 from absl import logging
 from flax import struct
 
-from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
 from rdm_jax import progress as progress_lib
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import sequence
 from rdm_jax.enums import Condition
 
@@ -147,7 +147,9 @@ def compute_losses(
     t = jax.random.randint(t_key, (b,), 0, dif.n_steps)
     noise = jax.random.normal(noise_key, x0.shape, jnp.float32)
     cmask = model_lib.condition_mask(mc)[None]
-    xt = diff.Inpaint(values=x0, mask=cmask).apply(diff.q_sample(dif.schedule, x0, t, noise))
+    xt = schedule_lib.Inpaint(values=x0, mask=cmask).apply(
+        schedule_lib.q_sample(dif.schedule, x0, t, noise)
+    )
     cond = cond_mask = None
     if mc.condition == Condition.RETURNS:
         cond = batch.returns.reshape(b, 1)

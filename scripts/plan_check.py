@@ -15,8 +15,9 @@ from absl import app, flags
 
 from experiments import from_config
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
+from rdm_jax import sampling
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import load_d4rl
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Planner checkpoint or export.")
@@ -57,8 +58,8 @@ def main(argv):
     b, h = _PLANS.value, mc.horizon
     starts = rng.choice(len(data.observations) - h, b)
     s0 = on.normalize(jnp.asarray(data.observations[starts]))
-    inpaint = diff.inpaint_states(b, h, mc.transition_dim, {0: s0}, mc.obs_offset)
-    plans = diff.sample_from_scratch(
+    inpaint = schedule_lib.inpaint_states(b, h, mc.transition_dim, {0: s0}, mc.obs_offset)
+    plans = sampling.sample_from_scratch(
         planner.diffusion,
         loaded.params.denoiser,
         jax.random.PRNGKey(0),

@@ -7,7 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
+from rdm_jax import likelihood, sampling
+from rdm_jax import schedule as schedule_lib
 
 B, H, D = 3, 8, 4
 
@@ -32,8 +34,8 @@ def linear_params():
 
 
 def make_diffusion(n=10, predict_epsilon=True, clip=None, apply_fn=linear_apply):
-    return diff.Diffusion(
-        schedule=diff.cosine_schedule(n),
+    return denoiser_lib.Diffusion(
+        schedule=schedule_lib.cosine_schedule(n),
         apply_fn=apply_fn,
         predict_epsilon=predict_epsilon,
         clip_value=clip,
@@ -50,18 +52,18 @@ def test_cosine_schedule_golden_n2():
     s = 0.008
     f = lambda t: math.cos((t / 2 + s) / (1 + s) * math.pi / 2) ** 2
     b0 = 1 - f(1) / f(0)
-    betas = diff.cosine_betas(2)
+    betas = schedule_lib.cosine_betas(2)
     np.testing.assert_allclose(betas, [b0, 0.999], rtol=1e-12)
     # Numerically: f(0) = cos²(0.0124666) = 0.99984459, f(1) = cos²(0.7916267) = 0.49373...
     assert 0.50 < b0 < 0.51
 
 
 def test_cosine_schedule_properties():
-    betas = diff.cosine_betas(200)
+    betas = schedule_lib.cosine_betas(200)
     assert betas.shape == (200,)
     assert np.all(np.diff(betas) > 0)  # noise increases monotonically
     assert betas[-1] == pytest.approx(0.999)
-    sched = diff.cosine_schedule(200)
+    sched = schedule_lib.cosine_schedule(200)
     ac = np.asarray(sched.alphas_cumprod)
     np.testing.assert_allclose(ac, np.cumprod(1 - betas), rtol=1e-5)
     assert sched.n_steps == 200
@@ -72,7 +74,7 @@ def test_posterior_coefficients_golden():
     # β̃_t = β_t (1 − ᾱ_prev)/(1 − ᾱ): (0.1·0/0.1, 0.2·0.1/0.28) = (0, 1/14).
     # c1 = β_t √ᾱ_prev/(1 − ᾱ): (0.1·1/0.1, 0.2·√0.9/0.28) = (1, 0.6776309).
     # c2 = (1 − ᾱ_prev) √α_t/(1 − ᾱ): (0, 0.1·√0.8/0.28) = (0, 0.3194383).
-    sched = diff.schedule_from_betas(np.array([0.1, 0.2]))
+    sched = schedule_lib.schedule_from_betas(np.array([0.1, 0.2]))
     np.testing.assert_allclose(sched.alphas_cumprod, [0.9, 0.72], rtol=1e-6)
     np.testing.assert_allclose(sched.alphas_cumprod_prev, [1.0, 0.9], rtol=1e-6)
     np.testing.assert_allclose(sched.posterior_variance, [0.0, 1 / 14], atol=1e-7)
@@ -83,34 +85,34 @@ def test_posterior_coefficients_golden():
 
 
 def test_q_sample_and_x0_from_eps_invert():
-    sched = diff.cosine_schedule(20)
+    sched = schedule_lib.cosine_schedule(20)
     k1, k2 = jax.random.split(jax.random.PRNGKey(1))
     x0 = jax.random.normal(k1, (B, H, D))
     eps = jax.random.normal(k2, (B, H, D))
     t = jnp.array([0, 7, 19])
-    xt = diff.q_sample(sched, x0, t, eps)
+    xt = schedule_lib.q_sample(sched, x0, t, eps)
     # Golden for one entry: √ᾱ_7 x0 + √(1 − ᾱ_7) ε.
     ac7 = float(sched.alphas_cumprod[7])
     np.testing.assert_allclose(
         xt[1, 2, 3], math.sqrt(ac7) * x0[1, 2, 3] + math.sqrt(1 - ac7) * eps[1, 2, 3], rtol=1e-5
     )
-    np.testing.assert_allclose(diff.x0_from_eps(sched, xt, t, eps), x0, atol=2e-3)
+    np.testing.assert_allclose(schedule_lib.x0_from_eps(sched, xt, t, eps), x0, atol=2e-3)
 
 
 def test_posterior_mean_is_exact_bayes_for_gaussian_prior():
     # With x0 known, q(x_{t-1} | x_t, x0) must be consistent with the forward process:
     # E[x_{t-1} | x0] = √ᾱ_{t-1} x0 when averaging the posterior mean over x_t.
-    sched = diff.cosine_schedule(10)
+    sched = schedule_lib.cosine_schedule(10)
     x0 = jnp.full((20000, 1, 1), 0.7)
     t = jnp.full((20000,), 5)
     eps = jax.random.normal(jax.random.PRNGKey(2), x0.shape)
-    xt = diff.q_sample(sched, x0, t, eps)
-    mean, var, _ = diff.q_posterior(sched, x0, xt, t)
+    xt = schedule_lib.q_sample(sched, x0, t, eps)
+    mean, var, _ = schedule_lib.q_posterior(sched, x0, xt, t)
     np.testing.assert_allclose(
         float(mean.mean()), 0.7 * math.sqrt(float(sched.alphas_cumprod_prev[5])), atol=5e-3
     )
     # The posterior variance does not depend on x0 or x_t: β̃_5 = β_5 (1 − ᾱ_4) / (1 − ᾱ_5).
-    betas, ac = diff.cosine_betas(10), np.cumprod(1 - diff.cosine_betas(10))
+    betas, ac = schedule_lib.cosine_betas(10), np.cumprod(1 - schedule_lib.cosine_betas(10))
     assert var.shape == (20000, 1, 1)
     np.testing.assert_allclose(var, betas[5] * (1 - ac[4]) / (1 - ac[5]), rtol=1e-5)
 
@@ -123,14 +125,14 @@ def test_kl_closed_form_matches_monte_carlo(linear_params):
     n_mc = 4000
     x0 = jnp.tile(jax.random.normal(jax.random.PRNGKey(3), (1, H, D)) * 0.5, (n_mc, 1, 1))
     step = 6
-    kl = diff.plan_kl(dif, linear_params, jax.random.PRNGKey(4), x0, (step,))
+    kl = likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(4), x0, (step,))
     closed = float(kl.per_step.mean())  # E over τ^i of the closed-form KL
     # Independent Monte-Carlo estimate of E_{τ^i} E_{y~q}[log q(y) − log p(y)].
     t = jnp.full((n_mc,), step - 1)
     ka, kb = jax.random.split(jax.random.PRNGKey(5))
-    xt = diff.q_sample(dif.schedule, x0, t, jax.random.normal(ka, x0.shape))
-    q_mean, q_var, _ = diff.q_posterior(dif.schedule, x0, xt, t)
-    p_mean, p_logvar = diff.p_mean_variance(dif, linear_params, xt, t)
+    xt = schedule_lib.q_sample(dif.schedule, x0, t, jax.random.normal(ka, x0.shape))
+    q_mean, q_var, _ = schedule_lib.q_posterior(dif.schedule, x0, xt, t)
+    p_mean, p_logvar = denoiser_lib.p_mean_variance(dif, linear_params, xt, t)
     y = q_mean + jnp.sqrt(q_var) * jax.random.normal(kb, x0.shape)
     logq = -0.5 * (jnp.square(y - q_mean) / q_var + jnp.log(2 * jnp.pi * q_var))
     p_var = jnp.exp(p_logvar)
@@ -142,7 +144,7 @@ def test_kl_closed_form_matches_monte_carlo(linear_params):
 
 def test_kl_zero_for_true_posterior_mean():
     # A "network" that knows τ⁰ returns the exact ε for any τ^t, so μ_θ = μ̃ and KL = 0.
-    dif_sched = diff.cosine_schedule(20)
+    dif_sched = schedule_lib.cosine_schedule(20)
     x0_true = jax.random.normal(jax.random.PRNGKey(6), (B, H, D)) * 0.5
 
     def oracle(params, x, t, cond, cond_mask):
@@ -151,14 +153,14 @@ def test_kl_zero_for_true_posterior_mean():
         x0 = jnp.tile(x0_true, (x.shape[0] // B, 1, 1))  # plan_kl stacks the K steps
         return (x - jnp.sqrt(ac) * x0) / jnp.sqrt(1 - ac)
 
-    dif = diff.Diffusion(schedule=dif_sched, apply_fn=oracle, predict_epsilon=True)
-    kl = diff.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true, (5, 10, 15))
+    dif = denoiser_lib.Diffusion(schedule=dif_sched, apply_fn=oracle, predict_epsilon=True)
+    kl = likelihood.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true, (5, 10, 15))
     assert kl.per_step.shape == (B, 3)
     assert kl.mean.shape == (B,)
     np.testing.assert_allclose(kl.per_step, 0.0, atol=1e-6)
     assert int(kl.n_forwards) == 3
     # A different plan under the same oracle has a clearly positive KL.
-    kl_other = diff.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true + 0.5, (5, 10, 15))
+    kl_other = likelihood.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true + 0.5, (5, 10, 15))
     assert float(kl_other.mean.min()) > 1e-2
 
 
@@ -172,7 +174,7 @@ def test_kl_is_one_batched_forward_and_counts_guidance(linear_params):
     dif = make_diffusion(apply_fn=recording)
     x0 = jnp.zeros((B, H, D))
     cond = jnp.ones((B, 1))
-    out = diff.plan_kl(
+    out = likelihood.plan_kl(
         dif, linear_params, jax.random.PRNGKey(0), x0, (2, 4, 6), cond=cond, guidance_w=1.2
     )
     assert calls == [2 * 3 * B]  # one call: 3 steps × (cond + uncond) × batch
@@ -183,10 +185,12 @@ def test_kl_mask_averages_over_selected_entries(linear_params):
     dif = make_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(8), (B, H, D))
     key = jax.random.PRNGKey(9)
-    full = diff.plan_kl(dif, linear_params, key, x0, (3,))
-    ones = diff.plan_kl(dif, linear_params, key, x0, (3,), mask=jnp.ones((H, D)))
+    full = likelihood.plan_kl(dif, linear_params, key, x0, (3,))
+    ones = likelihood.plan_kl(dif, linear_params, key, x0, (3,), mask=jnp.ones((H, D)))
     np.testing.assert_allclose(full.per_step, ones.per_step, rtol=1e-6)
-    first = diff.plan_kl(dif, linear_params, key, x0, (3,), mask=jnp.zeros((H, D)).at[0].set(1))
+    first = likelihood.plan_kl(
+        dif, linear_params, key, x0, (3,), mask=jnp.zeros((H, D)).at[0].set(1)
+    )
     assert not np.allclose(first.per_step, full.per_step)
 
 
@@ -194,14 +198,14 @@ def test_kl_bad_steps(linear_params):
     dif = make_diffusion(n=10)
     x0 = jnp.zeros((B, H, D))
     with pytest.raises(ValueError, match=r"KL step 11 is outside \[2, 10\]"):
-        diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (5, 11))
+        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (5, 11))
     with pytest.raises(ValueError, match=r"KL step 0"):
-        diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (0,))
+        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (0,))
     # β̃_1 = 0: step 1's KL would be ~1e20 whatever the plan.
     with pytest.raises(ValueError, match=r"KL step 1 is outside \[2, 10\].*β̃_1 = 0"):
-        diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (1, 5))
+        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (1, 5))
     with pytest.raises(ValueError, match="at least one"):
-        diff.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, ())
+        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, ())
 
 
 # --- sampling ---------------------------------------------------------------------------
@@ -210,14 +214,14 @@ def test_kl_bad_steps(linear_params):
 def _inpaint():
     start = jnp.arange(B * 2, dtype=jnp.float32).reshape(B, 2) / 7.0
     goal = -jnp.ones((B, 2)) * 0.3
-    return diff.inpaint_states(B, H, D, {0: start, -1: goal}, channel_offset=1)
+    return schedule_lib.inpaint_states(B, H, D, {0: start, -1: goal}, channel_offset=1)
 
 
 @pytest.mark.parametrize("predict_epsilon", [True, False])
 def test_sampling_keeps_inpainted_entries_exact(linear_params, predict_epsilon):
     dif = make_diffusion(predict_epsilon=predict_epsilon, clip=1.0)
     inp = _inpaint()
-    out = diff.sample_from_scratch(
+    out = sampling.sample_from_scratch(
         dif, linear_params, jax.random.PRNGKey(0), (B, H, D), inpaint=inp, temperature=0.5
     )
     assert out.x0.shape == (B, H, D)
@@ -229,17 +233,17 @@ def test_sampling_keeps_inpainted_entries_exact(linear_params, predict_epsilon):
 
 def test_inpaint_states_bad_shapes():
     with pytest.raises(ValueError, match="shape"):
-        diff.inpaint_states(B, H, D, {0: jnp.zeros((B + 1, 2))})
+        schedule_lib.inpaint_states(B, H, D, {0: jnp.zeros((B + 1, 2))})
     with pytest.raises(ValueError, match="channel_offset"):
-        diff.inpaint_states(B, H, D, {0: jnp.zeros((B, 2))}, channel_offset=3)
+        schedule_lib.inpaint_states(B, H, D, {0: jnp.zeros((B, 2))}, channel_offset=3)
     with pytest.raises(ValueError, match="outside a horizon"):
-        diff.inpaint_states(B, H, D, {H: jnp.zeros((B, 2))})
+        schedule_lib.inpaint_states(B, H, D, {H: jnp.zeros((B, 2))})
 
 
 def test_same_key_bit_identical_and_keys_matter(linear_params):
     dif = make_diffusion()
     f = jax.jit(
-        lambda k: diff.sample_from_scratch(dif, linear_params, k, (B, H, D), temperature=0.7).x0
+        lambda k: sampling.sample_from_scratch(dif, linear_params, k, (B, H, D), temperature=0.7).x0
     )
     a = f(jax.random.PRNGKey(3))
     b = f(jax.random.PRNGKey(3))
@@ -254,7 +258,7 @@ def test_jit_matches_no_jit(linear_params):
     inp = _inpaint()
 
     def run(key):
-        return diff.sample_from_trajectory(
+        return sampling.sample_from_trajectory(
             dif, linear_params, key, x0, 4, inpaint=inp, temperature=0.5, guidance_w=None
         ).x0
 
@@ -268,7 +272,7 @@ def test_second_call_does_not_retrace(linear_params):
 
     def run(key, x0, n, temperature):
         traces.append(1)
-        return diff.sample_from_trajectory(
+        return sampling.sample_from_trajectory(
             dif, linear_params, key, x0, n, temperature=temperature
         ).x0
 
@@ -283,8 +287,8 @@ def test_traced_n_matches_static_n(linear_params):
     dif = make_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(12), (B, H, D))
     key = jax.random.PRNGKey(13)
-    static = diff.sample_from_trajectory(dif, linear_params, key, x0, 5).x0
-    traced = jax.jit(lambda n: diff.sample_from_trajectory(dif, linear_params, key, x0, n).x0)(
+    static = sampling.sample_from_trajectory(dif, linear_params, key, x0, 5).x0
+    traced = jax.jit(lambda n: sampling.sample_from_trajectory(dif, linear_params, key, x0, n).x0)(
         jnp.int32(5)
     )
     np.testing.assert_allclose(static, traced, rtol=1e-5, atol=1e-6)
@@ -294,7 +298,9 @@ def test_zero_steps_returns_plan_with_inpainting(linear_params):
     dif = make_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(14), (B, H, D))
     inp = _inpaint()
-    out = diff.sample_from_trajectory(dif, linear_params, jax.random.PRNGKey(0), x0, 0, inpaint=inp)
+    out = sampling.sample_from_trajectory(
+        dif, linear_params, jax.random.PRNGKey(0), x0, 0, inpaint=inp
+    )
     np.testing.assert_array_equal(out.x0, inp.apply(x0))
     assert int(out.n_forwards) == 0
 
@@ -303,11 +309,11 @@ def test_step_outside_range_raises(linear_params):
     dif = make_diffusion(n=10)
     x0 = jnp.zeros((B, H, D))
     with pytest.raises(ValueError, match=r"outside \[0, 10\]"):
-        diff.sample_from_trajectory(dif, linear_params, jax.random.PRNGKey(0), x0, 11)
+        sampling.sample_from_trajectory(dif, linear_params, jax.random.PRNGKey(0), x0, 11)
     with pytest.raises(ValueError, match=r"outside \[0, 10\]"):
-        diff.denoise(dif, linear_params, jax.random.PRNGKey(0), x0, -1)
+        sampling.denoise(dif, linear_params, jax.random.PRNGKey(0), x0, -1)
     with pytest.raises(ValueError, match="integer"):
-        diff.denoise(dif, linear_params, jax.random.PRNGKey(0), x0, 2.5)
+        sampling.denoise(dif, linear_params, jax.random.PRNGKey(0), x0, 2.5)
 
 
 def test_guidance_is_one_batched_forward_and_w1_is_conditional(linear_params):
@@ -321,16 +327,18 @@ def test_guidance_is_one_batched_forward_and_w1_is_conditional(linear_params):
     x = jax.random.normal(jax.random.PRNGKey(15), (B, H, D))
     t = jnp.full((B,), 4)
     cond = jnp.full((B, 1), 2.0)
-    guided = diff.model_x0(dif, linear_params, x, t, cond, guidance_w=1.0)
+    guided = denoiser_lib.model_x0(dif, linear_params, x, t, cond, guidance_w=1.0)
     assert shapes == [2 * B]
-    plain = diff.model_x0(dif, linear_params, x, t, cond)
+    plain = denoiser_lib.model_x0(dif, linear_params, x, t, cond)
     np.testing.assert_allclose(guided, plain, rtol=1e-5, atol=1e-5)
-    strong = diff.model_x0(dif, linear_params, x, t, cond, guidance_w=3.0)
+    strong = denoiser_lib.model_x0(dif, linear_params, x, t, cond, guidance_w=3.0)
     assert not np.allclose(strong, plain)
 
 
 def test_clip_value_bounds_x0(linear_params):
     dif = make_diffusion(predict_epsilon=False, clip=0.25)
     x = 10 * jax.random.normal(jax.random.PRNGKey(16), (B, H, D))
-    x0 = diff.model_x0(dif, {**linear_params, "b": linear_params["b"] + 5}, x, jnp.zeros(B, int))
+    x0 = denoiser_lib.model_x0(
+        dif, {**linear_params, "b": linear_params["b"] + 5}, x, jnp.zeros(B, int)
+    )
     assert float(jnp.abs(x0).max()) <= 0.25

@@ -12,11 +12,12 @@ from toys import P, make
 
 from experiments import from_config
 from experiments.configs import maze2d_reference
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import model as model_lib
 from rdm_jax import phases
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import (
     LimitsNormalizer,
     SequenceConfig,
@@ -147,7 +148,7 @@ X4 = jnp.stack(
 def _oracle4():
     """A 4-channel (x, y, vx, vy) oracle whose τ⁰ estimate is X4, for the PD tracker."""
     n = 5
-    sched = diff.cosine_schedule(n)
+    sched = schedule_lib.cosine_schedule(n)
 
     def apply(params, x, t, cond, cond_mask):
         del params, cond, cond_mask
@@ -166,7 +167,7 @@ def _oracle4():
         use_inverse_dynamics=True,
     )
     return model_lib.DiffusionModel(
-        mc, diff.Diffusion(sched, apply, predict_epsilon=True), lambda p, s, s2: s2 - s
+        mc, denoiser_lib.Diffusion(sched, apply, predict_epsilon=True), lambda p, s, s2: s2 - s
     )
 
 

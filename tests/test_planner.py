@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from toys import DIM, IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 
-from rdm_jax import diffusion as diff
-from rdm_jax import phases, rollout
+from rdm_jax import likelihood, phases, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import LimitsNormalizer
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
@@ -223,7 +223,7 @@ def test_bad_replan_configs():
     with pytest.raises(ValueError, match=r"kl_steps \[1\] are below 2; expected steps in \[2, N\]"):
         rp.ReplanConfig(kl_steps=(1, 5))
     with pytest.raises(ValueError, match="KL step 1 is outside \\[2, 10\\]"):
-        diff.plan_kl(oracle_model().diffusion, {}, jax.random.PRNGKey(0), X_STAR[None], (1,))
+        likelihood.plan_kl(oracle_model().diffusion, {}, jax.random.PRNGKey(0), X_STAR[None], (1,))
     with pytest.raises(ValueError, match="Unknown kl_context 'whole'"):
         rp.ReplanConfig(kl_context="whole")
     with pytest.raises(ValueError, match="past_context=7 leaves no future"):
@@ -394,7 +394,7 @@ def test_traced_normalizers_plan_as_built_in_ones_with_one_trace():
 @pytest.mark.parametrize("context", rp.KL_CONTEXTS)
 def test_likelihood_of_each_context_equals_plan_kl_of_its_plan(context):
     # A plan in use at index 3 whose executed states went off x*: the planner's L_t must be
-    # diffusion.plan_kl (a separate implementation) of the plan the context names, with the
+    # likelihood.plan_kl (a separate implementation) of the plan the context names, with the
     # same key and the current state inpainted.
     planner = make("rdm", kl_context=context)
     state = planner.init(jax.random.PRNGKey(0))
@@ -410,8 +410,8 @@ def test_likelihood_of_each_context_equals_plan_kl_of_its_plan(context):
     np.testing.assert_array_equal(ob.scored, want)
     _, _, info = planner.step(P, state, obs)
     mask = jnp.ones((H, DIM)).at[0].set(0.0)  # position 0 is inpainted, not scored
-    inpaint = diff.Inpaint(values=want[None], mask=(mask == 0)[None])
-    ref = diff.plan_kl(
+    inpaint = schedule_lib.Inpaint(values=want[None], mask=(mask == 0)[None])
+    ref = likelihood.plan_kl(
         oracle_model().diffusion, {}, ob.kl_key, want[None], KL_STEPS, inpaint=inpaint, mask=mask
     )
     np.testing.assert_allclose(info.kl, ref.mean[0], rtol=1e-6)

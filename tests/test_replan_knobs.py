@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from toys import IDENTITY, KL_STEPS, POINT, X_STAR, H, N, P, make, oracle_model
 
-from rdm_jax import diffusion as diff
-from rdm_jax import phases, replan_config, rollout, scheduler
+from rdm_jax import likelihood, phases, replan_config, rollout, sampling, scheduler
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 F, S, K, PAST = rp.Decision.FUTURE, rp.Decision.SCRATCH, rp.Decision.KEEP, rp.Decision.PAST
@@ -285,13 +285,13 @@ def test_release_depth_noises_to_a_third_and_denoises_n_steps(method, kind):
         _, _, info = jax.jit(planner.step)(P, state, obs)
         assert int(info.decision) == kind
         infos[depth], calls_of[depth] = info, calls
-    # Noise level: the start equals diffusion.repair_start at the depth's paper step (same
+    # Noise level: the start equals sampling.repair_start at the depth's paper step (same
     # key, same plan, same inpainting), and differs from the other depth's.
     paper, release = starts["paper"], starts["release"]
     plan = rp.shift_plan(ob.plan, state.index).at[0].set(ob.s) if kind == F else ob.plan
     sched = oracle_model().diffusion.schedule
     for start, level in ((paper, n), (release, n // 3 + 1)):
-        want = diff.repair_start(sched, ob.plan_key, plan[None], level, 1.0, start.inpaint)
+        want = sampling.repair_start(sched, ob.plan_key, plan[None], level, 1.0, start.inpaint)
         np.testing.assert_array_equal(start.x, want.x)
         assert int(start.n) == n  # N_f denoising steps either way
     assert not np.allclose(paper.x, release.x)
@@ -320,7 +320,7 @@ def test_release_depth_forwards_table_counts_the_steps_run():
 def test_unguided_check_scores_with_the_conditional_pass_alone():
     # Plan x* at index 3, followed exactly. The guided model predicts x* − 0.2 DELTA (the plan
     # is off by that), the conditional pass x* (the plan is exact): the two checks differ,
-    # and each equals diffusion.plan_kl of its model with the same key and inpainting.
+    # and each equals likelihood.plan_kl of its model with the same key and inpainting.
     model = returns_oracle_model()
     kls, forwards, rows = {}, {}, {}
     for guided in (True, False):
@@ -335,9 +335,9 @@ def test_unguided_check_scores_with_the_conditional_pass_alone():
         assert float(info.kl) == pytest.approx(kls[guided], rel=1e-6)
         forwards[guided] = (int(info.forwards), planner.spec.kl_forwards)
         mask = jnp.ones((H, 2)).at[0].set(0.0)
-        inpaint = diff.Inpaint(values=ob.scored[None], mask=(mask == 0)[None])
+        inpaint = schedule_lib.Inpaint(values=ob.scored[None], mask=(mask == 0)[None])
         cond = jnp.full((1, 1), planner.spec.config.target_return)
-        ref = diff.plan_kl(
+        ref = likelihood.plan_kl(
             model.diffusion,
             {},
             ob.kl_key,

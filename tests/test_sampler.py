@@ -1,4 +1,4 @@
-"""The DDIM sampler (`diffusion.ddim_step`, `ReplanConfig.sampler`): math, counts, wiring."""
+"""The DDIM sampler (`sampling.ddim_step`, `ReplanConfig.sampler`): math, counts, wiring."""
 
 import dataclasses
 
@@ -8,18 +8,19 @@ import numpy as np
 import pytest
 import toys
 
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout, scheduler
+from rdm_jax import rollout, sampling, scheduler
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.envs.wrappers import InterventionWrapper
 
 N = 10
-SCHED = diff.cosine_schedule(N)
+SCHED = schedule_lib.cosine_schedule(N)
 SHAPE = (2, 6, 3)
 
 
-def _net(predict_epsilon: bool, clip: float | None = None) -> diff.Diffusion:
+def _net(predict_epsilon: bool, clip: float | None = None) -> denoiser_lib.Diffusion:
     """A fixed nonlinear 'network' that mixes positions and depends on t."""
 
     def apply(params, x, t, cond, cond_mask):
@@ -27,7 +28,7 @@ def _net(predict_epsilon: bool, clip: float | None = None) -> diff.Diffusion:
         tt = t.astype(jnp.float32)[:, None, None]
         return jnp.tanh(0.7 * x + 0.3 * jnp.roll(x, 1, axis=1) + 0.05 * tt) * (1 + 0.02 * tt)
 
-    return diff.Diffusion(SCHED, apply, predict_epsilon=predict_epsilon, clip_value=clip)
+    return denoiser_lib.Diffusion(SCHED, apply, predict_epsilon=predict_epsilon, clip_value=clip)
 
 
 # --- The strided table -----------------------------------------------------------------------
@@ -35,18 +36,18 @@ def _net(predict_epsilon: bool, clip: float | None = None) -> diff.Diffusion:
 
 def test_strided_steps_trailing_golden():
     # t_i = round(n − i n / k) − 1: n = 20, k = 5: 20, 16, 12, 8, 4 minus 1.
-    np.testing.assert_array_equal(diff.strided_steps(20, 5), [3, 7, 11, 15, 19])
+    np.testing.assert_array_equal(sampling.strided_steps(20, 5), [3, 7, 11, 15, 19])
     # n = 20, k = 10: a stride of 2 ending at index 1.
-    np.testing.assert_array_equal(diff.strided_steps(20, 10), np.arange(1, 20, 2))
+    np.testing.assert_array_equal(sampling.strided_steps(20, 10), np.arange(1, 20, 2))
     # n = 256, k = 64 (U-Maze): stride 4 from the top index 255 down to 3.
-    np.testing.assert_array_equal(diff.strided_steps(256, 64), np.arange(3, 256, 4))
+    np.testing.assert_array_equal(sampling.strided_steps(256, 64), np.arange(3, 256, 4))
     # n = 10, k = 4: 10, 7.5, 5, 2.5 rounded (halves up) = 10, 8, 5, 3; minus 1.
-    np.testing.assert_array_equal(diff.strided_steps(10, 4), [2, 4, 7, 9])
+    np.testing.assert_array_equal(sampling.strided_steps(10, 4), [2, 4, 7, 9])
     # k = n: every index (the full sampler).
-    np.testing.assert_array_equal(diff.strided_steps(7, 7), np.arange(7))
+    np.testing.assert_array_equal(sampling.strided_steps(7, 7), np.arange(7))
     for n in (1, 3, 20, 200, 256):
         for k in range(1, n + 1, max(1, n // 7)):
-            t = diff.strided_steps(n, k)
+            t = sampling.strided_steps(n, k)
             assert t.shape == (k,) and t[-1] == n - 1 and t[0] >= 0
             assert np.all(np.diff(t) > 0)
 
@@ -54,7 +55,7 @@ def test_strided_steps_trailing_golden():
 @pytest.mark.parametrize("n,k", [(10, 0), (10, 11), (0, 1)])
 def test_strided_steps_rejects_bad_counts(n, k):
     with pytest.raises(ValueError, match=r"1 <= k <= n"):
-        diff.strided_steps(n, k)
+        sampling.strided_steps(n, k)
 
 
 # --- The step ---------------------------------------------------------------------------------
@@ -68,8 +69,8 @@ def test_ddim_eta1_one_step_is_the_ancestral_step(ti):
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(ti), 3)
     x0 = jax.random.normal(k1, SHAPE)
     x = jax.random.normal(k2, SHAPE)
-    ddpm = diff.reverse_step(SCHED, k3, x0, x, jnp.int32(ti), 0.7)
-    ddim = diff.ddim_step(SCHED, k3, x0, x, jnp.int32(ti), jnp.int32(ti - 1), 1.0, 0.7)
+    ddpm = sampling.reverse_step(SCHED, k3, x0, x, jnp.int32(ti), 0.7)
+    ddim = sampling.ddim_step(SCHED, k3, x0, x, jnp.int32(ti), jnp.int32(ti - 1), 1.0, 0.7)
     np.testing.assert_allclose(ddim, ddpm, rtol=2e-5, atol=2e-5)
 
 
@@ -79,11 +80,13 @@ def test_ddim_eta0_with_the_true_x0_follows_the_forward_path():
     x0 = jax.random.normal(k1, SHAPE)
     eps = jax.random.normal(k2, SHAPE)
     t, s = 8, 3
-    xt = diff.q_sample(SCHED, x0, jnp.full((2,), t), eps)
-    xs = diff.ddim_step(SCHED, k1, x0, xt, jnp.int32(t), jnp.int32(s), 0.0, 1.0)
-    np.testing.assert_allclose(xs, diff.q_sample(SCHED, x0, jnp.full((2,), s), eps), atol=1e-5)
+    xt = schedule_lib.q_sample(SCHED, x0, jnp.full((2,), t), eps)
+    xs = sampling.ddim_step(SCHED, k1, x0, xt, jnp.int32(t), jnp.int32(s), 0.0, 1.0)
+    np.testing.assert_allclose(
+        xs, schedule_lib.q_sample(SCHED, x0, jnp.full((2,), s), eps), atol=1e-5
+    )
     # The last step (s = −1) returns x̂0 whatever η.
-    x_clean = diff.ddim_step(SCHED, k1, x0, xt, jnp.int32(t), jnp.int32(-1), 1.0, 1.0)
+    x_clean = sampling.ddim_step(SCHED, k1, x0, xt, jnp.int32(t), jnp.int32(-1), 1.0, 1.0)
     np.testing.assert_allclose(x_clean, x0, atol=1e-6)
 
 
@@ -95,10 +98,10 @@ def test_ddim_epsilon_model_recovers_the_network_epsilon():
     t, s = 7, 2
     tb = jnp.full((2,), t)
     eps = dif.apply_fn(None, x, tb, None, None)
-    x0 = diff.model_x0(dif, None, x, tb)
+    x0 = denoiser_lib.model_x0(dif, None, x, tb)
     a_t, a_s = SCHED.alphas_cumprod[t], SCHED.alphas_cumprod[s]
     want = jnp.sqrt(a_s) * (x - jnp.sqrt(1 - a_t) * eps) / jnp.sqrt(a_t) + jnp.sqrt(1 - a_s) * eps
-    got = diff.ddim_step(SCHED, jax.random.PRNGKey(2), x0, x, jnp.int32(t), jnp.int32(s))
+    got = sampling.ddim_step(SCHED, jax.random.PRNGKey(2), x0, x, jnp.int32(t), jnp.int32(s))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
@@ -108,10 +111,10 @@ def test_ddim_all_steps_eta1_is_denoise(predict_epsilon, clip):
     dif = _net(predict_epsilon, clip)
     key = jax.random.PRNGKey(3)
     xn = jax.random.normal(jax.random.PRNGKey(4), SHAPE)
-    inpaint = diff.inpaint_states(2, 6, 3, {0: jnp.ones((2, 3)) * 0.3})
+    inpaint = schedule_lib.inpaint_states(2, 6, 3, {0: jnp.ones((2, 3)) * 0.3})
     kw = dict(inpaint=inpaint, temperature=0.5)
-    ref = diff.denoise(dif, None, key, xn, N, **kw)
-    got = diff.denoise_ddim(dif, None, key, xn, np.arange(N), eta=1.0, **kw)
+    ref = sampling.denoise(dif, None, key, xn, N, **kw)
+    got = sampling.denoise_ddim(dif, None, key, xn, np.arange(N), eta=1.0, **kw)
     np.testing.assert_allclose(got.x0, ref.x0, rtol=1e-4, atol=1e-4)
     assert int(got.n_forwards) == int(ref.n_forwards) == N
     np.testing.assert_array_equal(got.x0[:, 0], inpaint.values[:, 0])
@@ -120,11 +123,11 @@ def test_ddim_all_steps_eta1_is_denoise(predict_epsilon, clip):
 def test_ddim_eta0_is_deterministic_given_the_start():
     dif = _net(False, 1.0)
     xn = jax.random.normal(jax.random.PRNGKey(4), SHAPE)
-    steps = diff.strided_steps(N, 4)
-    a = diff.denoise_ddim(dif, None, jax.random.PRNGKey(0), xn, steps, eta=0.0)
-    b = diff.denoise_ddim(dif, None, jax.random.PRNGKey(1), xn, steps, eta=0.0)
+    steps = sampling.strided_steps(N, 4)
+    a = sampling.denoise_ddim(dif, None, jax.random.PRNGKey(0), xn, steps, eta=0.0)
+    b = sampling.denoise_ddim(dif, None, jax.random.PRNGKey(1), xn, steps, eta=0.0)
     np.testing.assert_array_equal(a.x0, b.x0)
-    c = diff.denoise_ddim(dif, None, jax.random.PRNGKey(1), xn, steps, eta=0.5)
+    c = sampling.denoise_ddim(dif, None, jax.random.PRNGKey(1), xn, steps, eta=0.5)
     assert not np.allclose(a.x0, c.x0)  # with η > 0 the step key matters
     assert int(a.n_forwards) == 4
 
@@ -132,7 +135,7 @@ def test_ddim_eta0_is_deterministic_given_the_start():
 @pytest.mark.parametrize("steps", [[], [3, 3], [5, 2], [-1, 2], [2, N]])
 def test_denoise_ddim_rejects_bad_tables(steps):
     with pytest.raises(ValueError, match="steps must"):
-        diff.denoise_ddim(_net(True), None, jax.random.PRNGKey(0), jnp.zeros(SHAPE), steps)
+        sampling.denoise_ddim(_net(True), None, jax.random.PRNGKey(0), jnp.zeros(SHAPE), steps)
 
 
 # --- The config ---------------------------------------------------------------------------------

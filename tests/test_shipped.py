@@ -12,7 +12,7 @@ import pytest
 import rdm_jax
 from rdm_jax import behavior, envs
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import model as model_lib
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
@@ -47,7 +47,7 @@ def test_shipped_planner_loads_and_denoises(name):
     t = jnp.full((2,), mc.n_diffusion_steps // 2, jnp.int32)
     cond = jnp.ones((2, 1)) if mc.condition == "returns" else None
     # Jitted: one compile of the network instead of one per op (~2.5 vs ~7 s for a maze net).
-    model_x0 = jax.jit(functools.partial(diff.model_x0, planner.diffusion))
+    model_x0 = jax.jit(functools.partial(denoiser_lib.model_x0, planner.diffusion))
     x0 = model_x0(loaded.params.denoiser, x, t, cond)
     assert x0.shape == x.shape and np.isfinite(np.asarray(x0)).all()
 

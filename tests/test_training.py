@@ -12,9 +12,9 @@ import pytest
 import toys
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
 from rdm_jax import model as model_lib
-from rdm_jax import networks, summaries, training
+from rdm_jax import networks, sampling, summaries, training
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import SequenceConfig, make_sequence_dataset, sample_batch
 
 pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
@@ -72,9 +72,9 @@ def test_samples_are_closer_to_data_than_noise(trained, dataset):
     mc, _, planner, state, _ = trained
     b = 64
     start = sample_batch(dataset, jax.random.PRNGKey(2), b).observations[:, 0]  # [B, obs]
-    inp = diff.inpaint_states(b, HORIZON, mc.transition_dim, {0: start})
+    inp = schedule_lib.inpaint_states(b, HORIZON, mc.transition_dim, {0: start})
     cond = jnp.full((b, 1), 0.0)
-    out = diff.sample_from_scratch(
+    out = sampling.sample_from_scratch(
         planner.diffusion,
         state.ema_params.denoiser,
         jax.random.PRNGKey(0),

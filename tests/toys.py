@@ -15,11 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import diffusion as diff
+from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import evaluation
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
+from rdm_jax import schedule as schedule_lib
 from rdm_jax.data import LimitsNormalizer, TransitionData
 from rdm_jax.envs import toy
 
@@ -62,7 +63,7 @@ KL_STEPS = (2, 4, 6)
 
 def oracle_model():
     """A DiffusionModel (H = 8, obs = act = 2, N = 10) whose denoiser's τ⁰ estimate is x*."""
-    sched = diff.cosine_schedule(N)
+    sched = schedule_lib.cosine_schedule(N)
 
     def apply(params, x, t, cond, cond_mask):
         del params, cond, cond_mask
@@ -79,7 +80,7 @@ def oracle_model():
         dim_mults=(1, 2),
         condition="none",
     )
-    dif = diff.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
+    dif = denoiser_lib.Diffusion(schedule=sched, apply_fn=apply, predict_epsilon=True)
     inv = lambda params, s, s_next: s_next - s
     return model_lib.DiffusionModel(config=mc, diffusion=dif, inv_apply=inv)
 

@@ -1,0 +1,340 @@
+"""Sampling plans: one reverse step (ancestral or DDIM), the starts, the denoising loops.
+
+* `reverse_step` / `ddim_step`: one step τ^t → τ^{t−1} (or τ^s) from the model's τ⁰
+  estimate; `strided_steps`: the network indices of a k-step DDIM run.
+* `scratch_start` / `repair_start`: the first iterate of a plan from noise or of a repair.
+* `denoise` / `denoise_ddim`: the loops; `sample_from_scratch` / `sample_from_trajectory`:
+  a start and a loop.
+
+Step keys are `fold_in(key, t)` for network index t (`rdm_jax.schedule`'s conventions), so
+the noise drawn at an index does not depend on where a loop started.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rdm_jax.denoiser import Diffusion, forwards_per_step, model_x0
+from rdm_jax.schedule import (
+    Inpaint,
+    Schedule,
+    check_step,
+    maybe_inpaint,
+    noise_to_step,
+    q_posterior,
+)
+
+
+def reverse_step(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    x: jax.Array,
+    ti: jax.Array,
+    temperature: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> jax.Array:
+    """One ancestral step τ^t → τ^{t−1} given the model's estimate of τ⁰.
+
+    x_{t−1} = μ̃(x0, x_t) + 1[t > 0] · temperature · √β̃_t · z with z drawn from
+    `fold_in(key, t)`, then the inpainting. Used by `denoise` and by schedulers that batch
+    the network call of many episodes themselves.
+
+    Args:
+      x0: [B, H, D] estimate of τ⁰; x: [B, H, D] current τ^t; ti: int scalar index t.
+
+    Returns:
+      [B, H, D] τ^{t−1}.
+    """
+    t = jnp.full((x.shape[0],), ti, jnp.int32)
+    mean, _, log_var = q_posterior(schedule, x0, x, t)
+    noise = jax.random.normal(jax.random.fold_in(key, ti), x.shape, x.dtype)
+    nonzero = (ti > 0).astype(x.dtype)
+    x = mean + nonzero * temperature * jnp.exp(0.5 * log_var) * noise
+    return maybe_inpaint(x, inpaint)
+
+
+def strided_steps(n: int, k: int) -> np.ndarray:
+    """[k] int32 network indices of k evenly spaced reverse steps over [0, n), ascending.
+
+    The "trailing" spacing (Lin et al. 2024, "Common Diffusion Noise Schedules and Sample
+    Steps are Flawed", Table 2; `diffusers.DDIMScheduler(timestep_spacing="trailing")`):
+    t_i = round(n − i·n/k) − 1 for i = 0, …, k − 1 (halves rounded up, exact integer
+    arithmetic). The first step runs at the top index n − 1, the level the iterate is at
+    (τ^N for a plan from scratch, τ^{N_f} for a repair), and the last step goes from index
+    ≈ n/k − 1 to the clean plan. k = n gives every index n − 1, …, 0 (the full sampler).
+    DDIM's own "uniform" skip (`range(0, n, n // k)`, Song et al. 2021, code) starts at
+    n − n//k instead, a noise level the iterate is not at.
+    """
+    n, k = int(n), int(k)
+    if n < 1 or not 1 <= k <= n:
+        raise ValueError(f"strided_steps needs 1 <= k <= n; got n={n}, k={k}.")
+    i = np.arange(k, dtype=np.int64)
+    t = (2 * n * (k - i) + k) // (2 * k) - 1  # round(n (k − i) / k) − 1, halves up
+    return np.asarray(t[::-1], np.int32)
+
+
+def ddim_step(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    x: jax.Array,
+    ti: jax.Array,
+    ti_prev: jax.Array,
+    eta: float | jax.Array = 0.0,
+    temperature: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> jax.Array:
+    """One DDIM step τ^t → τ^s (Song et al. 2021, eq. 12) from network index t to s < t.
+
+    With ε̂ = (x_t − √ᾱ_t x̂0)/√(1 − ᾱ_t) (the ε consistent with x̂0 and x_t, so one formula
+    serves ε- and τ⁰-models, and a clipped x̂0 gives the matching ε: diffusers'
+    `use_clipped_model_output`):
+
+      σ² = η² (1 − ᾱ_s)/(1 − ᾱ_t) · (1 − ᾱ_t/ᾱ_s),
+      x_s = √ᾱ_s x̂0 + √(1 − ᾱ_s − σ²) ε̂ + temperature · σ · z,
+
+    z drawn from `fold_in(key, t)` (as `reverse_step` draws it), ᾱ_{−1} = 1 (s = −1 is the
+    clean plan: x_s = x̂0), then the inpainting. η = 0 is deterministic; η = 1 with s = t − 1
+    is `reverse_step`'s ancestral step (σ² = β̃_t and the mean is μ̃(x̂0, x_t)), and with a
+    strided s it is the respaced DDPM of Nichol & Dhariwal (2021) with variance β̃.
+
+    Args:
+      x0: [B, H, D] estimate of τ⁰; x: [B, H, D] current τ^t; ti: int scalar index t;
+      ti_prev: int scalar index s in [−1, t − 1].
+
+    Returns:
+      [B, H, D] τ^s.
+    """
+    ac = schedule.alphas_cumprod
+    a_t = ac[ti]
+    a_s = jnp.where(ti_prev >= 0, ac[jnp.maximum(ti_prev, 0)], 1.0)
+    eps = (x - jnp.sqrt(a_t) * x0) / jnp.sqrt(1.0 - a_t)
+    var = jnp.square(eta) * (1.0 - a_s) / (1.0 - a_t) * (1.0 - a_t / a_s)
+    noise = jax.random.normal(jax.random.fold_in(key, ti), x.shape, x.dtype)
+    dir_coef = jnp.sqrt(jnp.maximum(1.0 - a_s - var, 0.0))
+    x = jnp.sqrt(a_s) * x0 + dir_coef * eps + temperature * jnp.sqrt(var) * noise
+    return maybe_inpaint(x, inpaint)
+
+
+class SampleOutput(NamedTuple):
+    """Result of a denoising loop.
+
+    Attributes:
+      x0: [B, H, D] denoised trajectories (inpainted entries exact).
+      n_forwards: int32 scalar, per-sample denoiser forwards spent (steps × passes).
+    """
+
+    x0: jax.Array
+    n_forwards: jax.Array
+
+
+def denoise(
+    diffusion: Diffusion,
+    params: Any,
+    key: jax.Array,
+    xn: jax.Array,
+    n: int | jax.Array,
+    *,
+    cond: jax.Array | None = None,
+    inpaint: Inpaint | None = None,
+    temperature: float | jax.Array = 1.0,
+    guidance_w: float | None = None,
+) -> SampleOutput:
+    """Runs the reverse process from paper step `n` down to 0.
+
+    Step keys are `fold_in(key, t)` for network index t, so the noise drawn at a given
+    index does not depend on where the loop started. No noise is added at t = 0.
+
+    Args:
+      xn: [B, H, D] trajectories at step n (inpainting is applied first).
+      n: number of denoising steps, in [0, N]; may be traced (the loop becomes a
+        while_loop, so one compiled function serves every n).
+      cond: [B, C] condition (returns or goal) or None.
+      inpaint: known entries, re-applied after every step.
+      temperature: scale of the per-step noise (DD: 0.5, RDM's release: 0.1).
+      guidance_w: classifier-free guidance weight (needs `cond`).
+
+    Returns:
+      SampleOutput with x0 [B, H, D] and the forwards spent.
+    """
+    check_step(n, diffusion.n_steps, "n")
+    b = xn.shape[0]
+    x = maybe_inpaint(xn.astype(jnp.float32), inpaint)
+
+    def body(j, x):
+        ti = jnp.asarray(n, jnp.int32) - 1 - j
+        t = jnp.full((b,), ti, jnp.int32)
+        x0 = model_x0(diffusion, params, x, t, cond, guidance_w)
+        return reverse_step(diffusion.schedule, key, x0, x, ti, temperature, inpaint)
+
+    x = jax.lax.fori_loop(0, n, body, x)
+    n_fw = jnp.asarray(n, jnp.int32) * forwards_per_step(cond, guidance_w)
+    return SampleOutput(x0=x, n_forwards=n_fw)
+
+
+def denoise_ddim(
+    diffusion: Diffusion,
+    params: Any,
+    key: jax.Array,
+    xn: jax.Array,
+    steps: Sequence[int] | np.ndarray,
+    *,
+    eta: float | jax.Array = 0.0,
+    cond: jax.Array | None = None,
+    inpaint: Inpaint | None = None,
+    temperature: float | jax.Array = 1.0,
+    guidance_w: float | None = None,
+) -> SampleOutput:
+    """Runs DDIM steps at the network indices `steps` (ascending; e.g. `strided_steps`).
+
+    The k = len(steps) steps go steps[k−1] → steps[k−2] → … → steps[0] → the clean plan,
+    one denoiser evaluation each (`ddim_step`); `xn` [B, H, D] is at index steps[k−1].
+    With steps = 0, …, n − 1 and η = 1 this is `denoise` from paper step n, to float
+    rounding. Arguments otherwise as in `denoise`.
+
+    Returns:
+      SampleOutput with x0 [B, H, D] and the forwards spent (k × passes).
+    """
+    table = np.asarray(steps, np.int64)
+    if table.ndim != 1 or table.size == 0 or np.any(np.diff(table) <= 0):
+        raise ValueError(f"steps must be a non-empty increasing 1-D sequence; got {steps!r}.")
+    if table[0] < 0 or table[-1] >= diffusion.n_steps:
+        raise ValueError(f"steps must lie in [0, {diffusion.n_steps - 1}]; got {steps!r}.")
+    k = int(table.size)
+    table = jnp.asarray(table, jnp.int32)
+    b = xn.shape[0]
+    x = maybe_inpaint(xn.astype(jnp.float32), inpaint)
+
+    def body(j, x):
+        r = k - j  # steps remaining, this one included
+        ti = table[r - 1]
+        ti_prev = jnp.where(r >= 2, table[jnp.maximum(r - 2, 0)], -1)
+        x0 = model_x0(diffusion, params, x, jnp.full((b,), ti, jnp.int32), cond, guidance_w)
+        return ddim_step(diffusion.schedule, key, x0, x, ti, ti_prev, eta, temperature, inpaint)
+
+    x = jax.lax.fori_loop(0, k, body, x)
+    return SampleOutput(x0=x, n_forwards=jnp.int32(k * forwards_per_step(cond, guidance_w)))
+
+
+class Start(NamedTuple):
+    """The start of a denoising run: its first iterate and the key of its steps.
+
+    Attributes:
+      x: [B, H, D] the iterate the first denoising step reads (inpainting applied).
+      loop_key: key of the per-step noise (`reverse_step` draws fold_in(loop_key, t)).
+    """
+
+    x: jax.Array
+    loop_key: jax.Array
+
+
+def scratch_start(
+    key: jax.Array,
+    shape: Sequence[int],
+    temperature: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> Start:
+    """The start of a plan from scratch: τ^N ~ N(0, temperature² I) of `shape` (B, H, D).
+
+    The one implementation of a scratch start: `sample_from_scratch` and the planner's
+    scratch branch (`planner.PlannerCore.start`) both call it.
+    """
+    init_key, loop_key = jax.random.split(key)
+    xn = temperature * jax.random.normal(init_key, tuple(shape), jnp.float32)
+    return Start(maybe_inpaint(xn, inpaint), loop_key)
+
+
+def repair_start(
+    schedule: Schedule,
+    key: jax.Array,
+    x0: jax.Array,
+    n: int | jax.Array,
+    renoise_scale: float | jax.Array = 1.0,
+    inpaint: Inpaint | None = None,
+) -> Start:
+    """The start of a plan repair: the plan x0 [B, H, D] re-noised to paper step n.
+
+    The one implementation of a repair start: `sample_from_trajectory` and the planner's
+    future- and past-context branches both call it.
+    """
+    noise_key, loop_key = jax.random.split(key)
+    xn = noise_to_step(schedule, noise_key, x0, n, renoise_scale)
+    return Start(maybe_inpaint(xn, inpaint), loop_key)
+
+
+def sample_from_scratch(
+    diffusion: Diffusion,
+    params: Any,
+    key: jax.Array,
+    shape: Sequence[int],
+    *,
+    cond: jax.Array | None = None,
+    inpaint: Inpaint | None = None,
+    temperature: float | jax.Array = 1.0,
+    guidance_w: float | None = None,
+) -> SampleOutput:
+    """Samples plans from Gaussian noise with all N steps.
+
+    Args:
+      shape: (B, H, D). The initial noise is N(0, temperature² I).
+
+    Returns:
+      SampleOutput with x0 [B, H, D].
+    """
+    start = scratch_start(key, shape, temperature, inpaint)
+    return denoise(
+        diffusion,
+        params,
+        start.loop_key,
+        start.x,
+        diffusion.n_steps,
+        cond=cond,
+        inpaint=inpaint,
+        temperature=temperature,
+        guidance_w=guidance_w,
+    )
+
+
+def sample_from_trajectory(
+    diffusion: Diffusion,
+    params: Any,
+    key: jax.Array,
+    x0: jax.Array,
+    n: int | jax.Array,
+    *,
+    cond: jax.Array | None = None,
+    inpaint: Inpaint | None = None,
+    temperature: float | jax.Array = 1.0,
+    renoise_scale: float | jax.Array = 1.0,
+    guidance_w: float | None = None,
+) -> SampleOutput:
+    """Re-noises an existing plan to step n, then denoises n steps (RDM's plan repair).
+
+    Unlike the public RDM release (which noises to N//3 and then denoises N steps), the
+    number of denoising steps equals the noise level n.
+
+    Args:
+      x0: [B, H, D] existing plans; n: step in [0, N] (may be traced).
+      renoise_scale: scale of the forward noise (1.0 = the true forward process).
+
+    Returns:
+      SampleOutput with x0 [B, H, D].
+    """
+    start = repair_start(diffusion.schedule, key, x0, n, renoise_scale, inpaint)
+    return denoise(
+        diffusion,
+        params,
+        start.loop_key,
+        start.x,
+        n,
+        cond=cond,
+        inpaint=inpaint,
+        temperature=temperature,
+        guidance_w=guidance_w,
+    )
