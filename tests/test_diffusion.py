@@ -1,4 +1,6 @@
-"""Tests of the schedule, forward process, posterior, sampling and plan KL."""
+"""Tests of the schedule, forward process, posterior, the denoiser's τ⁰ estimate and sampling.
+
+The plan KL (`rdm_jax.likelihood`) is tested in test_likelihood.py with the same toy model."""
 
 import math
 
@@ -6,40 +8,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import toys
+from toys import linear_apply
 
 from rdm_jax import denoiser as denoiser_lib
-from rdm_jax import likelihood, sampling
+from rdm_jax import sampling
 from rdm_jax import schedule as schedule_lib
 
 B, H, D = 3, 8, 4
 
 
-def linear_apply(params, x, t, cond, cond_mask):
-    """A tiny hand-set 'network': out = x @ W + b (+ cond term), depends on t weakly."""
-    out = x @ params["w"] + params["b"] + 0.01 * t[:, None, None].astype(x.dtype)
-    if cond is not None:
-        m = jnp.ones((x.shape[0],)) if cond_mask is None else cond_mask
-        out = out + (m[:, None] * cond)[:, None, :1] * params["c"]
-    return out
-
-
 @pytest.fixture(scope="module")
 def linear_params():
-    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
-    return {
-        "w": 0.3 * jax.random.normal(k1, (D, D)),
-        "b": 0.1 * jax.random.normal(k2, (D,)),
-        "c": jnp.float32(0.5),
-    }
+    return toys.linear_params(D)
 
 
 def make_diffusion(n=10, predict_epsilon=True, clip=None, apply_fn=linear_apply):
-    return denoiser_lib.Diffusion(
-        schedule=schedule_lib.cosine_schedule(n),
-        apply_fn=apply_fn,
-        predict_epsilon=predict_epsilon,
-        clip_value=clip,
-    )
+    return toys.linear_diffusion(n, predict_epsilon, clip, apply_fn)
 
 
 # --- schedule -----------------------------------------------------------------------------
@@ -115,97 +100,6 @@ def test_posterior_mean_is_exact_bayes_for_gaussian_prior():
     betas, ac = schedule_lib.cosine_betas(10), np.cumprod(1 - schedule_lib.cosine_betas(10))
     assert var.shape == (20000, 1, 1)
     np.testing.assert_allclose(var, betas[5] * (1 - ac[4]) / (1 - ac[5]), rtol=1e-5)
-
-
-# --- likelihood -------------------------------------------------------------------------
-
-
-def test_kl_closed_form_matches_monte_carlo(linear_params):
-    dif = make_diffusion(n=20, predict_epsilon=True)
-    n_mc = 4000
-    x0 = jnp.tile(jax.random.normal(jax.random.PRNGKey(3), (1, H, D)) * 0.5, (n_mc, 1, 1))
-    step = 6
-    kl = likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(4), x0, (step,))
-    closed = float(kl.per_step.mean())  # E over τ^i of the closed-form KL
-    # Independent Monte-Carlo estimate of E_{τ^i} E_{y~q}[log q(y) − log p(y)].
-    t = jnp.full((n_mc,), step - 1)
-    ka, kb = jax.random.split(jax.random.PRNGKey(5))
-    xt = schedule_lib.q_sample(dif.schedule, x0, t, jax.random.normal(ka, x0.shape))
-    q_mean, q_var, _ = schedule_lib.q_posterior(dif.schedule, x0, xt, t)
-    p_mean, p_logvar = denoiser_lib.p_mean_variance(dif, linear_params, xt, t)
-    y = q_mean + jnp.sqrt(q_var) * jax.random.normal(kb, x0.shape)
-    logq = -0.5 * (jnp.square(y - q_mean) / q_var + jnp.log(2 * jnp.pi * q_var))
-    p_var = jnp.exp(p_logvar)
-    logp = -0.5 * (jnp.square(y - p_mean) / p_var + jnp.log(2 * jnp.pi * p_var))
-    mc = float((logq - logp).mean())
-    assert closed > 0.05  # the hand-set model is wrong, so the KL is clearly positive
-    assert mc == pytest.approx(closed, rel=0.05)
-
-
-def test_kl_zero_for_true_posterior_mean():
-    # A "network" that knows τ⁰ returns the exact ε for any τ^t, so μ_θ = μ̃ and KL = 0.
-    dif_sched = schedule_lib.cosine_schedule(20)
-    x0_true = jax.random.normal(jax.random.PRNGKey(6), (B, H, D)) * 0.5
-
-    def oracle(params, x, t, cond, cond_mask):
-        del params, cond, cond_mask
-        ac = dif_sched.alphas_cumprod[t][:, None, None]
-        x0 = jnp.tile(x0_true, (x.shape[0] // B, 1, 1))  # plan_kl stacks the K steps
-        return (x - jnp.sqrt(ac) * x0) / jnp.sqrt(1 - ac)
-
-    dif = denoiser_lib.Diffusion(schedule=dif_sched, apply_fn=oracle, predict_epsilon=True)
-    kl = likelihood.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true, (5, 10, 15))
-    assert kl.per_step.shape == (B, 3)
-    assert kl.mean.shape == (B,)
-    np.testing.assert_allclose(kl.per_step, 0.0, atol=1e-6)
-    assert int(kl.n_forwards) == 3
-    # A different plan under the same oracle has a clearly positive KL.
-    kl_other = likelihood.plan_kl(dif, None, jax.random.PRNGKey(7), x0_true + 0.5, (5, 10, 15))
-    assert float(kl_other.mean.min()) > 1e-2
-
-
-def test_kl_is_one_batched_forward_and_counts_guidance(linear_params):
-    calls = []
-
-    def recording(params, x, t, cond, cond_mask):
-        calls.append(x.shape[0])
-        return linear_apply(params, x, t, cond, cond_mask)
-
-    dif = make_diffusion(apply_fn=recording)
-    x0 = jnp.zeros((B, H, D))
-    cond = jnp.ones((B, 1))
-    out = likelihood.plan_kl(
-        dif, linear_params, jax.random.PRNGKey(0), x0, (2, 4, 6), cond=cond, guidance_w=1.2
-    )
-    assert calls == [2 * 3 * B]  # one call: 3 steps × (cond + uncond) × batch
-    assert int(out.n_forwards) == 6
-
-
-def test_kl_mask_averages_over_selected_entries(linear_params):
-    dif = make_diffusion()
-    x0 = jax.random.normal(jax.random.PRNGKey(8), (B, H, D))
-    key = jax.random.PRNGKey(9)
-    full = likelihood.plan_kl(dif, linear_params, key, x0, (3,))
-    ones = likelihood.plan_kl(dif, linear_params, key, x0, (3,), mask=jnp.ones((H, D)))
-    np.testing.assert_allclose(full.per_step, ones.per_step, rtol=1e-6)
-    first = likelihood.plan_kl(
-        dif, linear_params, key, x0, (3,), mask=jnp.zeros((H, D)).at[0].set(1)
-    )
-    assert not np.allclose(first.per_step, full.per_step)
-
-
-def test_kl_bad_steps(linear_params):
-    dif = make_diffusion(n=10)
-    x0 = jnp.zeros((B, H, D))
-    with pytest.raises(ValueError, match=r"KL step 11 is outside \[2, 10\]"):
-        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (5, 11))
-    with pytest.raises(ValueError, match=r"KL step 0"):
-        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (0,))
-    # β̃_1 = 0: step 1's KL would be ~1e20 whatever the plan.
-    with pytest.raises(ValueError, match=r"KL step 1 is outside \[2, 10\].*β̃_1 = 0"):
-        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (1, 5))
-    with pytest.raises(ValueError, match="at least one"):
-        likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, ())
 
 
 # --- sampling ---------------------------------------------------------------------------

@@ -11,6 +11,7 @@ tiny trainable model (`tiny_model`) by test_training and test_sharding.
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -155,3 +156,38 @@ def tiny_model(**overrides) -> model_lib.ModelConfig:
     )
     kw.update(overrides)
     return model_lib.ModelConfig(**kw)
+
+
+# --- A hand-set linear denoiser (schedule, sampling and likelihood tests) --------------------
+
+
+def linear_apply(params, x, t, cond, cond_mask):
+    """A tiny hand-set 'network': out = x @ W + b (+ cond term), depends on t weakly.
+
+    x [B, H, D], t [B], cond [B, C] | None, cond_mask [B] | None -> [B, H, D].
+    """
+    out = x @ params["w"] + params["b"] + 0.01 * t[:, None, None].astype(x.dtype)
+    if cond is not None:
+        m = jnp.ones((x.shape[0],)) if cond_mask is None else cond_mask
+        out = out + (m[:, None] * cond)[:, None, :1] * params["c"]
+    return out
+
+
+def linear_params(d: int) -> dict:
+    """Parameters of `linear_apply` for D = d channels: w [d, d], b [d], c scalar."""
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    return {
+        "w": 0.3 * jax.random.normal(k1, (d, d)),
+        "b": 0.1 * jax.random.normal(k2, (d,)),
+        "c": jnp.float32(0.5),
+    }
+
+
+def linear_diffusion(n=10, predict_epsilon=True, clip=None, apply_fn=linear_apply):
+    """`linear_apply` (or `apply_fn`) bound to the cosine schedule of n steps."""
+    return denoiser_lib.Diffusion(
+        schedule=schedule_lib.cosine_schedule(n),
+        apply_fn=apply_fn,
+        predict_epsilon=predict_epsilon,
+        clip_value=clip,
+    )
