@@ -1,5 +1,7 @@
 """Pools the episodes of several evaluate folders into one table (mean ± SE over seeds).
 
+The pooling is `rdm_jax.analysis.pooling`; this script parses the flags and prints.
+
 Long tables run in pieces on the CPU (one seed, or one method, per `experiments.evaluate`
 call), so a run that stops loses one piece, not the table. This reads each piece's
 `episodes.json` and `meta.json`, checks that no (setting, seed, episode) appears twice and
@@ -15,18 +17,13 @@ table. `--paired=rdm:dd` adds per-episode paired differences (`paired.json`).
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import os
 import sys
 
-import numpy as np
 from absl import app, flags
 
-from rdm_jax import provenance, records, results_io
-from rdm_jax import replan as rp
-from rdm_jax import settings as settings_lib
-from rdm_jax.enums import Method
+from rdm_jax import results_io
+from rdm_jax.analysis import pooling
 
 _OUT = flags.DEFINE_string("out", None, "Folder of the pooled table.", required=True)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace a pooled table in --out.")
@@ -39,163 +36,15 @@ _PAIRED = flags.DEFINE_list(
 )
 
 
-_LIKELIHOOD_FIELDS = (
-    "future_threshold",
-    "scratch_threshold",
-    "kl_steps",
-    "kl_context",
-    "escalate_within",
-)
-
-
-def _used(cfg: rp.ReplanConfig) -> rp.ReplanConfig:
-    """`cfg` with the fields its method never reads set to their defaults.
-
-    Evaluate calls set thresholds for every method, so a DD setting of one piece can carry
-    RDM's thresholds and another's the defaults; they are the same DD setting.
-    """
-    unused = [] if cfg.uses_likelihood else list(_LIKELIHOOD_FIELDS)
-    if cfg.method != Method.SDM:
-        unused.append("distance_threshold")
-    default = rp.ReplanConfig(method=cfg.method)
-    return dataclasses.replace(cfg, **{f: getattr(default, f) for f in unused})
-
-
-def pool(folders: list[str]) -> tuple[list[dict], list[dict]]:
-    """(episode records, summary rows) of the pieces `folders`, pooled.
-
-    Settings are matched by their recorded `ReplanConfig` (meta.json; the fields their
-    method reads, `_used`), not by label: two pieces may give one label to different
-    settings (a label leaves out knobs such as `escalate_within`), and those are relabelled
-    apart with `settings.setting_labels`.
-
-    Raises:
-      ValueError: no folders, a (setting, seed, episode) in two pieces, or pieces whose
-        checkpoint (path or step), eval env, episode length, epsilon or pushes differ.
-    """
-    if not folders:
-        raise ValueError("No results folders given; expected one or more evaluate folders.")
-    configs, where, pieces = [], None, []
-    for folder in folders:
-        res = results_io.load_results(folder)
-        meta = res["meta"]
-        here = (
-            meta["checkpoint"],
-            meta.get("checkpoint_step"),
-            meta["env_name"],
-            meta["episode_length"],
-            meta.get("epsilon", 0.0),
-            meta.get("push"),  # None without pushes (and in metas older than pushes)
-        )
-        if where is not None and here != where[0]:
-            raise ValueError(
-                f"{folder!r} holds {here} but {where[1]!r} holds {where[0]} (checkpoint, "
-                "checkpoint step, env, episode length, epsilon, pushes); expected one of each."
-            )
-        where = where or (here, folder)
-        index = {}
-        for label, d in meta["settings"].items():
-            cfg = _used(rp.ReplanConfig(**d))
-            if cfg not in configs:
-                configs.append(cfg)
-            index[label] = configs.index(cfg)
-        pieces.append((folder, res["episodes"], index))
-    labels = settings_lib.setting_labels(configs)
-    episodes, seen = [], {}
-    for folder, recs, index in pieces:
-        for rec in recs:
-            label = labels[index[rec["setting"]]]
-            key = (label, rec["seed"], rec["episode"])
-            if key in seen:
-                raise ValueError(
-                    f"Episode {key} is in both {seen[key]!r} and {folder!r}; expected each "
-                    "(setting, seed, episode) in one piece only."
-                )
-            seen[key] = folder
-            # JSON holds NaN as null (e.g. the success rate of a maze episode); records
-            # written before a summary metric existed get NaN for it.
-            rec = {m: math.nan for m in records.SUMMARY_METRICS} | {
-                k: math.nan if v is None else v for k, v in rec.items()
-            }
-            episodes.append({**rec, "setting": label})
-    return episodes, records.summarize(episodes)
-
-
-def paired_difference(episodes: list[dict], a: str, b: str, metric: str = "normalized_score"):
-    """Per-episode `metric` of `a` minus `b` (each a method or a setting label), over the
-    episodes both ran.
-
-    Episodes are matched by (seed, episode). Differences are averaged per seed first, so
-    the SE is over seeds, as in `records.summarize`.
-
-    Returns:
-      dict(a, b, setting_a, setting_b, metric, n_seeds, n_episodes, mean, se); se is NaN
-      for one seed.
-
-    Raises:
-      ValueError: a method with no setting or with several, or no episode in common.
-    """
-    by = {}
-    for m in (a, b):
-        labels = sorted({r["setting"] for r in episodes if m in (r["method"], r["setting"])})
-        if len(labels) != 1:
-            raise ValueError(
-                f"Method or setting {m!r} has settings {labels} in the pooled episodes; "
-                "expected exactly one for a paired difference (name a setting label)."
-            )
-        by[m] = (
-            labels[0],
-            {(r["seed"], r["episode"]): r[metric] for r in episodes if r["setting"] == labels[0]},
-        )
-    common = sorted(set(by[a][1]) & set(by[b][1]))
-    if not common:
-        raise ValueError(f"Methods {a!r} and {b!r} share no (seed, episode); expected some.")
-    seeds = sorted({s for s, _ in common})
-    per_seed = [np.mean([by[a][1][k] - by[b][1][k] for k in common if k[0] == s]) for s in seeds]
-    mean, se = records.mean_se(np.array(per_seed))
-    return dict(
-        a=a,
-        b=b,
-        setting_a=by[a][0],
-        setting_b=by[b][0],
-        metric=metric,
-        n_seeds=len(seeds),
-        n_episodes=len(common),
-        mean=mean,
-        se=se,
-    )
-
-
 def main(argv):
     folders = [os.path.normpath(f) for f in argv[1:]]
-    out = _OUT.value
-    summary_path = os.path.join(out, "summary.json")
-    if os.path.exists(summary_path) and not _OVERWRITE.value:
-        raise FileExistsError(f"{summary_path!r} exists; pass --overwrite to replace it.")
-    specs = []
-    for spec in _PAIRED.value:
-        a, sep, b = spec.partition(":")
-        if not (a and sep and b):
-            raise ValueError(f"--paired entry {spec!r} is not A:B; expected e.g. rdm:dd.")
-        specs.append((a, b))
-    episodes, rows = pool(folders)
-    os.makedirs(out, exist_ok=True)
-    results_io.write_json(os.path.join(out, "episodes.json"), episodes)
-    results_io.write_json(summary_path, rows)
-    results_io.write_csv(os.path.join(out, "summary.csv"), rows, list(rows[0]))
-    results_io.write_json(os.path.join(out, "sources.json"), {"pieces": folders})
-    results_io.write_json(os.path.join(out, "meta.json"), provenance.provenance(sys.argv))
+    pairs = pooling.parse_pairs(_PAIRED.value)
+    _, rows, paired = pooling.write_pooled(
+        _OUT.value, folders, pairs, argv=sys.argv, overwrite=_OVERWRITE.value
+    )
     print(results_io.format_table(rows))
-    pairs = []
-    for a, b in specs:
-        d = paired_difference(episodes, a, b)
-        pairs.append(d)
-        print(
-            f"paired {a} - {b}: {d['mean']:+.1f} ± {d['se']:.1f} "
-            f"({d['n_seeds']} seeds, {d['n_episodes']} episodes)"
-        )
-    if pairs:
-        results_io.write_json(os.path.join(out, "paired.json"), pairs)
+    for d in paired:
+        print(pooling.format_paired(d))
 
 
 if __name__ == "__main__":

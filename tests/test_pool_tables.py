@@ -1,10 +1,12 @@
-"""scripts/pool_tables.py: pieces of one table pooled by recorded setting, not by label."""
+"""Pooling (`rdm_jax.analysis.pooling`, `scripts/pool_tables.py`): pieces of one table pooled by
+recorded setting, not by label."""
 
 import dataclasses
 import importlib.util
 import json
 import math
 import os
+import re
 import sys
 
 import pytest
@@ -13,6 +15,7 @@ from absl.testing import flagsaver
 
 from rdm_jax import provenance, records
 from rdm_jax import replan as rp
+from rdm_jax.analysis import pooling
 
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
 _SPEC = importlib.util.spec_from_file_location(
@@ -71,7 +74,7 @@ def test_pool_matches_one_run_and_keeps_colliding_labels_apart(tmp_path):
     # DD with RDM's thresholds set (evaluate sets them for every method): the same DD setting.
     dd_t = dataclasses.replace(DD, future_threshold=0.01, scratch_threshold=0.02)
     d = _piece(tmp_path / "d", {"dd-s32-f8": dd_t}, [4], [0, 1], _score)
-    episodes, rows = pt.pool([a, b, c, d])
+    episodes, rows = pooling.pool([a, b, c, d])
     by = {r["setting"]: r for r in rows}
     assert set(by) == {
         "rdm-f0.02-s0.05-escalate_within=0",
@@ -92,20 +95,20 @@ def test_pool_rejects_repeated_episodes_and_other_checkpoints(tmp_path):
     a = _piece(tmp_path / "a", {"dd-s32-f8": DD}, [1], [0, 1], _score)
     again = _piece(tmp_path / "again", {"dd": DD}, [1], [1], _score)
     with pytest.raises(ValueError, match=r"\('dd-s32-f8', 1, 1\) is in both"):
-        pt.pool([a, again])
+        pooling.pool([a, again])
     other = _piece(tmp_path / "other", {"dd-s32-f8": DD}, [2], [0], _score, checkpoint="ck/x")
     with pytest.raises(ValueError, match="ck/x"):
-        pt.pool([a, other])
+        pooling.pool([a, other])
     # A retrained planner at the same path: its step tells the pieces apart.
     retrained = _piece(tmp_path / "retrained", {"dd-s32-f8": DD}, [2], [0], _score, step=9)
     with pytest.raises(ValueError, match=r"'ck/maze', 9,"):
-        pt.pool([a, retrained])
+        pooling.pool([a, retrained])
     # Pieces with random pushes are another experiment (older metas have no "push" key).
     pushed = _piece(tmp_path / "pushed", {"dd-s32-f8": DD}, [2], [0], _score, push={"prob": 0.1})
     with pytest.raises(ValueError, match="pushes"):
-        pt.pool([a, pushed])
+        pooling.pool([a, pushed])
     with pytest.raises(ValueError, match="No results folders"):
-        pt.pool([])
+        pooling.pool([])
 
 
 def test_paired_difference_over_shared_episodes_with_se_over_seeds(tmp_path):
@@ -114,21 +117,21 @@ def test_paired_difference_over_shared_episodes_with_se_over_seeds(tmp_path):
         tmp_path / "a", {"rdm": RDM}, [1, 2, 3], [0, 1], lambda _, s, e: rdm_score.get((s, e), 0)
     )
     b = _piece(tmp_path / "b", {"dd": DD}, [1, 2], [0, 1], lambda _, s, e: float(e))
-    episodes, _ = pt.pool([a, b])
-    d = pt.paired_difference(episodes, "rdm", "dd")
+    episodes, _ = pooling.pool([a, b])
+    d = pooling.paired_difference(episodes, "rdm", "dd")
     # Seed 3 has no DD episode; seed 1: (5 - 0 + 7 - 1) / 2 = 5.5, seed 2: (1 + 2) / 2 = 1.5.
     assert (d["n_seeds"], d["n_episodes"]) == (2, 4)
     assert d["mean"] == pytest.approx(3.5)
     assert d["se"] == pytest.approx(2.0)  # std(ddof=1) of (5.5, 1.5) / sqrt(2)
     with pytest.raises(ValueError, match="'sdm' has settings \\[\\]"):
-        pt.paired_difference(episodes, "sdm", "dd")
+        pooling.paired_difference(episodes, "sdm", "dd")
     two = _piece(tmp_path / "two", {"rdm-esc": RDM_ESC}, [1], [5], _score)
-    pooled = pt.pool([a, b, two])[0]
+    pooled = pooling.pool([a, b, two])[0]
     with pytest.raises(ValueError, match="expected exactly one"):
-        pt.paired_difference(pooled, "rdm", "dd")
+        pooling.paired_difference(pooled, "rdm", "dd")
     # A setting label names one of the two RDM settings.
     plain = next(r["setting"] for r in pooled if r["method"] == "rdm" and r["episode"] != 5)
-    assert pt.paired_difference(pooled, plain, "dd")["mean"] == pytest.approx(3.5)
+    assert pooling.paired_difference(pooled, plain, "dd")["mean"] == pytest.approx(3.5)
 
 
 def test_main_writes_the_pooled_table_with_its_command_in_meta(tmp_path, monkeypatch):
@@ -154,3 +157,18 @@ def test_main_writes_the_pooled_table_with_its_command_in_meta(tmp_path, monkeyp
     }
     assert set(meta["git"]) == {"sha", "dirty"}
     assert {"versions", "machine", "env"} <= set(meta)
+
+
+def test_parse_pairs_and_refusing_to_overwrite(tmp_path):
+    assert pooling.parse_pairs(["rdm:dd", "dd:diffuser"]) == [("rdm", "dd"), ("dd", "diffuser")]
+    for bad in ("rdm", "rdm:", ":dd"):
+        with pytest.raises(ValueError, match=re.escape(f"--paired entry {bad!r} is not A:B")):
+            pooling.parse_pairs([bad])
+    a = _piece(tmp_path / "a", {"rdm": RDM}, [1], [0], _score)
+    out = str(tmp_path / "pooled")
+    _, rows, paired = pooling.write_pooled(out, [a], argv=["pool_tables.py"])
+    assert [r["setting"] for r in rows] == ["rdm-f0.02-s0.05"] and paired == []
+    assert not os.path.exists(os.path.join(out, "paired.json"))
+    with pytest.raises(FileExistsError, match=r"summary\.json' exists"):
+        pooling.write_pooled(out, [a])
+    pooling.write_pooled(out, [a], overwrite=True)
