@@ -6,7 +6,8 @@ tracking errors):
 
 * `failure_within`: the label "a failure happens in the next k steps" and where it is known;
 * `roc_auc`: how well a score separates positives from negatives (Mann–Whitney U);
-* `separation`: the ROC AUC of L_t per failure kind, window k and likelihood context.
+* `separation`: the ROC AUC of L_t per failure kind, window k and likelihood context;
+* `separation_report`: all of it for one recorded run (`scripts/kl_separation.py`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from rdm_jax import rollout
+from rdm_jax import calibration, rollout, tasks
 from rdm_jax.calibration import InUseKL
 
 
@@ -143,3 +144,100 @@ def separation(
                     }
                 )
     return rows
+
+
+def episode_failures(
+    log: rollout.EpisodeLog,
+    env_name: str,
+    *,
+    tracking_error: float | None = None,
+    tracking_quantile: float = 0.9,
+    wall_margin: float = 0.02,
+) -> tuple[dict[str, np.ndarray], float | None]:
+    """Per-step failures [B, T] bool by kind, for the env's task.
+
+    Maze2D: wall contacts and tracking errors (`maze_failures`, with these arguments);
+    any other env: a fall, `log.done` > 0 ({"fall": ...}).
+
+    Returns:
+      (failures by kind, the tracking threshold used; None outside Maze2D).
+    """
+    if tasks.task_of(env_name).is_maze:
+        return maze_failures(
+            log,
+            env_name,
+            tracking_error=tracking_error,
+            tracking_quantile=tracking_quantile,
+            wall_margin=wall_margin,
+        )
+    return {"fall": np.asarray(log.done) > 0}, None
+
+
+def separation_report(
+    rec: InUseKL,
+    env_name: str,
+    ks: Sequence[int],
+    age_edges: Sequence[int],
+    *,
+    tracking_error: float | None = None,
+    tracking_quantile: float = 0.9,
+    wall_margin: float = 0.02,
+) -> dict[str, Any]:
+    """The KL-vs-failure separation of a recorded run, as `scripts/kl_separation.py` writes it.
+
+    Failures from `episode_failures`; ROC AUC per failure kind, window k and context
+    (`separation`), also for each context divided by the median KL of its plan-age bin
+    ("<context>/age", `calibration.with_age_normalized` over `age_edges`); and the KL
+    quantiles 0.5, 0.9, 0.99 per plan age (`calibration.quantiles_by_age`).
+
+    Args:
+      rec: the per-step KL of plans in use [B, T, C] and the log [B, T, ...].
+      env_name: the env the episodes ran on.
+      ks: windows k (a failure within the next k steps).
+      age_edges: plan-age bin edges.
+      tracking_error, tracking_quantile, wall_margin: as in `maze_failures`.
+
+    Returns:
+      {"failure_definition", "failure_rate", "steps", "separation",
+      "kl_quantiles_by_age", "forwards", "probe_forwards"}.
+    """
+    failures, tracking = episode_failures(
+        rec.log,
+        env_name,
+        tracking_error=tracking_error,
+        tracking_quantile=tracking_quantile,
+        wall_margin=wall_margin,
+    )
+    edges = [int(e) for e in age_edges]
+    table = separation(calibration.with_age_normalized(rec, edges), failures, ks)
+    by_age = {
+        c: {q: calibration.quantiles_by_age(rec, c, q, edges) for q in (0.5, 0.9, 0.99)}
+        for c in rec.contexts
+    }
+    alive = rec.log.alive
+    return {
+        "failure_definition": {
+            "wall": f"observed xy within PARTICLE_RADIUS + {wall_margin} of a wall",
+            "tracking": f"‖s̄_t − s_t‖ > {tracking} (normalized; quantile "
+            f"{tracking_quantile} of the run's distances unless --tracking_error >= 0)",
+            "fall": "env done",
+            "label": "a failure at one of steps t+1 … t+k (steps with a KL and a known label)",
+        },
+        "failure_rate": {k: float(v[alive].mean()) for k, v in failures.items()},
+        "steps": int(alive.sum()),
+        "separation": table,
+        "kl_quantiles_by_age": by_age,
+        "forwards": rec.forwards,
+        "probe_forwards": rec.probe_forwards,
+    }
+
+
+def format_separation(table: Sequence[dict[str, Any]]) -> str:
+    """`separation` rows as a text table: failure, context, k, n, positives, AUC."""
+    lines = [f"{'failure':9} {'context':20} {'k':>3} {'n':>6} {'pos':>5} {'AUC':>6}"]
+    for r in table:
+        lines.append(
+            f"{r['failure']:9} {r['context']:20} {r['k']:3d} {r['n']:6d} {r['positives']:5d} "
+            f"{r['auc']:6.3f}"
+        )
+    return "\n".join(lines)

@@ -14,7 +14,8 @@ k steps" — also for each context divided by the median KL of its plan-age bin
 (for per-age thresholds). The defaults
 are a small, fast run (4 episodes); the full measurement is e.g. --episodes=32.
 
-Writes JSON to --out (default results/<env>/kl_separation/<name>.json).
+The failures, AUCs and quantiles are `failure_prediction.separation_report`; this script
+runs the episodes and writes JSON to --out (default results/<env>/kl_separation/<name>.json).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import calibration, evaluation, failure_prediction, results_io, tasks
+from rdm_jax import calibration, evaluation, failure_prediction, results_io
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 config_flags.DEFINE_config_file(
@@ -72,26 +73,15 @@ def main(argv):
     rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys, controller="pd")
     wall = time.perf_counter() - t0
     name = eval_env.name
-    tracking = None
-    if tasks.task_of(name).is_maze:
-        failures, tracking = failure_prediction.maze_failures(
-            rec.log,
-            name,
-            tracking_error=f.tracking_error if f.tracking_error >= 0 else None,
-            tracking_quantile=f.tracking_quantile,
-            wall_margin=f.wall_margin,
-        )
-    else:
-        failures = {"fall": rec.log.done > 0}
-    ks = [int(k) for k in f.ks]
-    edges = [int(e) for e in f.age_edges]
-    # Also each context divided by the median KL of its plan-age bin ("<context>/age").
-    table = failure_prediction.separation(calibration.with_age_normalized(rec, edges), failures, ks)
-    by_age = {
-        c: {q: calibration.quantiles_by_age(rec, c, q, edges) for q in (0.5, 0.9, 0.99)}
-        for c in rec.contexts
-    }
-    alive = rec.log.alive
+    report = failure_prediction.separation_report(
+        rec,
+        name,
+        [int(k) for k in f.ks],
+        [int(e) for e in f.age_edges],
+        tracking_error=f.tracking_error if f.tracking_error >= 0 else None,
+        tracking_quantile=f.tracking_quantile,
+        wall_margin=f.wall_margin,
+    )
     out = {
         "checkpoint": from_config.repo_path(f.checkpoint),
         "env_name": name,
@@ -100,19 +90,7 @@ def main(argv):
         "seed": f.seed,
         "episodes": f.episodes,
         "episode_config": dataclasses.asdict(episodes),
-        "failure_definition": {
-            "wall": f"observed xy within PARTICLE_RADIUS + {f.wall_margin} of a wall",
-            "tracking": f"‖s̄_t − s_t‖ > {tracking} (normalized; quantile "
-            f"{f.tracking_quantile} of the run's distances unless --tracking_error >= 0)",
-            "fall": "env done",
-            "label": "a failure at one of steps t+1 … t+k (steps with a KL and a known label)",
-        },
-        "failure_rate": {k: float(v[alive].mean()) for k, v in failures.items()},
-        "steps": int(alive.sum()),
-        "separation": table,
-        "kl_quantiles_by_age": by_age,
-        "forwards": rec.forwards,
-        "probe_forwards": rec.probe_forwards,
+        **report,
         "wall_time_s": wall,
         "wall_time_note": "includes compilation",
     }
@@ -120,12 +98,7 @@ def main(argv):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     results_io.write_json(path, out)
     logging.info("KL separation written to %s (%.1f s).", path, wall)
-    print(f"{'failure':9} {'context':20} {'k':>3} {'n':>6} {'pos':>5} {'AUC':>6}")
-    for r in table:
-        print(
-            f"{r['failure']:9} {r['context']:20} {r['k']:3d} {r['n']:6d} {r['positives']:5d} "
-            f"{r['auc']:6.3f}"
-        )
+    print(failure_prediction.format_separation(report["separation"]))
 
 
 if __name__ == "__main__":
