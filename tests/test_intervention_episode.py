@@ -1,8 +1,9 @@
 """scripts/intervention_episode.py on the shipped hopper planner: a 30-step pushed episode.
 
-One run (fast physics, no calibration: one compile) checks the files, the recorded push and,
-against a replay of the same env key and actions without the push, that the state changed
-by the payload at the push step and not before.
+One run (fast physics, no calibration: one compile; marked slow) checks the files, the
+recorded push and, against a replay of the same env key and actions without the push, that
+the state changed by the payload at the push step and not before. Bad options are refused
+before anything loads (fast). The library pieces: test_intervention.py.
 """
 
 import importlib.util
@@ -17,9 +18,8 @@ import pytest
 
 from experiments.configs import locomotion as locomotion_config
 from rdm_jax import envs
+from rdm_jax.analysis import intervention
 from rdm_jax.envs import locomotion
-
-pytestmark = pytest.mark.slow  # compiles planners / MJX envs; out of the fast lane
 
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
 _SPEC = importlib.util.spec_from_file_location(
@@ -42,7 +42,7 @@ def _config():
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("intervention"))
-    opts = ie.EpisodeOptions(
+    opts = intervention.EpisodeOptions(
         out=out,
         episode_length=T,
         push_step=PUSH_STEP,
@@ -55,6 +55,7 @@ def run(tmp_path_factory):
     return out, result, log
 
 
+@pytest.mark.slow  # compiles a planner and an MJX env; out of the fast lane
 @pytest.mark.requires_gl  # the run writes episode.gif
 def test_files_and_recorded_push(run):
     out, result, _ = run
@@ -84,14 +85,15 @@ def test_files_and_recorded_push(run):
     assert (
         saved["checkpoint"]
         == saved["flags"]["checkpoint"]
-        == ie.from_config.repo_path(ie.DEFAULT_CHECKPOINT)
+        == ie.from_config.repo_path(intervention.DEFAULT_CHECKPOINT)
     )
     assert saved["checkpoint"] == os.path.join("rdm_jax", "checkpoints", "hopper-medium-expert")
-    assert sorted(saved["files"]) == sorted(ie.FILES)
+    assert sorted(saved["files"]) == sorted(intervention.FILES)
     assert os.path.getsize(os.path.join(out, "kl_curve.png")) > 0
     assert 0 < os.path.getsize(os.path.join(out, "episode.gif")) < 2_000_000
 
 
+@pytest.mark.slow
 @pytest.mark.requires_gl
 def test_state_jumps_by_the_payload_at_the_push_step(run):
     _, _, log = run
@@ -132,13 +134,6 @@ def test_state_jumps_by_the_payload_at_the_push_step(run):
     ],
 )
 def test_bad_options_raise_naming_the_value(kwargs, bad):
-    opts = ie.EpisodeOptions(**{"episode_length": T, "push_step": PUSH_STEP, **kwargs})
+    opts = intervention.EpisodeOptions(**{"episode_length": T, "push_step": PUSH_STEP, **kwargs})
     with pytest.raises(ValueError, match=re.escape(bad)):
         ie.run_intervention(_config(), opts)
-
-
-def test_push_payload():
-    assert ie.push_payload([1.5], 3) == (1.5, 0.0, 0.0)
-    assert ie.push_payload([1, 2, 3], 3) == (1.0, 2.0, 3.0)
-    with pytest.raises(ValueError, match=r"push has 2 values .* nv=3"):
-        ie.push_payload([1.0, 2.0], 3)
