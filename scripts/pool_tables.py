@@ -38,13 +38,16 @@ _PAIRED = flags.DEFINE_list(
 
 def main(argv):
     folders = [os.path.normpath(f) for f in argv[1:]]
+    out = _OUT.value
+    pooling.refuse_existing(out, _OVERWRITE.value)
     pairs = pooling.parse_pairs(_PAIRED.value)
-    _, rows, paired = pooling.write_pooled(
-        _OUT.value, folders, pairs, argv=sys.argv, overwrite=_OVERWRITE.value
-    )
+    episodes, rows = pooling.write_pooled(out, folders, argv=sys.argv, overwrite=_OVERWRITE.value)
     print(results_io.format_table(rows))
-    for d in paired:
-        print(pooling.format_paired(d))
+    paired = []
+    for a, b in pairs:
+        paired.append(pooling.paired_difference(episodes, a, b))
+        print(pooling.format_paired(paired[-1]))
+    pooling.write_paired(out, paired)
 
 
 if __name__ == "__main__":

@@ -166,8 +166,9 @@ def test_parse_pairs_and_refusing_to_overwrite(tmp_path):
             pooling.parse_pairs([bad])
     a = _piece(tmp_path / "a", {"rdm": RDM}, [1], [0], _score)
     out = str(tmp_path / "pooled")
-    _, rows, paired = pooling.write_pooled(out, [a], argv=["pool_tables.py"])
-    assert [r["setting"] for r in rows] == ["rdm-f0.02-s0.05"] and paired == []
+    _, rows = pooling.write_pooled(out, [a], argv=["pool_tables.py"])
+    assert [r["setting"] for r in rows] == ["rdm-f0.02-s0.05"]
+    pooling.write_paired(out, [])
     assert not os.path.exists(os.path.join(out, "paired.json"))
     with pytest.raises(FileExistsError, match=r"summary\.json' exists"):
         pooling.write_pooled(out, [a])

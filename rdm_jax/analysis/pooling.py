@@ -6,7 +6,7 @@ run that stops loses one piece, not the table. `pool` reads each piece's `episod
 the same checkpoint (path and step: a retrained planner keeps its path), env, episode length,
 epsilon and random pushes, and matches settings by their recorded `ReplanConfig`;
 `paired_difference` gives per-episode paired differences of two settings; `write_pooled`
-writes the pooled folder.
+and `write_paired` write the pooled folder.
 """
 
 from __future__ import annotations
@@ -166,41 +166,47 @@ def parse_pairs(specs: Sequence[str]) -> list[tuple[str, str]]:
     return pairs
 
 
-def write_pooled(
-    out: str,
-    folders: Sequence[str],
-    pairs: Sequence[tuple[str, str]] = (),
-    argv: Sequence[str] | None = None,
-    overwrite: bool = False,
-) -> tuple[list[dict], list[dict], list[dict[str, Any]]]:
-    """Pools `folders` and writes the pooled table to `out`.
-
-    Writes `summary.json`, `summary.csv`, `episodes.json`, `sources.json` (the pieces, as
-    given), `meta.json` (`provenance.provenance(argv)`: the command, the git commit, the
-    versions and the machine) and, with `pairs`, `paired.json` (one `paired_difference`
-    per pair).
-
-    Returns:
-      (pooled episode records, summary rows, paired differences).
-
-    Raises:
-      FileExistsError: `out` holds a summary.json and not `overwrite`.
-      ValueError: as `pool` and `paired_difference`.
-    """
+def refuse_existing(out: str, overwrite: bool) -> None:
+    """Raises FileExistsError if `out` holds a pooled table (summary.json) and not `overwrite`."""
     summary_path = os.path.join(out, "summary.json")
     if os.path.exists(summary_path) and not overwrite:
         raise FileExistsError(f"{summary_path!r} exists; pass --overwrite to replace it.")
+
+
+def write_pooled(
+    out: str,
+    folders: Sequence[str],
+    argv: Sequence[str] | None = None,
+    overwrite: bool = False,
+) -> tuple[list[dict], list[dict]]:
+    """Pools `folders` and writes the pooled table to `out`.
+
+    Writes `summary.json`, `summary.csv`, `episodes.json`, `sources.json` (the pieces, as
+    given) and `meta.json` (`provenance.provenance(argv)`: the command, the git commit, the
+    versions and the machine).
+
+    Returns:
+      (pooled episode records, summary rows).
+
+    Raises:
+      FileExistsError: `out` holds a summary.json and not `overwrite`.
+      ValueError: as `pool`.
+    """
+    refuse_existing(out, overwrite)
     episodes, rows = pool(list(folders))
     os.makedirs(out, exist_ok=True)
     results_io.write_json(os.path.join(out, "episodes.json"), episodes)
-    results_io.write_json(summary_path, rows)
+    results_io.write_json(os.path.join(out, "summary.json"), rows)
     results_io.write_csv(os.path.join(out, "summary.csv"), rows, list(rows[0]))
     results_io.write_json(os.path.join(out, "sources.json"), {"pieces": list(folders)})
     results_io.write_json(os.path.join(out, "meta.json"), provenance.provenance(argv))
-    paired = [paired_difference(episodes, a, b) for a, b in pairs]
+    return episodes, rows
+
+
+def write_paired(out: str, paired: Sequence[dict[str, Any]]) -> None:
+    """Writes `paired_difference` results to `out`/paired.json (nothing if there are none)."""
     if paired:
-        results_io.write_json(os.path.join(out, "paired.json"), paired)
-    return episodes, rows, paired
+        results_io.write_json(os.path.join(out, "paired.json"), list(paired))
 
 
 def format_paired(d: dict[str, Any]) -> str:
