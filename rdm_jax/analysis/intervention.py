@@ -210,7 +210,13 @@ def around_push(log, kl_probe: np.ndarray, push_step: int, window: int) -> dict[
 
 
 def push_record(log, push_step: int, payload: Sequence[float], obs_dim: int) -> dict[str, Any]:
-    """The push as it happened: step, payload, whether it fired, observed qvel around it."""
+    """The push as it happened: step, payload, whether it fired, observed qvel around it.
+
+    Args:
+      log: one episode's numpy EpisodeLog [T, ...]; push_step: the push follows this env
+        step's physics; payload: [nv] qvel payload; obs_dim: observation size (the last nv
+        entries are the observed, clipped qvel).
+    """
     alive = np.asarray(log.alive, bool)
     vel = slice(obs_dim - len(payload), None)  # observed (clipped) qvel
     return {
