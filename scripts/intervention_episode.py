@@ -21,8 +21,9 @@ that records the KL of the plan in use in the RDM config's likelihood context at
 not check, and always for methods that ignore the likelihood); `kl_probe` is the probe's,
 for every method (for RDM it equals `kl` wherever the rule checked).
 
-The episode, the push and what is written are `rdm_jax.analysis.intervention`; this script
-loads, calibrates (through `experiments.from_config`) and writes.
+The episode and the push are `rdm_jax.analysis.intervention`, what is written
+`rdm_jax.analysis.intervention_files`; this script loads, calibrates (through
+`experiments.from_config`) and writes.
 
 Writes to `--out` (default results/<dataset>/intervention/<method>/):
   episode.json  per-step KL, decision, reward, alive; the push; totals; flags; timing;
@@ -55,7 +56,9 @@ from rdm_jax import envs, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.analysis import intervention
-from rdm_jax.analysis.intervention import FILES, EpisodeOptions
+from rdm_jax.analysis import intervention_files as files
+from rdm_jax.analysis.intervention import EpisodeOptions
+from rdm_jax.analysis.intervention_files import FILES
 from rdm_jax.envs import render
 
 DEFAULT_CONFIG = os.path.join(from_config.REPO_ROOT, "experiments", "configs", "locomotion.py")
@@ -127,11 +130,11 @@ def run_intervention(
     episode = intervention.summarize_pushed_episode(rec, loaded, setting, opts, payload, wall)
 
     os.makedirs(out, exist_ok=True)
-    intervention.plot_episode(paths["kl_curve.png"], episode, setting, rdm, opts, payload, env_name)
+    files.plot_episode(paths["kl_curve.png"], episode, setting, rdm, opts, payload, env_name)
     clock.append(("plot", time.perf_counter()))
     if opts.video:
         fps = min(50.0, 1.0 / (float(eval_env.env.dt) * opts.video_every))
-        frames = intervention.episode_frames(eval_env.env, episode.log, opts)
+        frames = files.episode_frames(eval_env.env, episode.log, opts)
         render.write_video(frames, paths["episode.gif"], fps)
     clock.append(("video", time.perf_counter()))
 
@@ -139,7 +142,7 @@ def run_intervention(
     if cal_meta is not None:
         cal_meta["n_kl"] = len(cal_meta.pop("kl"))
     timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
-    result = intervention.episode_json(
+    result = files.episode_json(
         episode,
         env_name=env_name,
         checkpoint_step=loaded.meta["step"],

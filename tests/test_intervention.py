@@ -1,4 +1,5 @@
-"""`analysis.intervention`: the pure pieces of a pushed episode, on hand-made logs."""
+"""`analysis.intervention` and `intervention_files`: the pure pieces of a pushed episode, on
+hand-made logs."""
 
 import math
 import types
@@ -10,6 +11,7 @@ from experiments.configs import locomotion as locomotion_config
 from rdm_jax import replan as rp
 from rdm_jax import rollout
 from rdm_jax.analysis import intervention as iv
+from rdm_jax.analysis import intervention_files as files
 from rdm_jax.envs import locomotion
 from rdm_jax.replan import Decision
 
@@ -43,9 +45,9 @@ def test_push_payload():
 
 
 def test_payload_text_names_a_single_entry_or_lists_all():
-    assert iv.payload_text((0.0, -1.5, 0.0)) == "-1.5 at qvel[1]"
-    assert iv.payload_text((1.0, 2.0)) == "[1, 2]"
-    assert iv.payload_text((0.0, 0.0)) == "[0, 0]"  # --push=0: no entry is non-zero
+    assert files.payload_text((0.0, -1.5, 0.0)) == "-1.5 at qvel[1]"
+    assert files.payload_text((1.0, 2.0)) == "[1, 2]"
+    assert files.payload_text((0.0, 0.0)) == "[0, 0]"  # --push=0: no entry is non-zero
 
 
 def test_root_x_integrates_the_forward_reward():
@@ -55,7 +57,7 @@ def test_root_x_integrates_the_forward_reward():
     action = np.ones((T, 2), np.float32)
     cost = locomotion._CTRL_COST_WEIGHT * 2.0
     reward = np.full(T, locomotion._HEALTHY_REWARD - cost + 0.5)
-    x = iv.root_x(_log(reward=reward, action=action), dt, x0=0.1)
+    x = files.root_x(_log(reward=reward, action=action), dt, x0=0.1)
     np.testing.assert_allclose(x, 0.1 + 0.5 * dt * np.arange(T), rtol=1e-5)
 
 
@@ -114,7 +116,7 @@ def test_episode_json_records_paths_and_totals():
     ep = iv.PushedEpisode(rec, log, np.zeros(T), record, {"step": 4}, {"window": 3})
     opts = iv.EpisodeOptions(video=False)
     setting = rp.ReplanConfig(method="rdm", future_threshold=0.1, scratch_threshold=0.2)
-    out = iv.episode_json(
+    out = files.episode_json(
         ep,
         env_name="hopper",
         checkpoint_step=9,

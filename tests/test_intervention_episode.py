@@ -18,7 +18,7 @@ import pytest
 
 from experiments.configs import locomotion as locomotion_config
 from rdm_jax import envs
-from rdm_jax.analysis import intervention
+from rdm_jax.analysis import intervention, intervention_files
 from rdm_jax.envs import locomotion
 
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
@@ -88,7 +88,7 @@ def test_files_and_recorded_push(run):
         == ie.from_config.repo_path(intervention.DEFAULT_CHECKPOINT)
     )
     assert saved["checkpoint"] == os.path.join("rdm_jax", "checkpoints", "hopper-medium-expert")
-    assert sorted(saved["files"]) == sorted(intervention.FILES)
+    assert sorted(saved["files"]) == sorted(intervention_files.FILES)
     assert os.path.getsize(os.path.join(out, "kl_curve.png")) > 0
     assert 0 < os.path.getsize(os.path.join(out, "episode.gif")) < 2_000_000
 
