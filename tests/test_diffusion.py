@@ -134,16 +134,21 @@ def test_inpaint_states_bad_shapes():
         schedule_lib.inpaint_states(B, H, D, {H: jnp.zeros((B, 2))})
 
 
-def test_same_key_bit_identical_and_keys_matter(linear_params):
+def test_the_key_alone_decides_the_sample(linear_params):
     dif = make_diffusion()
-    f = jax.jit(
-        lambda k: sampling.sample_from_scratch(dif, linear_params, k, (B, H, D), temperature=0.7).x0
+    run = lambda k: (
+        sampling.sample_from_scratch(dif, linear_params, k, (B, H, D), temperature=0.7).x0
     )
-    a = f(jax.random.PRNGKey(3))
-    b = f(jax.random.PRNGKey(3))
-    c = f(jax.random.PRNGKey(4))
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    a = jax.jit(run)(jax.random.PRNGKey(3))
+    # Op by op (another program, traced anew): the same sample, so no draw comes from
+    # anything but the key (a trace-time or host-side draw would differ here).
+    with jax.disable_jit():
+        eager = run(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(a, eager, rtol=1e-5, atol=1e-5)
+    c = jax.jit(run)(jax.random.PRNGKey(4))
     assert not np.allclose(a, c)
+    # Rows of one batch draw their own noise.
+    assert not np.allclose(a[0], a[1])
 
 
 def test_jit_matches_no_jit(linear_params):

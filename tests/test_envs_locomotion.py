@@ -142,11 +142,14 @@ def test_reset_step_smoke_and_shapes(kit):
 
 def test_reset_noise_and_determinism(kit):
     env = kit.env
-    a, b = kit.reset(jax.random.PRNGKey(3)), kit.reset(jax.random.PRNGKey(3))
-    c = kit.reset(jax.random.PRNGKey(4))
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-        np.testing.assert_array_equal(x, y)
+    a, c = kit.reset(jax.random.PRNGKey(3)), kit.reset(jax.random.PRNGKey(4))
     assert not np.array_equal(a.obs, c.obs)
+    # The observation is the reset state's: qpos[1:] ⊕ clip(qvel, ±10) (to the float32
+    # rounding of the fused reset: 5e-10 measured on walker2d).
+    ps = a.pipeline_state
+    np.testing.assert_allclose(
+        a.obs, np.concatenate([ps.qpos[1:], np.clip(ps.qvel, -10.0, 10.0)]), atol=1e-8
+    )
     if kit.name == "hopper":  # vmap == stack (one env is enough: ~30 s per compile)
         keys = jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)])
         batched = jax.jit(jax.vmap(env.reset))(keys)
@@ -265,18 +268,21 @@ def test_matches_gymnasium_env(kit):
     assert 0 < terminated.sum() < len(actions)  # The rollout covers both cases.
 
 
-def test_rollout_deterministic_and_action_dependent(kit):
+def test_rollout_depends_on_actions_and_start(kit):
     state = kit.reset(jax.random.PRNGKey(2))
     actions = jnp.asarray(random_actions(kit.env.action_size, steps=20, seed=1))
     _, out_a = kit.rollout(state, actions)
-    _, out_b = kit.rollout(state, actions)
-    for x, y in zip(jax.tree.leaves(out_a), jax.tree.leaves(out_b), strict=True):
-        np.testing.assert_array_equal(x, y)
-    # Other actions, another rollout from the first step on (were the actions ignored, the
-    # equality above would hold all the same).
+    # Other actions, another rollout from the first step on.
     other = jnp.asarray(random_actions(kit.env.action_size, steps=20, seed=2))
     _, out_c = kit.rollout(state, other)
     assert not np.allclose(out_c["obs"][0], out_a["obs"][0], atol=1e-4)
+    # Another start, the same actions: another rollout (the step reads its state).
+    _, out_s = kit.rollout(kit.reset(jax.random.PRNGKey(5)), actions)
+    assert not np.allclose(out_s["obs"][0], out_a["obs"][0], atol=1e-4)
+    # Each step's obs is its state's, qpos[1:] ⊕ clipped qvel (qpos logged, qvel via obs).
+    np.testing.assert_array_equal(
+        out_a["obs"][:, : state.pipeline_state.qpos.size - 1], out_a["qpos"][:, 1:]
+    )
 
 
 def test_wrong_action_shape_raises(kit):

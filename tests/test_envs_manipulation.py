@@ -84,15 +84,18 @@ def test_handle_position_matches_mujoco_kinematics(task_envs):
             np.testing.assert_allclose(got, data.geom("handle").xpos, atol=1e-6, err_msg=name)
 
 
-def test_reset_shapes_dtypes_ranges_and_determinism(task_envs, reset):
+def test_reset_shapes_dtypes_ranges_and_key_dependence(task_envs, reset):
+    observe = jax.jit(manipulation.task_observation)
     for env in task_envs.values():
         key = jax.random.PRNGKey(3)
         state = reset(env.params, key)
         assert state.obs.shape == (12,) and state.obs.dtype == jnp.float32
         assert state.reward.shape == () and state.done.shape == ()
         assert set(state.metrics) == {"success", "joint_angle", "goal_distance"}
-        again = reset(env.params, key)
-        np.testing.assert_array_equal(state.obs, again.obs)
+        # The observation is the reset state's (`task_observation` of its data).
+        np.testing.assert_allclose(
+            state.obs, observe(env.params, state.pipeline_state), rtol=1e-6, atol=1e-7
+        )
         other = reset(env.params, jax.random.PRNGKey(4))
         assert not np.array_equal(state.obs, other.obs)
         obs = np.asarray(state.obs)
@@ -169,14 +172,15 @@ def test_noiseless_scripted_episodes_succeed(noiseless):
         assert drive.sum() > 20 and np.all(gap[drive] < 0.02), name
 
 
-def test_episodes_are_deterministic_and_batch_independent(task_envs, noiseless):
+def test_episodes_are_keyed_per_index_and_batch_independent(task_envs, noiseless):
     env = task_envs["open-box"]
     swapped = jax.tree.map(np.asarray, _episodes(env, [1, 0]))
     for a, b in zip(swapped, noiseless["open-box"], strict=True):
         np.testing.assert_array_equal(a, b[::-1])
     noisy = jax.tree.map(np.asarray, _episodes(env, [0, 1], 0.3, 0.008))
-    again = jax.tree.map(np.asarray, _episodes(env, [0, 1], 0.3, 0.008))
-    np.testing.assert_array_equal(noisy.obs, again.obs)
+    # The noise of episode j comes from fold_in(root, j), not from its batch row.
+    noisy_swapped = jax.tree.map(np.asarray, _episodes(env, [1, 0], 0.3, 0.008))
+    np.testing.assert_array_equal(noisy_swapped.obs, noisy.obs[::-1])
     assert not np.array_equal(noisy.obs, noiseless["open-box"].obs)
     other_seed = jax.tree.map(np.asarray, _episodes(env, [0, 1], 0.3, 0.008, seed=1))
     assert not np.array_equal(noisy.obs, other_seed.obs)

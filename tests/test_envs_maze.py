@@ -317,8 +317,9 @@ def test_multi2d_goals_per_key(fns):
     assert not env.maze.walls[cells[:, 0], cells[:, 1]].any()
     assert np.abs(goals - cells).max() <= 0.1  # D4RL's set_target jitter U(-0.1, 0.1)
     np.testing.assert_array_equal(states[0].pipeline_state.mocap_pos[0, :2], goals[0])
-    again = fns["reset"](env.params, env.config, keys[0])
-    jax.tree.map(np.testing.assert_array_equal, states[0], again)
+    # A batch of resets draws each key's goal as its single reset does.
+    batched = jax.jit(jax.vmap(maze2d.maze_reset, in_axes=(None, None, 0)), static_argnums=1)
+    np.testing.assert_allclose(batched(env.params, env.config, keys[:4]).info["goal"], goals[:4])
     # jit == no-jit for reset (cheap: no physics in reset); XLA may fuse to 1 ulp apart.
     eager = env.reset(keys[1])
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), eager, states[1])

@@ -80,9 +80,12 @@ def test_random_action_frequency_matches_epsilon(rollouts):
     assert abs(replaced.mean()) < 0.15 and abs(replaced.var() - 1 / 3) < 0.1
 
 
-def test_wrappers_are_deterministic_per_key(rollouts):
-    again = rollouts["run"](rollouts["keys"])
-    jax.tree.map(np.testing.assert_array_equal, rollouts["out"], again)
+def test_wrappers_draw_per_key_not_per_batch_row(rollouts):
+    # The keys in reverse order give the same episodes in reverse order.
+    reversed_run = rollouts["run"](rollouts["keys"][::-1])
+    jax.tree.map(
+        lambda a, b: np.testing.assert_array_equal(a, b[::-1]), rollouts["out"], reversed_run
+    )
     flags = np.asarray(rollouts["out"]["random_action"])
     assert not np.array_equal(flags[0], flags[1])  # different keys, different draws
 

@@ -355,8 +355,10 @@ def test_random_pushes_change_the_state_and_bad_push_settings_raise():
     assert float(jnp.abs(s1.obs[2:] - p1.obs[2:]).min()) > 1e-4  # its velocity: pushed
     np.testing.assert_array_equal(p1.obs, pushed.env.observation(p1.pipeline_state))
     assert float(p1.info["intervened"]) == 1.0
-    # The same key pushes the same way (determinism).
-    np.testing.assert_array_equal(p1.obs, pushed.env.step(pushed.env.reset(key), action).obs)
+    # Another key pushes another way (the push is drawn from the step's key).
+    other = pushed.env.step(pushed.env.reset(jax.random.PRNGKey(4)), action)
+    q1 = plain.env.step(plain.env.reset(jax.random.PRNGKey(4)), action)
+    assert not np.allclose(other.obs[2:] - q1.obs[2:], p1.obs[2:] - s1.obs[2:], atol=1e-4)
     for prob, scale in ((0.1, 0.0), (0.0, 1.0), (1.5, 1.0), (0.1, float("nan"))):
         with pytest.raises(ValueError, match=re.escape(f"push_prob={prob}, push_scale={scale}")):
             evaluation.make_eval_env("maze2d-umaze", push_prob=prob, push_scale=scale)

@@ -244,8 +244,9 @@ def test_jit_equals_no_jit():
     )
 
 
-def test_init_is_deterministic_and_torch_like():
-    """Same key => identical params; kernels and biases in ±1/√fan_in, GroupNorm at (1, 0).
+def test_init_is_keyed_and_torch_like():
+    """The key alone decides the params (jit = op by op), another key others; kernels and
+    biases in ±1/√fan_in, GroupNorm at (1, 0).
 
     One level keeps the init compile small (threefry per parameter leaf is slow to compile).
     """
@@ -253,8 +254,11 @@ def test_init_is_deterministic_and_torch_like():
     x, t, cond = jnp.zeros((1, 8, 3)), jnp.zeros((1,), jnp.int32), jnp.zeros((1, 1))
     init = jax.jit(model.init)
     params = init(jax.random.key(0), x, t, cond)
+    # Op by op (another program): the same parameters, so the key alone decides them.
     jax.tree_util.tree_map(
-        np.testing.assert_array_equal, params, init(jax.random.key(0), x, t, cond)
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),
+        params,
+        model.init(jax.random.key(0), x, t, cond),
     )
     other = init(jax.random.key(1), x, t, cond)
     leaves = zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(other), strict=True)
@@ -460,10 +464,12 @@ def test_bf16_matmul_convs_are_f32_convs_of_rounded_operands():
 def test_bf16_matmul_unet_is_close_to_float32_with_the_same_params(tiny):
     _, params, apply, x, t, cond = tiny
     mixed = TemporalUnet(**TINY, matmul_dtype=jnp.bfloat16)
-    got = jax.jit(mixed.apply)(params, x, t, cond)
-    again = jax.jit(mixed.apply)(params, x, t, cond)
+    mixed_apply = jax.jit(mixed.apply)
+    got = mixed_apply(params, x, t, cond)
     expected = apply(params, x, t, cond)
     assert got.dtype == jnp.float32
-    np.testing.assert_array_equal(got, again)  # deterministic
+    # Each row depends on its own inputs only: the batch reversed gives the rows reversed.
+    flipped = mixed_apply(params, x[::-1], t[::-1], cond[::-1])
+    np.testing.assert_allclose(flipped, got[::-1], rtol=1e-6, atol=1e-6)
     err = float(jnp.max(jnp.abs(got - expected)))
     assert 0 < err < 0.05 * float(jnp.max(jnp.abs(expected))), err

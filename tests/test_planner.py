@@ -194,8 +194,11 @@ def test_runners_agree_with_python_loop_and_count_forwards():
     np.testing.assert_array_equal(s_map.forwards_needed, s_map.forwards_executed)
     assert np.all(s_vmap.forwards_needed <= s_vmap.forwards_executed)
     assert np.all(s_vmap.forwards_needed < s_vmap.forwards_executed)  # vmap pays all branches
-    again = jax.tree.map(np.asarray, rollout.make_runner(env, planner, 9, mode="map")(P, keys))
-    np.testing.assert_array_equal(again.obs, by_map.obs)  # same keys => identical episodes
+    # An episode is its key's, whatever its row: the keys reversed give the episodes reversed.
+    flipped = jax.tree.map(
+        np.asarray, rollout.make_runner(env, planner, 9, mode="map")(P, keys[::-1])
+    )
+    np.testing.assert_array_equal(flipped.obs, by_map.obs[::-1])
     assert len({o.tobytes() for o in by_map.obs}) == len(keys)  # other keys => other episodes
 
 

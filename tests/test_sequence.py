@@ -150,11 +150,10 @@ def test_sampling_deterministic_and_jit_matches():
         SequenceConfig(horizon=3, max_path_length=8, include_actions=True),
     )
     key = jax.random.key(3)
-    a, b = sample_batch(ds, key, 32), sample_batch(ds, key, 32)
-    with jax.disable_jit():  # Op by op, no compilation.
+    a = sample_batch(ds, key, 32)
+    with jax.disable_jit():  # Op by op, no compilation: the key alone decides the batch.
         c = sample_batch(ds, key, 32)
-    for x, y, z in zip(a, b, c, strict=True):
-        np.testing.assert_array_equal(x, y)
+    for x, z in zip(a, c, strict=True):
         np.testing.assert_array_equal(x, z)
     other = sample_batch(ds, jax.random.key(4), 32)
     assert not np.array_equal(a.observations, other.observations)
