@@ -10,23 +10,36 @@
 * `rdm_jax.likelihood`: the plan KL (`kl_level`, `step_kl`, `plan_kl`).
 
 This module re-exports the step pieces that `rdm_jax.planner` and `rdm_jax.scheduler`
-read through it; new code imports the modules above.
+read through it, and the entry points the README names (`plan_kl`, `sample_from_scratch`,
+`sample_from_trajectory`, `denoise`); new code imports the modules above.
 """
 
 from __future__ import annotations
 
 from rdm_jax.denoiser import model_x0
-from rdm_jax.likelihood import kl_level, step_kl
-from rdm_jax.sampling import ddim_step, repair_start, reverse_step, scratch_start
+from rdm_jax.likelihood import kl_level, plan_kl, step_kl
+from rdm_jax.sampling import (
+    ddim_step,
+    denoise,
+    repair_start,
+    reverse_step,
+    sample_from_scratch,
+    sample_from_trajectory,
+    scratch_start,
+)
 from rdm_jax.schedule import Inpaint
 
 __all__ = [
     "Inpaint",
     "ddim_step",
+    "denoise",
     "kl_level",
     "model_x0",
+    "plan_kl",
     "repair_start",
     "reverse_step",
+    "sample_from_scratch",
+    "sample_from_trajectory",
     "scratch_start",
     "step_kl",
 ]
