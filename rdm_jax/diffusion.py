@@ -9,37 +9,14 @@
   `sample_from_scratch`, `sample_from_trajectory`);
 * `rdm_jax.likelihood`: the plan KL (`kl_level`, `step_kl`, `plan_kl`).
 
-This module re-exports the step pieces that `rdm_jax.planner` and `rdm_jax.scheduler`
-read through it, and the entry points the README names (`plan_kl`, `sample_from_scratch`,
-`sample_from_trajectory`, `denoise`); new code imports the modules above.
+This module re-exports the entry points the README names (`plan_kl`,
+`sample_from_scratch`, `sample_from_trajectory`, `denoise`); code in this repository imports
+the modules above.
 """
 
 from __future__ import annotations
 
-from rdm_jax.denoiser import model_x0
-from rdm_jax.likelihood import kl_level, plan_kl, step_kl
-from rdm_jax.sampling import (
-    ddim_step,
-    denoise,
-    repair_start,
-    reverse_step,
-    sample_from_scratch,
-    sample_from_trajectory,
-    scratch_start,
-)
-from rdm_jax.schedule import Inpaint
+from rdm_jax.likelihood import plan_kl
+from rdm_jax.sampling import denoise, sample_from_scratch, sample_from_trajectory
 
-__all__ = [
-    "Inpaint",
-    "ddim_step",
-    "denoise",
-    "kl_level",
-    "model_x0",
-    "plan_kl",
-    "repair_start",
-    "reverse_step",
-    "sample_from_scratch",
-    "sample_from_trajectory",
-    "scratch_start",
-    "step_kl",
-]
+__all__ = ["denoise", "plan_kl", "sample_from_scratch", "sample_from_trajectory"]

@@ -34,7 +34,7 @@ def kl_level(
     τ^i ~ q(τ^i | τ⁰ = x0) for the plans x0 [B, H, D] at paper step i = `step` (in [1, N]),
     its noise drawn from fold_in(key, j), so one level can be recomputed alone. The one
     implementation of a likelihood level: `plan_kl` and the planner's check
-    (`planner.PlannerCore.kl_input`) both call it.
+    (`phases.kl_input`) both call it.
     """
     t = jnp.full((x0.shape[0],), jnp.asarray(step, jnp.int32) - 1, jnp.int32)
     noise = jax.random.normal(jax.random.fold_in(key, j), x0.shape, jnp.float32)

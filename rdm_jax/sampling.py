@@ -243,7 +243,7 @@ def scratch_start(
     """The start of a plan from scratch: τ^N ~ N(0, temperature² I) of `shape` (B, H, D).
 
     The one implementation of a scratch start: `sample_from_scratch` and the planner's
-    scratch branch (`planner.PlannerCore.start`) both call it.
+    scratch branch (`phases.start`) both call it.
     """
     init_key, loop_key = jax.random.split(key)
     xn = temperature * jax.random.normal(init_key, tuple(shape), jnp.float32)
