@@ -1,33 +1,204 @@
-"""Evaluates a checkpoint: methods × seeds × episodes → JSON/CSV results and a summary table.
+"""Evaluates a checkpoint over a grid of settings: settings × seeds × episodes → results files.
 
   python -m experiments.evaluate --config=experiments/configs/maze2d.py \
       --workdir=workdir/maze2d-umaze [--checkpoint=PATH] [--name=eval] [--overwrite] \
       [--allow_unverified]
 
-Writes `<workdir>/eval/<name>/`: episodes.{json,csv} (one row per episode), summary.{json,csv}
-(mean ± SE over seeds per method), meta.json (checkpoint, settings, calibration, timing, and
-the command, git commit, versions and machine: `rdm_jax.provenance`) and
-logs/<setting>.npz (per-step logs for `experiments/plot.py`) and, unless `--tensorboard=False`,
-tensorboard/ (per setting score, return, diffusion steps and replans, a KL histogram;
-`rdm_jax.summaries`). RDM/RPDM thresholds are
-calibrated first when `config.eval.calibrate` (on `calibration_seed`, which must not be an
-evaluation seed). Existing results are never replaced without `--overwrite`. A checkpoint
-without its SHA256SUMS is refused unless `--allow_unverified`. `python -m
-experiments.reproduce <results>` reruns the recorded command and compares.
+One program serves both tables: `run_evaluation` evaluates one setting per method of
+`config.eval.methods` (`method_grid`), `experiments/sweep.py` a budget grid of thresholds
+and intervals (`sweep_grid`); both go through `run`, which loads the checkpoint,
+calibrates once, evaluates the grid (`evaluation.evaluate`) and writes
+`<workdir>/<eval|sweep>/<name>/`: episodes.{json,csv} (one row per episode),
+summary.{json,csv} (mean ± SE over seeds per setting), meta.json (checkpoint, settings,
+calibration, timing, and the command, git commit, versions and machine:
+`rdm_jax.provenance`) and logs/<setting>.npz (per-step logs for `experiments/plot.py`) and,
+unless `--tensorboard=False`, tensorboard/ (per setting score, return, diffusion steps and
+replans, a KL histogram; `rdm_jax.summaries`). RDM/RPDM thresholds are calibrated first
+when `config.eval.calibrate` (on `calibration_seed`, which must not be an evaluation seed).
+Existing results are never replaced without `--overwrite`. A checkpoint without its
+SHA256SUMS is refused unless `--allow_unverified`. `python -m experiments.reproduce
+<results>` reruns the recorded command and compares.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config
-from rdm_jax import evaluation, results_io, summaries
+from rdm_jax import calibration, evaluation, results_io, summaries
+from rdm_jax import replan as rp
+from rdm_jax import settings as settings_lib
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """What one evaluation runs and where it writes: the rows of its table.
+
+    Attributes:
+      subdir: results go to `<workdir>/<subdir>/<name>` (`from_config.EVAL_SUBDIR` or
+        `SWEEP_SUBDIR`).
+      seeds: evaluation seeds (disjoint from `config.eval.calibration_seed`).
+      episodes_per_seed: episodes per seed and setting.
+      first_episode: each seed's first episode index (a table in pieces).
+      log_plans: keep the plans of the first `config.eval.plan_episodes` episodes.
+      calibrate: calibrate the RDM thresholds once before the settings are made.
+      settings: the settings given the calibration (None when `calibrate` is False).
+      extra_meta: meta.json fields that replace `from_config.eval_meta`'s.
+    """
+
+    subdir: str
+    seeds: tuple[int, ...]
+    episodes_per_seed: int
+    first_episode: int
+    log_plans: bool
+    calibrate: bool
+    settings: Callable[[calibration.Calibration | None], list[rp.ReplanConfig]]
+    extra_meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def method_grid(config: ml_collections.ConfigDict) -> Grid:
+    """One setting per method of `config.eval.methods` (calibrated thresholds for RDM/RPDM).
+
+    Raises:
+      ValueError: `config.eval.methods` is empty or names an unknown method.
+    """
+    e = config.eval
+    if not e.methods:
+        raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
+    settings = [from_config.replan_config(config, m) for m in e.methods]  # validates names
+
+    def with_calibration(cal: calibration.Calibration | None) -> list[rp.ReplanConfig]:
+        if cal is None:
+            return settings
+        thresholds = dict(
+            future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
+        )
+        return [dataclasses.replace(s, **thresholds) if s.uses_likelihood else s for s in settings]
+
+    return Grid(
+        subdir=from_config.EVAL_SUBDIR,
+        seeds=tuple(e.seeds),
+        episodes_per_seed=e.episodes_per_seed,
+        first_episode=e.get("first_episode", 0),
+        log_plans=e.log_plans,
+        calibrate=bool(e.calibrate) and any(s.uses_likelihood for s in settings),
+        settings=with_calibration,
+    )
+
+
+def sweep_grid(config: ml_collections.ConfigDict) -> Grid:
+    """The budget grid of `config.sweep` (`settings.sweep_settings`; see experiments/sweep.py).
+
+    RDM / RPDM points are quantile pairs of one calibration's KL; the other methods'
+    points are intervals and distance thresholds.
+    """
+    s, e = config.sweep, config.eval
+    # Per-method bases: config.replan with config.methods[m]; the grid sets the swept fields.
+    bases = {m: from_config.replan_config(config, m) for m in rp.METHODS}
+
+    def grid_settings(cal: calibration.Calibration | None) -> list[rp.ReplanConfig]:
+        rdm, rpdm = (), ()
+        if cal is not None:
+            rdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rdm_quantiles, e.scratch_margin)
+            rpdm = settings_lib.thresholds_for_quantiles(cal.kl, s.rpdm_quantiles, e.scratch_margin)
+        return settings_lib.sweep_settings(
+            bases,
+            rdm_thresholds=rdm,
+            rpdm_thresholds=rpdm,
+            dd_intervals=tuple(tuple(p) for p in s.dd_intervals),
+            diffuser_intervals=tuple(s.diffuser_intervals),
+            sdm_thresholds=tuple(s.sdm_thresholds),
+            rdm_n_future=tuple(s.get("rdm_n_future", ())),
+            rdm_periodic_scratch=tuple(s.get("rdm_periodic_scratch", ())),
+            rdm_escalate_within=tuple(s.get("rdm_escalate_within", ())),
+            rdm_repair_gap=tuple(s.get("rdm_repair_gap", ())),
+        )
+
+    return Grid(
+        subdir=from_config.SWEEP_SUBDIR,
+        seeds=tuple(s.seeds) or tuple(e.seeds),
+        episodes_per_seed=s.episodes_per_seed,
+        first_episode=0,
+        log_plans=s.log_plans,
+        calibrate=bool(s.rdm_quantiles or s.rpdm_quantiles),
+        settings=grid_settings,
+        extra_meta={"episodes_per_seed": s.episodes_per_seed},
+    )
+
+
+def run(
+    config: ml_collections.ConfigDict,
+    workdir: str,
+    make_grid: Callable[[ml_collections.ConfigDict], Grid],
+    checkpoint: str = "",
+    name: str = "eval",
+    overwrite: bool = False,
+    tensorboard: bool = True,
+    argv: Sequence[str] | None = None,
+    allow_unverified: bool = False,
+):
+    """Loads, calibrates (once, if the grid asks), evaluates the grid, writes and prints results.
+
+    Args:
+      config: an experiment config (`experiments/configs/`).
+      workdir: training workdir; results go to `<workdir>/<grid.subdir>/<name>/`.
+      make_grid: `method_grid` or `sweep_grid` (called first: bad settings fail before any
+        work).
+      checkpoint: workdir, checkpoints/ folder or exported planner ("" = `workdir`).
+      name: results folder name.
+      overwrite: replace existing results of `name` (refused otherwise).
+      tensorboard: also write `<results>/tensorboard/` (`summaries.write_eval_summaries`).
+      argv: the command recorded in meta.json (`sys.argv`-style; None: called from Python).
+      allow_unverified: load a checkpoint without SHA256SUMS.
+
+    Returns:
+      (EvalResult, summary rows, results folder).
+    """
+    e = config.eval
+    grid = make_grid(config)
+    out_dir = from_config.results_dir(workdir, grid.subdir, name)
+    from_config.refuse_existing_results(out_dir, overwrite)
+    checkpoint = checkpoint or workdir
+    loaded, eval_env = from_config.load_for_eval(config, checkpoint, allow_unverified)
+    cal = from_config.calibrate(config, loaded, eval_env, grid.seeds) if grid.calibrate else None
+    settings = grid.settings(cal)
+    logging.info(
+        "Evaluating %d settings × %d seeds × %d episodes.",
+        len(settings),
+        len(grid.seeds),
+        grid.episodes_per_seed,
+    )
+    result = evaluation.evaluate(
+        loaded,
+        settings,
+        eval_env,
+        grid.seeds,
+        grid.episodes_per_seed,
+        mode=e.mode,
+        batch_size=e.batch_size,
+        log_plans=grid.log_plans,
+        plan_episodes=e.plan_episodes,
+        controller=from_config.controller(config),
+        scheduler_options=from_config.scheduler_options(config),
+        first_episode=grid.first_episode,
+    )
+    meta = from_config.eval_meta(config, checkpoint, loaded, eval_env, grid.seeds, cal)
+    meta.update(grid.extra_meta)
+    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
+    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
+    if tensorboard:
+        summaries.write_eval_summaries(out_dir, rows, result.logs)
+    table = results_io.format_table(rows)
+    logging.info("Results written to %s", out_dir)
+    print(table, flush=True)
+    return result, rows, out_dir
 
 
 def run_evaluation(
@@ -40,104 +211,22 @@ def run_evaluation(
     argv: Sequence[str] | None = None,
     allow_unverified: bool = False,
 ):
-    """Calibrates (optionally), evaluates `config.eval.methods`, writes and prints results.
-
-    `tensorboard` also writes `<results>/tensorboard/` (`summaries.write_eval_summaries`).
-    `argv` is the command recorded in meta.json (`sys.argv`-style; None: called from
-    Python). `allow_unverified` loads a checkpoint without SHA256SUMS.
+    """`run` over `method_grid`: one setting per method of `config.eval.methods`.
 
     Returns:
-      (EvalResult, summary rows, results folder).
+      (EvalResult, summary rows, results folder `<workdir>/eval/<name>`).
     """
-    e = config.eval
-    out_dir = from_config.results_dir(workdir, from_config.EVAL_SUBDIR, name)
-    from_config.refuse_existing_results(out_dir, overwrite)
-    if not e.methods:
-        raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
-    settings = [from_config.replan_config(config, m) for m in e.methods]  # validates names
-    loaded, eval_env = from_config.load_for_eval(config, checkpoint or workdir, allow_unverified)
-    cal = None
-    if e.calibrate and any(s.uses_likelihood for s in settings):
-        cal = from_config.calibrate(config, loaded, eval_env, e.seeds)
-        settings = [
-            dataclasses.replace(
-                s, future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
-            )
-            if s.uses_likelihood
-            else s
-            for s in settings
-        ]
-    return write_evaluation(
+    return run(
         config,
-        checkpoint or workdir,
-        loaded,
-        eval_env,
-        settings,
-        e.seeds,
-        e.episodes_per_seed,
-        cal,
-        out_dir,
-        log_plans=e.log_plans,
-        first_episode=e.get("first_episode", 0),
-        overwrite=overwrite,
-        tensorboard=tensorboard,
+        workdir,
+        method_grid,
+        checkpoint,
+        name,
+        overwrite,
+        tensorboard,
         argv=argv,
+        allow_unverified=allow_unverified,
     )
-
-
-def write_evaluation(
-    config: ml_collections.ConfigDict,
-    checkpoint: str,
-    loaded,
-    eval_env,
-    settings: Sequence,
-    seeds: Sequence[int],
-    episodes_per_seed: int,
-    cal,
-    out_dir: str,
-    *,
-    log_plans: bool,
-    first_episode: int = 0,
-    extra_meta: dict | None = None,
-    overwrite: bool = False,
-    tensorboard: bool = True,
-    argv: Sequence[str] | None = None,
-):
-    """Runs `settings` × seeds × episodes, writes `out_dir` and prints the summary table.
-
-    The shared tail of `run_evaluation` (one setting per method) and `sweep.run_sweep` (a
-    grid of settings): `evaluation.evaluate` with `config.eval`'s runner options, then
-    meta.json (`from_config.eval_meta` plus `extra_meta` and the calibration's forwards),
-    the episode and summary files, and TensorBoard summaries when `tensorboard`.
-
-    Returns:
-      (EvalResult, summary rows, out_dir).
-    """
-    e = config.eval
-    result = evaluation.evaluate(
-        loaded,
-        settings,
-        eval_env,
-        seeds,
-        episodes_per_seed,
-        mode=e.mode,
-        batch_size=e.batch_size,
-        log_plans=log_plans,
-        plan_episodes=e.plan_episodes,
-        controller=from_config.controller(config),
-        scheduler_options=from_config.scheduler_options(config),
-        first_episode=first_episode,
-    )
-    meta = from_config.eval_meta(config, checkpoint, loaded, eval_env, seeds, cal)
-    meta.update(extra_meta or {})
-    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
-    rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
-    if tensorboard:
-        summaries.write_eval_summaries(out_dir, rows, result.logs)
-    table = results_io.format_table(rows)
-    logging.info("Results written to %s", out_dir)
-    print(table, flush=True)
-    return result, rows, out_dir
 
 
 def define_flags(name: str = "eval", subdir: str = "eval") -> None:
@@ -167,23 +256,29 @@ def define_allow_unverified() -> None:
     )
 
 
-def main(argv):
-    if len(argv) > 1:
-        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
-    f = flags.FLAGS
-    run_evaluation(
-        f.config,
-        f.workdir,
-        f.checkpoint,
-        f.name,
-        f.overwrite,
-        f.tensorboard,
-        argv=sys.argv,
-        allow_unverified=f.allow_unverified,
-    )
+def main_of(make_grid: Callable[[ml_collections.ConfigDict], Grid]):
+    """The absl `main` that runs `make_grid`'s evaluation with the flags of `define_flags`."""
+
+    def main(argv):
+        if len(argv) > 1:
+            raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+        from_config.quiet_library_logs()
+        f = flags.FLAGS
+        run(
+            f.config,
+            f.workdir,
+            make_grid,
+            f.checkpoint,
+            f.name,
+            f.overwrite,
+            f.tensorboard,
+            argv=sys.argv,
+            allow_unverified=f.allow_unverified,
+        )
+
+    return main
 
 
 if __name__ == "__main__":
     define_flags()
-    app.run(main)
+    app.run(main_of(method_grid))
