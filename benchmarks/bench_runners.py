@@ -33,7 +33,7 @@ from absl import app, flags
 from brax.envs.base import Wrapper
 from planner_configs import device_info, recorded_setting
 
-from experiments import from_config
+from experiments import from_config, quiet_logs
 from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
@@ -259,7 +259,7 @@ def _device_peak_mb() -> float | None:
 
 def main(argv):
     del argv  # Unused.
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     q = tuple(float(x) for x in _QUANTILES.value)
     physics = (_BACKEND.value, _THREADS.value)
     if _CHECKPOINT.value:

@@ -38,7 +38,7 @@ import rdm_jax  # noqa: F401  (quiet start before mujoco.mjx is imported)
 from experiments import from_config
 from experiments.configs import locomotion
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import evaluation, phases, rollout
+from rdm_jax import evaluation, phases, provenance, rollout
 from rdm_jax import model as model_lib
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
@@ -233,7 +233,7 @@ def main(argv):
         flush=True,
     )
     out = dict(
-        checkpoint=from_config.repo_path(_CHECKPOINT.value),
+        checkpoint=provenance.repo_path(_CHECKPOINT.value),
         method=_METHOD.value,
         epsilon=_EPSILON.value,
         physics=_PHYSICS.value or "gym",

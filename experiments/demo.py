@@ -27,7 +27,7 @@ from absl import app, flags, logging
 from ml_collections import config_flags
 
 import rdm_jax
-from experiments import evaluate, from_config
+from experiments import evaluate, quiet_logs
 from experiments import train as train_lib
 from rdm_jax import plotting, tasks
 from rdm_jax.data import cache
@@ -190,7 +190,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     workdir = flags.FLAGS.workdir
     if not jax.config.jax_compilation_cache_dir:  # Re-runs of the demo skip compiling.
         jax.config.update("jax_compilation_cache_dir", os.path.join(workdir, "jax_cache"))

@@ -31,8 +31,8 @@ import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from experiments import from_config
-from rdm_jax import calibration, evaluation, results_io, summaries
+from experiments import from_config, quiet_logs, results_folder
+from rdm_jax import calibration, evaluation, protocol, results_io, summaries
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 
@@ -42,7 +42,7 @@ class Grid:
     """What one evaluation runs and where it writes: the rows of its table.
 
     Attributes:
-      subdir: results go to `<workdir>/<subdir>/<name>` (`from_config.EVAL_SUBDIR` or
+      subdir: results go to `<workdir>/<subdir>/<name>` (`results_folder.EVAL_SUBDIR` or
         `SWEEP_SUBDIR`).
       seeds: evaluation seeds (disjoint from `config.eval.calibration_seed`).
       episodes_per_seed: episodes per seed and setting.
@@ -50,7 +50,7 @@ class Grid:
       log_plans: keep the plans of the first `config.eval.plan_episodes` episodes.
       calibrate: calibrate the RDM thresholds once before the settings are made.
       settings: the settings given the calibration (None when `calibrate` is False).
-      extra_meta: meta.json fields that replace `from_config.eval_meta`'s.
+      extra_meta: meta.json fields that replace `results_folder.eval_meta`'s.
     """
 
     subdir: str
@@ -74,22 +74,14 @@ def method_grid(config: ml_collections.ConfigDict) -> Grid:
         raise ValueError("config.eval.methods is empty; expected e.g. ('rdm', 'dd', 'diffuser').")
     settings = [from_config.replan_config(config, m) for m in e.methods]  # validates names
 
-    def with_calibration(cal: calibration.Calibration | None) -> list[rp.ReplanConfig]:
-        if cal is None:
-            return settings
-        thresholds = dict(
-            future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
-        )
-        return [dataclasses.replace(s, **thresholds) if s.uses_likelihood else s for s in settings]
-
     return Grid(
-        subdir=from_config.EVAL_SUBDIR,
+        subdir=results_folder.EVAL_SUBDIR,
         seeds=tuple(e.seeds),
         episodes_per_seed=e.episodes_per_seed,
         first_episode=e.get("first_episode", 0),
         log_plans=e.log_plans,
         calibrate=bool(e.calibrate) and any(s.uses_likelihood for s in settings),
-        settings=with_calibration,
+        settings=lambda cal: protocol.with_thresholds(settings, cal),
     )
 
 
@@ -122,7 +114,7 @@ def sweep_grid(config: ml_collections.ConfigDict) -> Grid:
         )
 
     return Grid(
-        subdir=from_config.SWEEP_SUBDIR,
+        subdir=results_folder.SWEEP_SUBDIR,
         seeds=tuple(s.seeds) or tuple(e.seeds),
         episodes_per_seed=s.episodes_per_seed,
         first_episode=0,
@@ -163,8 +155,8 @@ def run(
     """
     e = config.eval
     grid = make_grid(config)
-    out_dir = from_config.results_dir(workdir, grid.subdir, name)
-    from_config.refuse_existing_results(out_dir, overwrite)
+    out_dir = results_folder.results_dir(workdir, grid.subdir, name)
+    results_folder.refuse_existing_results(out_dir, overwrite)
     checkpoint = checkpoint or workdir
     loaded, eval_env = from_config.load_for_eval(config, checkpoint, allow_unverified)
     cal = from_config.calibrate(config, loaded, eval_env, grid.seeds) if grid.calibrate else None
@@ -189,9 +181,9 @@ def run(
         scheduler_options=from_config.scheduler_options(config),
         first_episode=grid.first_episode,
     )
-    meta = from_config.eval_meta(config, checkpoint, loaded, eval_env, grid.seeds, cal)
+    meta = results_folder.eval_meta(config, checkpoint, loaded, eval_env, grid.seeds, cal)
     meta.update(grid.extra_meta)
-    meta["calibration_forwards"] = from_config.calibration_forwards(result.settings, cal)
+    meta["calibration_forwards"] = protocol.calibration_forwards(result.settings, cal)
     rows = results_io.write_results(out_dir, result, meta, overwrite=overwrite, argv=argv)
     if tensorboard:
         summaries.write_eval_summaries(out_dir, rows, result.logs)
@@ -262,7 +254,7 @@ def main_of(make_grid: Callable[[ml_collections.ConfigDict], Grid]):
     def main(argv):
         if len(argv) > 1:
             raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-        from_config.quiet_library_logs()
+        quiet_logs.quiet_library_logs()
         f = flags.FLAGS
         run(
             f.config,

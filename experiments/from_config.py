@@ -1,48 +1,34 @@
 """An experiment config, made into the library's objects: the glue the scripts share.
 
 Turns an `ml_collections` experiment config (`experiments/configs/`) into the library's frozen
-dataclasses (`ModelConfig`, `SequenceConfig`, `TrainConfig`, `ReplanConfig`) and holds the
-few steps that several scripts share: loading a checkpoint with its evaluation env,
-calibrating RDM thresholds, results folders and their metadata. Everything else lives in
+dataclasses (`ModelConfig`, `SequenceConfig`, `TrainConfig`, `ReplanConfig`,
+`protocol.CalibrationPlan`) and into the objects they make: a checkpoint with its evaluation
+env (`load_for_eval`), a calibration (`calibrate`). Results folders and their metadata are
+`results_folder`; the command line's log filter is `quiet_logs`. Everything else lives in
 `rdm_jax`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import logging as py_logging
-import os
-from collections.abc import Sequence
 from typing import Any
 
-import jax
 import ml_collections
 from absl import logging
 
-from rdm_jax import calibration, evaluation, provenance, results_io, rollout, scheduler, training
+from rdm_jax import (
+    calibration,
+    evaluation,
+    protocol,
+    rollout,
+    scheduler,
+    training,
+)
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import replan as rp
-from rdm_jax import settings as settings_lib
 from rdm_jax.data import SequenceConfig
 from rdm_jax.enums import CalibrationSource, Condition, RunnerMode, parse
-
-EVAL_SUBDIR = "eval"
-SWEEP_SUBDIR = "sweep"
-_CHATTY = ("/orbax/", "/mjx/_src/io.py")  # INFO logs that drown the progress lines.
-
-
-class _DropChattyInfo(py_logging.Filter):
-    def filter(self, record: py_logging.LogRecord) -> bool:
-        chatty = any(p in record.pathname for p in _CHATTY)
-        return record.levelno >= py_logging.WARNING or not chatty
-
-
-def quiet_library_logs() -> None:
-    """Hides INFO logs of checkpointing internals (warnings and errors still show)."""
-    handler = logging.get_absl_handler()
-    if not any(isinstance(f, _DropChattyInfo) for f in handler.filters):
-        handler.addFilter(_DropChattyInfo())
 
 
 def _dict(c: Any) -> dict[str, Any]:
@@ -122,24 +108,6 @@ def replan_config(config: ml_collections.ConfigDict, method: str, **overrides) -
     return rp.ReplanConfig(**d)
 
 
-def results_dir(workdir: str, subdir: str, name: str) -> str:
-    """`<workdir>/<subdir>/<name>`; `name` must be a plain folder name."""
-    if not name or os.sep in name or name in (".", ".."):
-        raise ValueError(f"--name={name!r}; expected a plain folder name such as 'eval'.")
-    return os.path.join(workdir, subdir, name)
-
-
-def refuse_existing_results(out_dir: str, overwrite: bool) -> None:
-    """Raises FileExistsError before any work if `out_dir` holds results and not `overwrite`."""
-    if overwrite:
-        return
-    if any(os.path.exists(os.path.join(out_dir, f)) for f in results_io.RESULT_FILES):
-        raise FileExistsError(
-            f"{out_dir!r} already holds results; pass --overwrite to replace them or choose "
-            "another --name."
-        )
-
-
 def load_for_eval(
     config: ml_collections.ConfigDict, checkpoint: str, allow_unverified: bool = False
 ):
@@ -189,145 +157,36 @@ def load_for_eval(
     return loaded, eval_env
 
 
-CALIBRATION_SOURCES = tuple(m.value for m in CalibrationSource)
+def calibration_plan(config: ml_collections.ConfigDict) -> protocol.CalibrationPlan:
+    """`protocol.CalibrationPlan` from `config.eval`'s calibration fields.
+
+    `config.eval.calibration_source` is "fresh" where the config has none.
+
+    Raises:
+      ValueError: an unknown calibration source (the message lists the sources).
+    """
+    e = config.eval
+    return protocol.CalibrationPlan(
+        source=parse(CalibrationSource, e.get("calibration_source", "fresh"), "calibration_source"),
+        seed=e.calibration_seed,
+        states=e.calibration_states,
+        episodes=e.get("calibration_episodes", 8),
+        interval=int(e.get("calibration_interval", 0)),
+        future_quantile=e.future_quantile,
+        scratch_quantile=e.scratch_quantile,
+        scratch_margin=e.scratch_margin,
+    )
 
 
 def calibrate(
     config: ml_collections.ConfigDict, loaded, eval_env, seeds
 ) -> calibration.Calibration:
-    """RDM thresholds from `config.eval`'s calibration settings (keys disjoint from `seeds`).
-
-    `config.eval.calibration_source` (default "fresh" where the config has none):
-    "fresh" = KL of fresh plans from `calibration_states` env resets; "in_use" = KL of the
-    plans in use at every step of `calibration_episodes` episodes in the evaluation env
-    (its ε included), in the RDM config's `kl_context`, that replan from scratch every
-    `calibration_interval` steps (0: open loop, so plan ages up to H − 1).
-    """
-    e = config.eval
-    settings_lib.check_disjoint_seeds(seeds, e.calibration_seed)
-    source = parse(CalibrationSource, e.get("calibration_source", "fresh"), "calibration_source")
-    quantiles = dict(
-        future_quantile=e.future_quantile,
-        scratch_quantile=e.scratch_quantile,
-        scratch_margin=e.scratch_margin,
+    """`protocol.calibrate` with `config`'s RDM settings, calibration plan and controller."""
+    return protocol.calibrate(
+        loaded,
+        eval_env,
+        replan_config(config, "rdm"),
+        calibration_plan(config),
+        seeds,
+        controller=controller(config),
     )
-    if source is CalibrationSource.IN_USE:
-        keys, _ = evaluation.episode_keys((e.calibration_seed,), e.get("calibration_episodes", 8))
-        base = replan_config(config, "rdm")
-        interval = int(e.get("calibration_interval", 0))
-        episodes = dataclasses.replace(base, method="diffuser", scratch_interval=interval)
-        cal = calibration.calibrate_in_use(
-            loaded,
-            base,
-            eval_env,
-            keys,
-            episodes=episodes,
-            controller=controller(config),
-            **quantiles,
-        )
-    else:
-        start_key, plan_key = jax.random.split(jax.random.PRNGKey(e.calibration_seed))
-        obs, goals = calibration.calibration_starts(eval_env, start_key, e.calibration_states)
-        cal = calibration.calibrate_thresholds(
-            loaded,
-            replan_config(config, "rdm"),
-            obs,
-            plan_key,
-            goals,
-            controller=controller(config),
-            **quantiles,
-        )
-    logging.info(
-        "Calibrated RDM thresholds from %d %s KL values (seed %d, %d forwards): future %.4g "
-        "(q%.3g), scratch %.4g (q%.3g × %.3g).",
-        len(cal.kl),
-        cal.source,
-        e.calibration_seed,
-        cal.forwards,
-        cal.future_threshold,
-        e.future_quantile,
-        cal.scratch_threshold,
-        e.scratch_quantile,
-        e.scratch_margin,
-    )
-    return cal
-
-
-def calibration_meta(config: ml_collections.ConfigDict, cal) -> dict[str, Any] | None:
-    """JSON-able record of a calibration (None if none ran)."""
-    if cal is None:
-        return None
-    e = config.eval
-    return {
-        "source": cal.source,
-        "forwards": cal.forwards,  # per-sample denoiser forwards, spent once
-        "seed": e.calibration_seed,
-        "states": e.calibration_states if cal.source == CalibrationSource.FRESH else None,
-        "episodes": e.get("calibration_episodes")
-        if cal.source == CalibrationSource.IN_USE
-        else None,
-        "interval": e.get("calibration_interval", 0)
-        if cal.source == CalibrationSource.IN_USE
-        else None,
-        "future_quantile": e.future_quantile,
-        "scratch_quantile": e.scratch_quantile,
-        "scratch_margin": e.scratch_margin,
-        "future_threshold": cal.future_threshold,
-        "scratch_threshold": cal.scratch_threshold,
-        "kl": [float(v) for v in cal.kl],
-    }
-
-
-def calibration_forwards(settings: dict[str, rp.ReplanConfig], cal) -> dict[str, int]:
-    """Per setting label: the calibration forwards its thresholds cost (0 if none used).
-
-    Recorded once per setting in meta.json (not per episode): a calibrated setting is
-    charged the whole calibration once, however many episodes it then runs.
-    """
-    used = cal is not None
-    return {k: cal.forwards if used and c.uses_likelihood else 0 for k, c in settings.items()}
-
-
-REPO_ROOT = provenance.REPO_ROOT
-
-
-def repo_path(path: str) -> str:
-    """`path` relative to the repository root when it lies inside it, else as given.
-
-    Results files record repository-relative paths, never one machine's absolute paths
-    (`provenance.repo_path`).
-    """
-    return provenance.repo_path(path)
-
-
-def repo_argv(argv: Sequence[str]) -> list[str]:
-    """A command line with the paths inside the repository made repository-relative."""
-    return provenance.repo_argv(argv)
-
-
-def push_meta(config: ml_collections.ConfigDict) -> dict[str, float] | None:
-    """{"prob", "scale"} of the evaluation's random pushes, or None without pushes."""
-    prob = float(config.eval.get("push_prob", 0.0))
-    scale = float(config.eval.get("push_scale", 0.0))
-    return {"prob": prob, "scale": scale} if prob or scale else None
-
-
-def eval_meta(config, checkpoint: str, loaded, eval_env, seeds, cal) -> dict[str, Any]:
-    """The meta.json fields shared by evaluate and sweep."""
-    return {
-        "checkpoint": repo_path(checkpoint),
-        "checkpoint_step": loaded.meta["step"],
-        "model_config": loaded.config.to_dict(),
-        "env_name": eval_env.name,
-        "episode_length": eval_env.episode_length,
-        "epsilon": config.eval.epsilon,
-        "disturbance": config.eval.get("disturbance", "none"),
-        "push": push_meta(config),
-        "seeds": list(seeds),
-        "episodes_per_seed": config.eval.episodes_per_seed,
-        "first_episode": config.eval.get("first_episode", 0),
-        "mode": config.eval.mode,
-        "calibration": calibration_meta(config, cal),
-        "config": config.to_dict(),
-        "wall_time_note": "wall_time_s = time of the batched call / its episodes (no compile)",
-    }

@@ -29,7 +29,7 @@ import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from experiments import from_config
+from experiments import from_config, quiet_logs
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
@@ -234,7 +234,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     f = flags.FLAGS
     unverified = f.allow_unverified
     train(f.config, f.workdir, f.overwrite, f.max_wall_s, f.init_from, f.tensorboard, unverified)

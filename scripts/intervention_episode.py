@@ -50,9 +50,9 @@ import ml_collections
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from experiments import from_config
+from experiments import from_config, quiet_logs, results_folder
 from rdm_jax import checkpoint as ckpt
-from rdm_jax import envs, results_io
+from rdm_jax import envs, provenance, results_io
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.analysis import intervention
@@ -61,7 +61,7 @@ from rdm_jax.analysis.intervention import EpisodeOptions
 from rdm_jax.analysis.intervention_files import FILES
 from rdm_jax.envs import render
 
-DEFAULT_CONFIG = os.path.join(from_config.REPO_ROOT, "experiments", "configs", "locomotion.py")
+DEFAULT_CONFIG = os.path.join(provenance.REPO_ROOT, "experiments", "configs", "locomotion.py")
 
 
 def calibrated(config, loaded, eval_env, method: str, seed: int):
@@ -138,7 +138,7 @@ def run_intervention(
         render.write_video(frames, paths["episode.gif"], fps)
     clock.append(("video", time.perf_counter()))
 
-    cal_meta = from_config.calibration_meta(config, cal)
+    cal_meta = results_folder.calibration_meta(config, cal)
     if cal_meta is not None:
         cal_meta["n_kl"] = len(cal_meta.pop("kl"))
     timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
@@ -205,7 +205,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     f = flags.FLAGS
     names = [fld.name for fld in dataclasses.fields(EpisodeOptions)]
     values = {n: f[n].value for n in names}

@@ -27,8 +27,8 @@ import time
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from experiments import from_config
-from rdm_jax import calibration, evaluation, failure_prediction, results_io
+from experiments import from_config, quiet_logs
+from rdm_jax import calibration, evaluation, failure_prediction, provenance, results_io
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 config_flags.DEFINE_config_file(
@@ -58,7 +58,7 @@ flags.DEFINE_string("out", "", "Output JSON path (default results/<env>/kl_separ
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     f = flags.FLAGS
     config = f.config
     config.eval.episode_length = f.episode_length
@@ -83,7 +83,7 @@ def main(argv):
         wall_margin=f.wall_margin,
     )
     out = {
-        "checkpoint": from_config.repo_path(f.checkpoint),
+        "checkpoint": provenance.repo_path(f.checkpoint),
         "env_name": name,
         "episode_length": eval_env.episode_length,
         "epsilon": config.eval.epsilon,

@@ -37,15 +37,15 @@ import numpy as np
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from experiments import from_config
-from rdm_jax import envs, evaluation, maze_plots, results_io, tasks
+from experiments import from_config, quiet_logs, results_folder
+from rdm_jax import envs, evaluation, maze_plots, provenance, results_io, tasks
 from rdm_jax import replan as rp
 from rdm_jax import settings as settings_lib
 from rdm_jax.envs import mazes, render
 
-DEFAULT_CONFIG = os.path.join(from_config.REPO_ROOT, "experiments", "configs", "maze2d.py")
-DEFAULT_CHECKPOINT = os.path.join(from_config.REPO_ROOT, "rdm_jax", "checkpoints", "maze2d-umaze")
-DEFAULT_OUT = os.path.join(from_config.REPO_ROOT, "results", "maze2d-umaze", "gif", "episode.gif")
+DEFAULT_CONFIG = os.path.join(provenance.REPO_ROOT, "experiments", "configs", "maze2d.py")
+DEFAULT_CHECKPOINT = os.path.join(provenance.REPO_ROOT, "rdm_jax", "checkpoints", "maze2d-umaze")
+DEFAULT_OUT = os.path.join(provenance.REPO_ROOT, "results", "maze2d-umaze", "gif", "episode.gif")
 DECISION_NAMES = {int(d): d.name.lower() for d in rp.Decision}  # keep/future/scratch/past
 
 
@@ -162,14 +162,14 @@ def run_episode_gif(
     render.write_video(frames, opts.out, fps=opts.fps)
     clock.append(("gif", time.perf_counter()))
 
-    cal_meta = from_config.calibration_meta(config, cal)
+    cal_meta = results_folder.calibration_meta(config, cal)
     if cal_meta is not None:
         cal_meta["n_kl"] = len(cal_meta.pop("kl"))
     counts = {name: int((decisions == k).sum()) for k, name in DECISION_NAMES.items()}
     timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
     summary = {
         "env_name": eval_env.name,
-        "checkpoint": from_config.repo_path(opts.checkpoint),
+        "checkpoint": provenance.repo_path(opts.checkpoint),
         "checkpoint_step": loaded.meta["step"],
         "method": opts.method,
         "setting_label": label,
@@ -195,7 +195,7 @@ def run_episode_gif(
         "calibration": cal_meta,
         "goal_xy": None if goal is None else goal.tolist(),
         "gif": {
-            "path": from_config.repo_path(opts.out),
+            "path": provenance.repo_path(opts.out),
             "frames": int(frames.shape[0]),
             "size_px": [int(frames.shape[2]), int(frames.shape[1])],
             "every": opts.every,
@@ -210,13 +210,13 @@ def run_episode_gif(
         },
         "flags": {
             **dataclasses.asdict(opts),
-            "checkpoint": from_config.repo_path(opts.checkpoint),
-            "out": from_config.repo_path(opts.out),
+            "checkpoint": provenance.repo_path(opts.checkpoint),
+            "out": provenance.repo_path(opts.out),
         },
-        "argv": from_config.repo_argv(argv),
+        "argv": provenance.repo_argv(argv),
         "files": {
-            "episode.gif": from_config.repo_path(opts.out),
-            "episode.json": from_config.repo_path(out_json),
+            "episode.gif": provenance.repo_path(opts.out),
+            "episode.json": provenance.repo_path(out_json),
         },
     }
     results_io.write_json(out_json, summary)
@@ -251,7 +251,7 @@ def define_flags() -> None:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     f = flags.FLAGS
     values = {fld.name: f[fld.name].value for fld in dataclasses.fields(GifOptions)}
     run_episode_gif(f.config, GifOptions(**values), argv=sys.argv)

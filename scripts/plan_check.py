@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
 
-from experiments import from_config
+from experiments import quiet_logs
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
 from rdm_jax import sampling
@@ -30,7 +30,7 @@ _W = flags.DEFINE_float("guidance_w", 1.2, "Classifier-free guidance weight of t
 
 def main(argv):
     del argv
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     loaded = ckpt.load_checkpoint(_CHECKPOINT.value)
     mc = loaded.config
     planner = model_lib.build_model(mc)

@@ -20,7 +20,7 @@ import pytest
 
 from experiments import demo as demo_script
 from experiments import evaluate as evaluate_script
-from experiments import from_config
+from experiments import from_config, results_folder
 from experiments import sweep as sweep_script
 from experiments import train as train_script
 from experiments.configs import tiny
@@ -342,7 +342,7 @@ def test_random_pushes_come_from_eval_config(pipeline):
     _, eval_env = from_config.load_for_eval(c, workdir)
     assert isinstance(eval_env.env, InterventionWrapper)
     assert eval_env.env.random == RandomIntervention(0.2, "push", 1.5)
-    assert from_config.push_meta(c) == {"prob": 0.2, "scale": 1.5}
+    assert results_folder.push_meta(c) == {"prob": 0.2, "scale": 1.5}
     c.eval.push_scale = 0.0
     with pytest.raises(ValueError, match=r"push_prob=0\.2, push_scale=0\.0"):
         from_config.load_for_eval(c, workdir)

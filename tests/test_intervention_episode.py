@@ -85,7 +85,7 @@ def test_files_and_recorded_push(run):
     assert (
         saved["checkpoint"]
         == saved["flags"]["checkpoint"]
-        == ie.from_config.repo_path(intervention.DEFAULT_CHECKPOINT)
+        == ie.provenance.repo_path(intervention.DEFAULT_CHECKPOINT)
     )
     assert saved["checkpoint"] == os.path.join("rdm_jax", "checkpoints", "hopper-medium-expert")
     assert sorted(saved["files"]) == sorted(intervention_files.FILES)
