@@ -6,7 +6,7 @@
 The measured runs and their numbers: results/<dataset>/intervention/README.md.
 
 Loads a shipped locomotion planner, calibrates the RDM thresholds as `experiments/evaluate.py`
-does (`from_config.calibrate`, on the unpushed env; default: KL of the plans in use in 2
+does (`protocol.calibrate`, on the unpushed env; default: KL of the plans in use in 2
 episodes that plan from scratch every 8 steps), then runs ONE episode (key
 fold_in(PRNGKey(seed), 0), as `evaluate` keys episode 0 of a seed) in which
 `envs.wrappers.InterventionWrapper` adds the push payload to qvel after the physics of env
@@ -21,9 +21,9 @@ that records the KL of the plan in use in the RDM config's likelihood context at
 not check, and always for methods that ignore the likelihood); `kl_probe` is the probe's,
 for every method (for RDM it equals `kl` wherever the rule checked).
 
-The episode and the push are `rdm_jax.analysis.intervention`, what is written
-`rdm_jax.analysis.intervention_files`; this script loads, calibrates (through
-`experiments.from_config`) and writes.
+Calibration, episode and files are `rdm_jax.analysis.pushed_episode` (the episode and the
+push `rdm_jax.analysis.intervention`, what is written `rdm_jax.analysis.intervention_files`);
+this script turns its flags and the experiment config into the library's objects.
 
 Writes to `--out` (default results/<dataset>/intervention/<method>/):
   episode.json  per-step KL, decision, reward, alive; the push; totals; flags; timing;
@@ -47,49 +47,22 @@ from collections.abc import Sequence
 from typing import Any
 
 import ml_collections
-from absl import app, flags, logging
+from absl import app, flags
 from ml_collections import config_flags
 
-from experiments import from_config, quiet_logs, results_folder
-from rdm_jax import checkpoint as ckpt
-from rdm_jax import envs, provenance, results_io
+from experiments import from_config, quiet_logs
+from rdm_jax import provenance
 from rdm_jax import replan as rp
-from rdm_jax import settings as settings_lib
-from rdm_jax.analysis import intervention
-from rdm_jax.analysis import intervention_files as files
+from rdm_jax.analysis import intervention, pushed_episode
 from rdm_jax.analysis.intervention import EpisodeOptions
-from rdm_jax.analysis.intervention_files import FILES
-from rdm_jax.envs import render
 
 DEFAULT_CONFIG = os.path.join(provenance.REPO_ROOT, "experiments", "configs", "locomotion.py")
-
-
-def calibrated(config, loaded, eval_env, method: str, seed: int):
-    """(the method's ReplanConfig, RDM's ReplanConfig, Calibration | None).
-
-    With `config.eval.calibrate`, RDM's thresholds come from `from_config.calibrate` (on
-    the unpushed env, seeds disjoint from `seed`) and replace those of a method that uses
-    the likelihood; for other methods they are only drawn for reference.
-    """
-    setting = from_config.replan_config(config, method)
-    rdm = from_config.replan_config(config, "rdm")
-    if not config.eval.calibrate:
-        settings_lib.check_disjoint_seeds((seed,), config.eval.calibration_seed)
-        return setting, rdm, None
-    cal = from_config.calibrate(config, loaded, eval_env, (seed,))
-    thresholds = dict(
-        future_threshold=cal.future_threshold, scratch_threshold=cal.scratch_threshold
-    )
-    rdm = dataclasses.replace(rdm, **thresholds)
-    if setting.uses_likelihood:
-        setting = dataclasses.replace(setting, **thresholds)
-    return setting, rdm, cal
 
 
 def run_intervention(
     config: ml_collections.ConfigDict, opts: EpisodeOptions, argv: Sequence[str] = ()
 ) -> tuple[dict[str, Any], Any]:
-    """Calibrates, runs the pushed episode, writes episode.json, kl_curve.png, episode.gif.
+    """Builds the planner, env and settings from `config`; `pushed_episode` does the rest.
 
     Args:
       config: an experiment config (`experiments/configs/locomotion.py`); its env, ε, T and
@@ -105,71 +78,22 @@ def run_intervention(
         equal to the calibration seed. FileExistsError: `out` holds results and not
         `overwrite`.
     """
-    opts.validate()
-    clock = [("start", time.perf_counter())]
-    meta = ckpt.read_meta(opts.checkpoint)
-    env_name = meta["model_config"]["env_name"]
-    if env_name not in envs.LOCOMOTION_ENVS:
-        raise ValueError(
-            f"The checkpoint at {opts.checkpoint!r} plans for {env_name!r}; expected a "
-            f"locomotion planner {envs.LOCOMOTION_ENVS}."
-        )
-    out = opts.out or intervention.default_out(meta, env_name, opts.method)
-    paths = {f: os.path.join(out, f) for f in FILES}
-    if not opts.overwrite and any(os.path.exists(p) for p in paths.values()):
-        raise FileExistsError(f"{out!r} already holds results; pass --overwrite to replace them.")
+    env_name, out = pushed_episode.output_folder(opts)
     config = intervention.episode_config(config, env_name, opts)
+    start = time.perf_counter()
     loaded, eval_env = from_config.load_for_eval(config, opts.checkpoint)
-    payload = intervention.push_payload(opts.push, int(eval_env.env.sys.nv))
-    clock.append(("load", time.perf_counter()))
-    setting, rdm, cal = calibrated(config, loaded, eval_env, opts.method, opts.seed)
-    clock.append(("calibration", time.perf_counter()))
-    rec = intervention.record_pushed_episode(loaded, eval_env, setting, rdm, opts, payload)
-    clock.append(("episode", time.perf_counter()))  # compile + run, probe included
-    wall = clock[-1][1] - clock[-2][1]
-    episode = intervention.summarize_pushed_episode(rec, loaded, setting, opts, payload, wall)
-
-    os.makedirs(out, exist_ok=True)
-    files.plot_episode(paths["kl_curve.png"], episode, setting, rdm, opts, payload, env_name)
-    clock.append(("plot", time.perf_counter()))
-    if opts.video:
-        fps = min(50.0, 1.0 / (float(eval_env.env.dt) * opts.video_every))
-        frames = files.episode_frames(eval_env.env, episode.log, opts)
-        render.write_video(frames, paths["episode.gif"], fps)
-    clock.append(("video", time.perf_counter()))
-
-    cal_meta = results_folder.calibration_meta(config, cal)
-    if cal_meta is not None:
-        cal_meta["n_kl"] = len(cal_meta.pop("kl"))
-    timing = {k: t - clock[i][1] for i, (k, t) in enumerate(clock[1:])}
-    result = files.episode_json(
-        episode,
-        env_name=env_name,
-        checkpoint_step=loaded.meta["step"],
-        setting=setting,
-        rdm=rdm,
-        opts=opts,
-        out=out,
-        cal_meta=cal_meta,
-        calibration_forwards=cal.forwards if cal is not None and setting.uses_likelihood else 0,
-        argv=argv,
-        timing_s={**timing, "total": clock[-1][1] - clock[0][1]},
-    )
-    results_io.write_json(paths["episode.json"], result)
-    record, push, around = episode.record, episode.push, episode.around
-    logging.info(
-        "%s: return %.1f (score %.1f), %d steps, push at %d %s; before / after: %s / %s. Wrote %s.",
-        f"{env_name} {opts.method}",
-        record["return"],
-        record["normalized_score"],
-        record["length"],
-        opts.push_step,
-        "fired" if push["fired"] else "never fired (the episode ended before)",
-        around["before"],
-        around["after"],
+    return pushed_episode.run_pushed_episode(
+        loaded,
+        eval_env,
+        from_config.replan_config(config, opts.method),
+        from_config.replan_config(config, "rdm"),
+        from_config.calibration_plan(config),
+        opts,
         out,
+        controller=from_config.controller(config),
+        argv=argv,
+        load_s=time.perf_counter() - start,
     )
-    return result, episode.log
 
 
 def define_flags() -> None:
@@ -188,7 +112,7 @@ def define_flags() -> None:
     flags.DEFINE_integer("episode_length", d.episode_length, "T, env steps.")
     flags.DEFINE_bool("calibrate", d.calibrate, "Calibrate the RDM thresholds.")
     flags.DEFINE_string(
-        "calibration_source", d.calibration_source, "'in_use' or 'fresh' (from_config.calibrate)."
+        "calibration_source", d.calibration_source, "'in_use' or 'fresh' (protocol.calibrate)."
     )
     flags.DEFINE_integer(
         "calibration_interval", d.calibration_interval, "In-use: scratch every k steps."

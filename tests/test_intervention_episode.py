@@ -6,6 +6,7 @@ the state changed by the payload at the push step and not before. Bad options ar
 before anything loads (fast). The library pieces: test_intervention.py.
 """
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -18,7 +19,7 @@ import pytest
 
 from experiments.configs import locomotion as locomotion_config
 from rdm_jax import envs
-from rdm_jax.analysis import intervention, intervention_files
+from rdm_jax.analysis import intervention, intervention_files, pushed_episode
 from rdm_jax.envs import locomotion
 
 _ROOT = os.path.join(os.path.dirname(__file__), "..")
@@ -137,3 +138,17 @@ def test_bad_options_raise_naming_the_value(kwargs, bad):
     opts = intervention.EpisodeOptions(**{"episode_length": T, "push_step": PUSH_STEP, **kwargs})
     with pytest.raises(ValueError, match=re.escape(bad)):
         ie.run_intervention(_config(), opts)
+
+
+def test_a_planner_of_another_domain_is_refused_before_anything_loads(tmp_path):
+    maze = os.path.join(_ROOT, "rdm_jax", "checkpoints", "maze2d-umaze")
+    opts = intervention.EpisodeOptions(checkpoint=maze, episode_length=T, push_step=PUSH_STEP)
+    with pytest.raises(ValueError, match="plans for 'maze2d-umaze'; expected a locomotion"):
+        pushed_episode.output_folder(opts)
+    # A folder holding an earlier run is refused without `overwrite`, and named.
+    (tmp_path / "episode.json").write_text("{}")
+    opts = intervention.EpisodeOptions(out=str(tmp_path), episode_length=T, push_step=PUSH_STEP)
+    with pytest.raises(FileExistsError, match="already holds results"):
+        pushed_episode.output_folder(opts)
+    env_name, out = pushed_episode.output_folder(dataclasses.replace(opts, overwrite=True))
+    assert (env_name, out) == ("hopper", str(tmp_path))

@@ -1,6 +1,6 @@
 """One locomotion episode with a push mid-episode: the push, the decisions around it, frames.
 
-`scripts/intervention_episode.py` loads a planner, calibrates, and calls this module:
+`analysis.pushed_episode` calibrates, runs and writes one episode with this module:
 
 * `EpisodeOptions`: what to run and where to write it (validated);
 * `record_pushed_episode`: the episode with `envs.wrappers.InterventionWrapper` adding the push
@@ -54,7 +54,7 @@ class EpisodeOptions:
         calibration seed. 101: the shipped hopper's unpushed RDM episode lives 1000 steps.
       episode_length: T, env steps.
       calibrate: calibrate the RDM thresholds (else config.replan's thresholds).
-      calibration_source: "in_use" or "fresh" (`experiments.from_config.calibrate`).
+      calibration_source: "in_use" or "fresh" (`protocol.CalibrationPlan.source`).
       calibration_interval: in-use calibration: scratch every k steps (0: open loop).
       calibration_episodes: in-use calibration: episodes.
       window: steps before / after the push whose decisions `around_push` counts.
