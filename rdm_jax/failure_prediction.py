@@ -7,19 +7,24 @@ tracking errors):
 * `failure_within`: the label "a failure happens in the next k steps" and where it is known;
 * `roc_auc`: how well a score separates positives from negatives (Mann–Whitney U);
 * `separation`: the ROC AUC of L_t per failure kind, window k and likelihood context;
-* `separation_report`: all of it for one recorded run (`scripts/kl_separation.py`).
+* `separation_report`: all of it for one recorded run;
+* `run_separation`: runs the episodes and reports them (`scripts/kl_separation.py`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import scipy.stats
 
-from rdm_jax import calibration, rollout, tasks
+from rdm_jax import calibration, evaluation, provenance, rollout, tasks
+from rdm_jax import checkpoint as ckpt
+from rdm_jax import replan as rp
 from rdm_jax.calibration import InUseKL
 
 
@@ -229,6 +234,71 @@ def separation_report(
         "kl_quantiles_by_age": by_age,
         "forwards": rec.forwards,
         "probe_forwards": rec.probe_forwards,
+    }
+
+
+def run_separation(
+    loaded: ckpt.Checkpoint,
+    eval_env: evaluation.EvalEnv,
+    episodes: rp.ReplanConfig,
+    seed: int,
+    n_episodes: int,
+    ks: Sequence[int],
+    age_edges: Sequence[int],
+    *,
+    checkpoint: str,
+    epsilon: float,
+    controller: str | None = "pd",
+    tracking_error: float | None = None,
+    tracking_quantile: float = 0.9,
+    wall_margin: float = 0.02,
+) -> dict[str, Any]:
+    """Runs the episodes and returns what `scripts/kl_separation.py` writes.
+
+    `n_episodes` episodes (keys `evaluation.episode_keys((seed,), n_episodes)`) replan as
+    `episodes` says, recording the KL of the plan in use in every likelihood context
+    (`calibration.record_in_use_kl`); then `separation_report` of the run.
+
+    Args:
+      loaded: the checkpoint; eval_env: the evaluation env (its ε and T).
+      episodes: how the episodes replan (a method that ignores the likelihood keeps plans
+        of every age).
+      seed, n_episodes: the episodes' seed and count.
+      ks, age_edges, tracking_error, tracking_quantile, wall_margin: as in
+        `separation_report`.
+      checkpoint: the checkpoint's path, recorded repository-relative.
+      epsilon: the env's random-action probability, recorded.
+      controller: the planners' action controller ("pd": Maze2D's waypoint tracker).
+
+    Returns:
+      {"checkpoint", "env_name", "episode_length", "epsilon", "seed", "episodes",
+      "episode_config", the `separation_report` keys, "wall_time_s" (with compilation),
+      "wall_time_note"}.
+    """
+    keys, _ = evaluation.episode_keys((seed,), n_episodes)
+    t0 = time.perf_counter()
+    rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys, controller=controller)
+    wall = time.perf_counter() - t0
+    report = separation_report(
+        rec,
+        eval_env.name,
+        ks,
+        age_edges,
+        tracking_error=tracking_error,
+        tracking_quantile=tracking_quantile,
+        wall_margin=wall_margin,
+    )
+    return {
+        "checkpoint": provenance.repo_path(checkpoint),
+        "env_name": eval_env.name,
+        "episode_length": eval_env.episode_length,
+        "epsilon": epsilon,
+        "seed": seed,
+        "episodes": n_episodes,
+        "episode_config": dataclasses.asdict(episodes),
+        **report,
+        "wall_time_s": wall,
+        "wall_time_note": "includes compilation",
     }
 
 

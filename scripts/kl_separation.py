@@ -14,21 +14,20 @@ k steps" — also for each context divided by the median KL of its plan-age bin
 (for per-age thresholds). The defaults
 are a small, fast run (4 episodes); the full measurement is e.g. --episodes=32.
 
-The failures, AUCs and quantiles are `failure_prediction.separation_report`; this script
-runs the episodes and writes JSON to --out (default results/<env>/kl_separation/<name>.json).
+The episodes, failures, AUCs and quantiles are `failure_prediction.run_separation`; this
+script turns its flags into the library's objects and writes JSON to --out (default
+results/<env>/kl_separation/<name>.json).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import time
 
 from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import from_config, quiet_logs
-from rdm_jax import calibration, evaluation, failure_prediction, provenance, results_io
+from rdm_jax import failure_prediction, results_io
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 config_flags.DEFINE_config_file(
@@ -68,37 +67,26 @@ def main(argv):
     episodes = from_config.replan_config(
         config, f.method, scratch_interval=f.scratch_interval, future_interval=f.future_interval
     )
-    keys, _ = evaluation.episode_keys((f.seed,), f.episodes)
-    t0 = time.perf_counter()
-    rec = calibration.record_in_use_kl(loaded, episodes, eval_env, keys, controller="pd")
-    wall = time.perf_counter() - t0
-    name = eval_env.name
-    report = failure_prediction.separation_report(
-        rec,
-        name,
+    out = failure_prediction.run_separation(
+        loaded,
+        eval_env,
+        episodes,
+        f.seed,
+        f.episodes,
         [int(k) for k in f.ks],
         [int(e) for e in f.age_edges],
+        checkpoint=f.checkpoint,
+        epsilon=config.eval.epsilon,
         tracking_error=f.tracking_error if f.tracking_error >= 0 else None,
         tracking_quantile=f.tracking_quantile,
         wall_margin=f.wall_margin,
     )
-    out = {
-        "checkpoint": provenance.repo_path(f.checkpoint),
-        "env_name": name,
-        "episode_length": eval_env.episode_length,
-        "epsilon": config.eval.epsilon,
-        "seed": f.seed,
-        "episodes": f.episodes,
-        "episode_config": dataclasses.asdict(episodes),
-        **report,
-        "wall_time_s": wall,
-        "wall_time_note": "includes compilation",
-    }
+    name = eval_env.name
     path = f.out or os.path.join(ROOT, "results", name, "kl_separation", f"{f.name}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     results_io.write_json(path, out)
-    logging.info("KL separation written to %s (%.1f s).", path, wall)
-    print(failure_prediction.format_separation(report["separation"]))
+    logging.info("KL separation written to %s (%.1f s).", path, out["wall_time_s"])
+    print(failure_prediction.format_separation(out["separation"]))
 
 
 if __name__ == "__main__":
