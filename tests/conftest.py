@@ -44,6 +44,17 @@ def _offscreen_gl_missing() -> str | None:
     return None
 
 
+LINEAR_CHANNELS = 4  # D of the linear toy denoiser in the sampler and likelihood tests
+
+
+@pytest.fixture(scope="module")
+def linear_params():
+    """`toys.linear_params` for D = 4 channels: w [4, 4], b [4], c scalar."""
+    import toys  # tests/ is on sys.path (pytest's rootdir-relative import)
+
+    return toys.linear_params(LINEAR_CHANNELS)
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "requires_gl: renders frames with MuJoCo (OSMesa on CPU)")
 

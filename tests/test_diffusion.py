@@ -8,23 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import toys
-from toys import linear_apply
+from toys import linear_apply, linear_diffusion
 
 from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import sampling
 from rdm_jax import schedule as schedule_lib
 
-B, H, D = 3, 8, 4
-
-
-@pytest.fixture(scope="module")
-def linear_params():
-    return toys.linear_params(D)
-
-
-def make_diffusion(n=10, predict_epsilon=True, clip=None, apply_fn=linear_apply):
-    return toys.linear_diffusion(n, predict_epsilon, clip, apply_fn)
+B, H, D = 3, 8, 4  # D: the channels of conftest.linear_params
 
 
 # --- schedule -----------------------------------------------------------------------------
@@ -113,7 +103,7 @@ def _inpaint():
 
 @pytest.mark.parametrize("predict_epsilon", [True, False])
 def test_sampling_keeps_inpainted_entries_exact(linear_params, predict_epsilon):
-    dif = make_diffusion(predict_epsilon=predict_epsilon, clip=1.0)
+    dif = linear_diffusion(predict_epsilon=predict_epsilon, clip=1.0)
     inp = _inpaint()
     out = sampling.sample_from_scratch(
         dif, linear_params, jax.random.PRNGKey(0), (B, H, D), inpaint=inp, temperature=0.5
@@ -135,7 +125,7 @@ def test_inpaint_states_bad_shapes():
 
 
 def test_the_key_alone_decides_the_sample(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     run = lambda k: (
         sampling.sample_from_scratch(dif, linear_params, k, (B, H, D), temperature=0.7).x0
     )
@@ -152,7 +142,7 @@ def test_the_key_alone_decides_the_sample(linear_params):
 
 
 def test_jit_matches_no_jit(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(10), (B, H, D))
     inp = _inpaint()
 
@@ -166,7 +156,7 @@ def test_jit_matches_no_jit(linear_params):
 
 
 def test_second_call_does_not_retrace(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     traces = []
 
     def run(key, x0, n, temperature):
@@ -183,7 +173,7 @@ def test_second_call_does_not_retrace(linear_params):
 
 
 def test_traced_n_matches_static_n(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(12), (B, H, D))
     key = jax.random.PRNGKey(13)
     static = sampling.sample_from_trajectory(dif, linear_params, key, x0, 5).x0
@@ -194,7 +184,7 @@ def test_traced_n_matches_static_n(linear_params):
 
 
 def test_zero_steps_returns_plan_with_inpainting(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(14), (B, H, D))
     inp = _inpaint()
     out = sampling.sample_from_trajectory(
@@ -205,7 +195,7 @@ def test_zero_steps_returns_plan_with_inpainting(linear_params):
 
 
 def test_step_outside_range_raises(linear_params):
-    dif = make_diffusion(n=10)
+    dif = linear_diffusion(n=10)
     x0 = jnp.zeros((B, H, D))
     with pytest.raises(ValueError, match=r"outside \[0, 10\]"):
         sampling.sample_from_trajectory(dif, linear_params, jax.random.PRNGKey(0), x0, 11)
@@ -222,7 +212,7 @@ def test_guidance_is_one_batched_forward_and_w1_is_conditional(linear_params):
         shapes.append(x.shape[0])
         return linear_apply(params, x, t, cond, cond_mask)
 
-    dif = make_diffusion(apply_fn=recording)
+    dif = linear_diffusion(apply_fn=recording)
     x = jax.random.normal(jax.random.PRNGKey(15), (B, H, D))
     t = jnp.full((B,), 4)
     cond = jnp.full((B, 1), 2.0)
@@ -235,7 +225,7 @@ def test_guidance_is_one_batched_forward_and_w1_is_conditional(linear_params):
 
 
 def test_clip_value_bounds_x0(linear_params):
-    dif = make_diffusion(predict_epsilon=False, clip=0.25)
+    dif = linear_diffusion(predict_epsilon=False, clip=0.25)
     x = 10 * jax.random.normal(jax.random.PRNGKey(16), (B, H, D))
     x0 = denoiser_lib.model_x0(
         dif, {**linear_params, "b": linear_params["b"] + 5}, x, jnp.zeros(B, int)

@@ -6,27 +6,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import toys
-from toys import linear_apply
+from toys import linear_apply, linear_diffusion
 
 from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import likelihood
 from rdm_jax import model as model_lib
 from rdm_jax import schedule as schedule_lib
 
-B, H, D = 3, 8, 4
-
-
-@pytest.fixture(scope="module")
-def linear_params():
-    return toys.linear_params(D)
-
-
-def make_diffusion(n=10, predict_epsilon=True, clip=None, apply_fn=linear_apply):
-    return toys.linear_diffusion(n, predict_epsilon, clip, apply_fn)
+B, H, D = 3, 8, 4  # D: the channels of conftest.linear_params
 
 
 def test_kl_closed_form_matches_monte_carlo(linear_params):
-    dif = make_diffusion(n=20, predict_epsilon=True)
+    dif = linear_diffusion(n=20, predict_epsilon=True)
     n_mc = 4000
     x0 = jnp.tile(jax.random.normal(jax.random.PRNGKey(3), (1, H, D)) * 0.5, (n_mc, 1, 1))
     step = 6
@@ -76,7 +67,7 @@ def test_kl_is_one_batched_forward_and_counts_guidance(linear_params):
         calls.append(x.shape[0])
         return linear_apply(params, x, t, cond, cond_mask)
 
-    dif = make_diffusion(apply_fn=recording)
+    dif = linear_diffusion(apply_fn=recording)
     x0 = jnp.zeros((B, H, D))
     cond = jnp.ones((B, 1))
     out = likelihood.plan_kl(
@@ -87,7 +78,7 @@ def test_kl_is_one_batched_forward_and_counts_guidance(linear_params):
 
 
 def test_kl_mask_averages_over_selected_entries(linear_params):
-    dif = make_diffusion()
+    dif = linear_diffusion()
     x0 = jax.random.normal(jax.random.PRNGKey(8), (B, H, D))
     key = jax.random.PRNGKey(9)
     full = likelihood.plan_kl(dif, linear_params, key, x0, (3,))
@@ -100,7 +91,7 @@ def test_kl_mask_averages_over_selected_entries(linear_params):
 
 
 def test_kl_bad_steps(linear_params):
-    dif = make_diffusion(n=10)
+    dif = linear_diffusion(n=10)
     x0 = jnp.zeros((B, H, D))
     with pytest.raises(ValueError, match=r"KL step 11 is outside \[2, 10\]"):
         likelihood.plan_kl(dif, linear_params, jax.random.PRNGKey(0), x0, (5, 11))
