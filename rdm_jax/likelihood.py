@@ -6,6 +6,12 @@
   estimate;
 * `plan_kl`: every level of a step set in one batched forward (`PlanKL`).
 
+`plan_kl` and the planner's check (`phases.likelihood`) are two uses of these pieces, not
+two implementations: the check is `plan_kl` of one plan with the planner's inpainting,
+element mask and guidance (tests/test_step.py). `plan_kl` is not written over `phases`,
+which sits above this module and needs a `PlannerSpec` (a replanning config, goal handling,
+condition mask); `plan_kl` scores any batch of plans [B, H, D] of a bare `Diffusion`.
+
 Indices follow `rdm_jax.schedule`'s conventions; KLs are in nats per trajectory element.
 """
 

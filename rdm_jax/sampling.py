@@ -8,6 +8,12 @@
 
 Step keys are `fold_in(key, t)` for network index t (`rdm_jax.schedule`'s conventions), so
 the noise drawn at an index does not depend on where a loop started.
+
+The planner's plan updates use the same pieces one reverse step per tick (`phases.reverse`
+calls `reverse_step` / `ddim_step`, its starts are `scratch_start` / `repair_start`), so a
+scheduler can batch one row of many episodes; `denoise` is the whole loop for a batch
+[B, H, D] of a bare `Diffusion`. It is not written over `phases`, which sits above this
+module and needs a `PlannerSpec`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from toys import KL_STEPS, X_STAR, H, P, make
 
-from rdm_jax import phases
+from rdm_jax import likelihood, phases
 from rdm_jax import replan as rp
 from rdm_jax import step as step_lib
 from rdm_jax.enums import StepPhase
@@ -89,3 +89,32 @@ def test_context_likelihood_is_nan_without_a_next_state_and_ignores_the_method()
     exhausted = state.replace(index=jnp.int32(H - 1))
     assert np.isnan(step_lib.context_likelihood(rdm.spec, P, exhausted, obs))
     assert np.isnan(step_lib.context_likelihood(rdm.spec, P, rdm.init(jax.random.PRNGKey(0)), obs))
+
+
+def test_the_planners_check_is_plan_kl_of_the_scored_plan():
+    # `phases.likelihood` (the step's check, one plan) and `likelihood.plan_kl` (any batch
+    # of plans) compose the same pieces: `kl_level`'s noised levels, one `model_x0` forward,
+    # `step_kl`. Given the check's key, inpainting and element weights, they agree.
+    rdm = make("rdm")
+    spec = rdm.spec
+    state = _plan_state(rdm, X_STAR, 3)
+    ob = phases.observe(spec, P, state, X_STAR[3] + 0.1, None)
+    want = float(phases.likelihood(spec, P, ob))
+    assert want > 0  # the deviation is visible, so agreement is not 0 == 0
+    got = likelihood.plan_kl(
+        spec.model.diffusion,
+        P.denoiser,
+        ob.kl_key,
+        ob.scored[None],
+        spec.config.kl_steps,
+        cond=spec.arrays.cond,
+        inpaint=phases.inpaint_for(spec, ob.scored, 0, ob.g, ob.goal_index),
+        guidance_w=spec.config.guidance_w if spec.guided and spec.kl_guided else None,
+        mask=~spec.arrays.cmask,
+    )
+    assert float(got.mean[0]) == pytest.approx(want, rel=1e-6)
+    # A plan that differs gets another KL: the comparison can fail.
+    other = likelihood.plan_kl(
+        spec.model.diffusion, P.denoiser, ob.kl_key, ob.scored[None] + 0.2, spec.config.kl_steps
+    )
+    assert float(other.mean[0]) != pytest.approx(want, rel=1e-3)
