@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import likelihood as likelihood_lib
 from rdm_jax import replan as rp
-from rdm_jax import sampling
+from rdm_jax import sampling, tasks
 from rdm_jax import schedule as schedule_lib
 from rdm_jax.enums import Condition, Controller, KLContext, Sampler, parse
 from rdm_jax.plan_spec import PlannerSpec
@@ -76,12 +76,16 @@ def inpaint_for(
     return schedule_lib.Inpaint(values=values[None], mask=mask[None])
 
 
-def new_goal_index(spec: PlannerSpec, kind: rp.Decision, state: PlannerState) -> jax.Array:
+def new_goal_index(
+    spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observed
+) -> jax.Array:
     """[] int32: the goal's position in the plan that update `kind` makes.
 
     "end": H−1. "kept": the current plan's arrival, shifted as the update shifts the
     plan, no earlier than `min_goal_steps` after the new plan's current position (a
-    first plan: H−1).
+    first plan: H−1); with `late_goal_radius` > 0, a plan from scratch whose kept arrival
+    is clipped (the current plan is late) while the observation is farther than the radius
+    from the goal puts it `late_goal_steps` ahead (0: at H−1).
     """
     h, config = spec.horizon, spec.config
     if not spec.goal_kept or kind == rp.Decision.KEEP:
@@ -95,6 +99,12 @@ def new_goal_index(spec: PlannerSpec, kind: rp.Decision, state: PlannerState) ->
     else:  # PAST, the paper's: in place
         shift, now = jnp.int32(0), k
     at = jnp.clip(gi - shift, now + config.min_goal_steps, h - 1)
+    if kind == rp.Decision.SCRATCH and config.late_goal_radius > 0:
+        late = (gi - shift < now + config.min_goal_steps) & (
+            ob.goal_distance > config.late_goal_radius
+        )
+        ahead = h - 1 if config.late_goal_steps == 0 else now + config.late_goal_steps
+        at = jnp.where(late, jnp.minimum(ahead, h - 1), at)
     return jnp.where(state.has_plan, at, h - 1).astype(jnp.int32)
 
 
@@ -158,7 +168,19 @@ def observe(
         kl_key=kl_key,
         plan_key=plan_key,
         goal_index=state.goal_index,
+        goal_distance=goal_distance(spec, obs, goal),
     )
+
+
+def goal_distance(spec: PlannerSpec, obs: jax.Array, goal: jax.Array | None) -> jax.Array:
+    """[] raw ‖obs − goal‖ over the task's `goal_dims` (every dim for an unregistered env or
+    a task without them); NaN without a goal. obs, goal: [obs_dim]."""
+    if goal is None:
+        return jnp.full((), jnp.nan, jnp.float32)
+    task = tasks.find(spec.model.config.env_name)
+    dims = jnp.asarray(task.goal_dims) if task is not None and task.goal_dims else slice(None)
+    diff = obs.astype(jnp.float32) - goal.astype(jnp.float32)
+    return jnp.linalg.norm(diff[dims])
 
 
 def scored_plan(
@@ -255,7 +277,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
     table = spec.arrays.tables[int(kind)]
     if kind == rp.Decision.SCRATCH:
         x = jnp.zeros((h, d), jnp.float32).at[0, sl].set(ob.s)
-        inpaint = inpaint_for(spec, x, 0, ob.g, new_goal_index(spec, kind, state))
+        inpaint = inpaint_for(spec, x, 0, ob.g, new_goal_index(spec, kind, state, ob))
         st = sampling.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
         n = config.update_steps(kind)
         return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, zero, table)
@@ -275,7 +297,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
         fixed_until, index, n = state.index, state.index, config.n_past
     else:
         raise ValueError(f"No plan update starts for decision {kind!r}.")
-    inpaint = inpaint_for(spec, x, fixed_until, ob.g, new_goal_index(spec, kind, state))
+    inpaint = inpaint_for(spec, x, fixed_until, ob.g, new_goal_index(spec, kind, state, ob))
     # Noised to paper step `level`, then n denoising steps (`ReplanConfig.repair_depth`):
     # level = n (the paper), or the release's n // 3 + 1 with n steps still run.
     # With sampler "ddim", `update_steps` strided steps over the same span.
@@ -354,7 +376,7 @@ def finish(spec: PlannerSpec, params, state: PlannerState, ob: Observed, kl, dec
         key=state.key,
         goal_index=jnp.select(
             [decision == int(b) for b in branches],
-            [new_goal_index(spec, b, state) for b in branches],
+            [new_goal_index(spec, b, state, ob) for b in branches],
             state.goal_index,
         ).astype(jnp.int32),
     )

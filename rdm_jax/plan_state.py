@@ -82,7 +82,8 @@ class Observed(NamedTuple):
         the remaining plan shifted to start at s;
       distance: ‖s − planned state‖ (NaN before the first plan); exhausted: bool;
       check: bool, the likelihood is computed this step; kl_key, plan_key: this step's keys;
-      goal_index: the goal's position in `plan`.
+      goal_index: the goal's position in `plan`; goal_distance: ‖obs − goal‖ in raw units
+        (NaN without a goal).
     """
 
     obs: jax.Array
@@ -96,6 +97,7 @@ class Observed(NamedTuple):
     kl_key: jax.Array
     plan_key: jax.Array
     goal_index: jax.Array  # [] int32, the goal's position in `plan` (PlannerState's)
+    goal_distance: jax.Array  # [] raw ‖obs − goal‖ (NaN without a goal)
 
 
 class ReplanStart(NamedTuple):

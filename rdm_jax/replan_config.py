@@ -199,6 +199,15 @@ class ReplanConfig:
     # one (at rest), so an update keeps the arrival time; at least `min_goal_steps` ahead.
     goal_timing: GoalTiming = GoalTiming.END
     min_goal_steps: int = 16  # "kept": the goal's earliest position after the current state.
+    # "kept": a plan from scratch made when the current plan is late (its arrival less than
+    # `min_goal_steps` ahead) while the observation is farther than this from the goal (raw
+    # units, over the task's `goal_dims`: Maze2D's position) puts the goal
+    # back at H−1, so a plan that failed to arrive gets a whole horizon, not min_goal_steps.
+    # 0 = off (the goal stays min_goal_steps ahead). Ours, not in the paper or the release.
+    late_goal_radius: float = 0.0
+    # With `late_goal_radius`: how far ahead a late plan's goal goes (env steps after the
+    # current state, at most H−1); 0 = H−1.
+    late_goal_steps: int = 0
     renoise_scale: float = 1.0  # scale of the forward noise when re-noising a plan.
     # How every plan update runs its reverse steps (`enums.Sampler`). "ddpm": the ancestral
     # step at every network index (n_scratch, N_f, N_p steps; the rdm_jax default, bit for
@@ -233,6 +242,12 @@ class ReplanConfig:
                 )
             if self.min_goal_steps < 1:
                 raise ValueError(f"min_goal_steps must be >= 1; got {self.min_goal_steps}.")
+        if self.late_goal_steps < 0:
+            raise ValueError(f"late_goal_steps must be >= 0 (0 = H−1); got {self.late_goal_steps}.")
+        if not self.late_goal_radius >= 0:
+            raise ValueError(
+                f"late_goal_radius must be >= 0 (0 = off); got {self.late_goal_radius!r}."
+            )
         object.__setattr__(
             self, "repair_depth", parse(RepairDepth, self.repair_depth, "repair_depth")
         )

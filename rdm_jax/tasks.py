@@ -43,6 +43,8 @@ class Task:
         mid-episode grasp and hinge disturbances).
       pushes: random qvel pushes (`eval.push_prob`) exist for it (MJX mazes and locomotion).
       native_physics: the `native` / `native_batched` physics backends exist for it.
+      goal_dims: the observation dims on which arrival at a goal is judged (mazes: the
+        position (0, 1), as D4RL's reward tests ‖xy − goal‖ <= 0.5); () = every dim.
     """
 
     name: str
@@ -54,6 +56,7 @@ class Task:
     disturbances: tuple[str, ...] = ()
     pushes: bool = False
     native_physics: bool = False
+    goal_dims: tuple[int, ...] = ()
 
     @property
     def is_maze(self) -> bool:
@@ -73,6 +76,7 @@ def _maze(name: str) -> Task:
         d4rl_normalized=False,
         fixed_goal=name.startswith("maze2d-"),
         pushes=True,
+        goal_dims=(0, 1),
     )
 
 

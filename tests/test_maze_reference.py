@@ -243,7 +243,7 @@ def test_reference_config_sets_each_method_as_its_reference():
         maze2d_reference.get_config("tiny")
 
 
-def _goal_planner(timing: str):
+def _goal_planner(timing: str, **kw):
     mc = dataclasses.replace(_oracle4().config, condition="goal")
     model = dataclasses.replace(_oracle4(), config=mc)
     norm = {"observations": LimitsNormalizer(mins=-jnp.ones(4), maxs=jnp.ones(4))}
@@ -254,7 +254,7 @@ def _goal_planner(timing: str):
         temperature=0.0,
         guidance_w=None,
         goal_timing=timing,
-        min_goal_steps=1,
+        **({"min_goal_steps": 1} | kw),
     )
     return planner_lib.make_planner(model, norm, cfg, controller="pd")
 
@@ -282,3 +282,53 @@ def test_kept_goal_timing_keeps_the_arrival_time_across_plans_from_scratch():
         rp.ReplanConfig(goal_timing="kept", kl_context="remaining")
     with pytest.raises(ValueError, match="Unknown goal_timing 'late'"):
         rp.ReplanConfig(goal_timing="late")
+
+
+def test_late_goal_radius_puts_a_late_plans_goal_back_at_the_end():
+    goal = jnp.array([0.6, 0.3, 0.0, 0.0])
+    obs = X4[0]
+    far = float(jnp.linalg.norm(obs - goal))
+    seen = {}
+    for radius in (0.0, far / 2, far * 2):
+        planner = _goal_planner("kept", min_goal_steps=2, late_goal_radius=radius)
+        state = planner.init(jax.random.PRNGKey(0))
+        gis = []
+        for _ in range(5):  # plans from scratch at t = 0, 2, 4
+            _, state, _ = planner.step(P, state, obs, goal)
+            gis.append(int(state.goal_index))
+        seen[radius] = gis
+    # At t = 4 the kept arrival (position 1) is less than min_goal_steps = 2 ahead: off, the
+    # goal is clipped to 2; with the observation outside the radius it goes back to H−1 = 5;
+    # inside the radius (the plan has arrived) it stays clipped.
+    assert seen[0.0] == [5, 5, 3, 3, 2]
+    assert seen[far / 2] == [5, 5, 3, 3, 5]
+    assert seen[far * 2] == [5, 5, 3, 3, 2]
+    # late_goal_steps: the late plan's goal 3 steps ahead (position 3), not at H−1.
+    planner = _goal_planner("kept", min_goal_steps=2, late_goal_radius=far / 2, late_goal_steps=3)
+    state = planner.init(jax.random.PRNGKey(0))
+    gis = []
+    for _ in range(5):
+        _, state, _ = planner.step(P, state, obs, goal)
+        gis.append(int(state.goal_index))
+    assert gis == [5, 5, 3, 3, 3]
+    with pytest.raises(ValueError, match="late_goal_radius must be >= 0"):
+        rp.ReplanConfig(late_goal_radius=-1.0)
+    with pytest.raises(ValueError, match="late_goal_steps must be >= 0"):
+        rp.ReplanConfig(late_goal_steps=-1)
+
+
+def test_goal_distance_uses_the_tasks_goal_dims():
+    from types import SimpleNamespace
+
+    from rdm_jax import phases
+
+    def spec(env):
+        return SimpleNamespace(model=SimpleNamespace(config=SimpleNamespace(env_name=env)))
+
+    obs = jnp.array([1.0, 2.0, 3.0, 0.0])
+    goal = jnp.array([1.0, 1.0, 0.0, 0.0])
+    # A maze judges arrival on the position alone (velocity 3 ignored); an unregistered env
+    # on every dim.
+    assert float(phases.goal_distance(spec("maze2d-medium"), obs, goal)) == pytest.approx(1.0)
+    assert float(phases.goal_distance(spec("point"), obs, goal)) == pytest.approx(10**0.5)
+    assert np.isnan(float(phases.goal_distance(spec("point"), obs, None)))
