@@ -12,6 +12,9 @@ per episode runs ALL its branches for every episode. So:
   likelihood check and every replan branch of its method, including after `done`.
 
 Both return identical episodes for the same keys.
+
+Importing this module installs the unrolled threefry lowering for the CPU
+(`rdm_jax.prng_cpu`: the same random bits, faster compiled loops).
 """
 
 from __future__ import annotations
@@ -25,7 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rdm_jax import planner as planner_lib
+from rdm_jax import prng_cpu
 from rdm_jax.enums import RunnerMode, parse
+
+prng_cpu.install()
 
 
 class EpisodeLog(NamedTuple):
