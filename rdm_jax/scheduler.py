@@ -28,11 +28,17 @@ until the queue is empty and only the last wave's tail is wasted. The refill (en
 planner init, observe, first decision) runs under a batch-level `lax.cond` on "some slot
 is free and the queue is not empty", inside the same jitted `while_loop`.
 
-Env slots. MJX physics does not get cheaper per env with the batch on a CPU, and the
-physics of all S envs would run on every tick in which any episode acts (vmap computes
-every row), although an RDM episode acts once per |I| + n ticks. With `env_slots = P < S`,
-each tick steps at most P acting episodes, gathered into a P-row physics call (round robin
-over slots, so none waits forever); the others wait in `ACT`.
+Acting rows. Only the episodes that act in a tick (an RDM episode acts once per |I| + n
+ticks, about a third of the slots per tick on the shipped hopper planner) need the action,
+the env step and the next observation and decision. They are gathered to the front and
+run on P/2 rows when they fit there, else on P (`act_envs`; P = S unless `env_slots` is
+set), so a tick's physics host callback steps about as many envs as act, not all S. Every
+row's math is the same at either width: the 5 × 10 stochastic hopper table's 300 episodes
+came out bit for bit as when every slot stepped (docs/performance.md).
+
+Env slots. MJX physics does not get cheaper per env with the batch on a CPU. With
+`env_slots = P < S`, each tick steps at most P acting episodes (round robin over slots,
+so none waits forever); the others wait in `DONE`.
 
 Narrow ticks. The last wave's tail, and ticks where episodes wait, need fewer than S rows;
 with `min_rows`, such a tick gathers the needed rows to the front and runs the network on
@@ -211,24 +217,48 @@ def make_scheduler(
             level = sum((count <= w).astype(jnp.int32) for w in widths[1:])
             return jax.lax.switch(level, branches), jnp.asarray(widths)[level]
 
-        def step_envs(env_state, action, act, ticks):
-            """(acted [S], env states): the acting episodes' envs step, at most P of them."""
-            if p == s:  # Envs step only on ticks where some episode acts (batch-level cond).
-                return act, jax.lax.cond(
-                    jnp.any(act), lambda: step_all(env_state, action), lambda: env_state
+        # Acting widths: P and P/2 (one compiled finish-step-observe call each). More
+        # (P/4, P/8) ran no faster on the shipped hopper planner and doubled its compile.
+        act_widths = [p] + ([p // 2] if p >= 2 else [])
+
+        def act_envs(slots: Slot, work, want, log, ticks):
+            """The done steps act: (slots [S], log [N, T, ...]), at most P of them.
+
+            The acting slots (`want` [S]) are gathered to the front, in slot order, or with
+            P < S round robin from slot (ticks mod S) on, so none waits forever; the
+            narrowest of `act_widths` that holds them (at most P) runs `finish`, the env step
+            and `settle` on those rows alone, and writes them back. Slots that do not act
+            keep their env state and the `work` of this tick. Each row's math is the
+            same whatever the width, so episodes do not depend on it.
+            """
+            waited = Slot(slots.env_state, work, slots.episode, slots.alive)
+            rank = jnp.arange(s) if p == s else (jnp.arange(s) - ticks) % s
+            order = jnp.argsort(jnp.where(want, rank, s + rank))  # acting slots first
+            count = jnp.minimum(want.sum(), p)
+
+            def acted(w):
+                idx = order[:w]  # [W]
+                take = want[idx]
+                gather = lambda a: a[idx]
+                mine = jax.tree.map(gather, slots)
+                mine_work = jax.tree.map(gather, work)
+                action, pstate, info = finish_all(mine_work)
+                env_state = step_all(mine.env_state, action)
+                new, entry = settle_all(
+                    params, mine, mine_work, take, action, pstate, info, env_state
                 )
-            # Round robin: acting slots from (ticks mod S) on come first, the rest after.
-            rank = (jnp.arange(s) - ticks) % s
-            idx = jnp.argsort(jnp.where(act, rank, s + rank))[:p]  # [P]
-            take = act[idx]
-            acted = jnp.zeros_like(act).at[idx].set(take)
+                out = jax.tree.map(lambda a, b: a.at[idx].set(b), waited, new)
+                # Acted steps go to (episode, t); other rows get index N and are dropped.
+                row = jnp.where(take, mine.episode, n)
+                t = mine.work.state.t
+                return out, jax.tree.map(lambda a, v: a.at[row, t].set(v, mode="drop"), log, entry)
 
-            def stepped():
-                new = step_all(jax.tree.map(lambda a: a[idx], env_state), action[idx])
-                put = lambda a, b: a.at[idx].set(jnp.where(_rows(take, b), b, a[idx]))
-                return jax.tree.map(put, env_state, new)
-
-            return acted, jax.lax.cond(jnp.any(act), stepped, lambda: env_state)
+            branches = [lambda: (waited, log)] + [lambda w=w: acted(w) for w in act_widths]
+            # 0: nobody acts; else the narrowest width that holds `count` rows.
+            level = jnp.where(
+                count == 0, 0, 1 + sum((count <= w).astype(jnp.int32) for w in act_widths[1:])
+            )
+            return jax.lax.switch(level, branches)
 
         def refill(slots, next_episode):
             """Free slots (in slot order) take the next episodes of the queue."""
@@ -252,13 +282,7 @@ def make_scheduler(
             work = advance_all(work, row_x, row_t, x0_hat[:, None])
             # Done steps act; those that get no env slot stay done and act on a later tick.
             want = c.slots.alive & (work.phase == DONE)
-            action, pstate, info = finish_all(work)
-            act, env_state = step_envs(c.slots.env_state, action, want, c.ticks)
-            slots, entry = settle_all(params, c.slots, work, act, action, pstate, info, env_state)
-            # Acted steps go to (episode, t); other rows get index N and are dropped.
-            row = jnp.where(act, c.slots.episode, n)
-            t = c.slots.work.state.t
-            log = jax.tree.map(lambda a, v: a.at[row, t].set(v, mode="drop"), c.log, entry)
+            slots, log = act_envs(c.slots, work, want, c.log, c.ticks)
             # Refill only on ticks where a slot is free and episodes wait (batch-level cond).
             next_episode = c.next_episode
             if s < n:
@@ -311,11 +335,6 @@ def make_runner(env, planner, episode_length, goal_fn=None, options=None):
         raise ValueError(f"Unknown scheduler options {unknown}; expected {', '.join(OPTIONS)}.")
     run = make_scheduler(env, planner, episode_length, goal_fn, **options)
     return jax.jit(lambda params, keys: run(params, keys)[0])
-
-
-def _rows(mask, a):
-    """`mask` [S] reshaped to broadcast against `a` [S, ...]."""
-    return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
 def _empty_log(env, planner, params, key, t_max, goal_fn, n):
