@@ -1,0 +1,92 @@
+"""Where a scheduler tick goes: one device's share of the batch-64 closed loop (not a test).
+
+Times, on the current process's CPU, the scheduler over B episodes of the shipped hopper
+planner at a recorded RDM setting, and the pieces of its tick alone: the guided network
+call of B rows (2B forwards), the env step of all B envs (native physics host callback),
+and a [B, 1, H, D] normal draw; and XLA:CPU's erf_inv (the normal transform) on the same
+11,264 numbers in shapes whose minor dimension is 11 (the plans' D) or a multiple of 16.
+
+  taskset -c 0 python benchmarks/profile_scheduler_tick.py --batch=32
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+from bench_runners import build_trained
+
+from experiments import from_config
+from rdm_jax import phases, scheduler
+
+# bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats), with this
+# benchmark's defaults: one device's block of the batch-64 run at the table's RDM setting.
+FLAGS = flags.FLAGS
+for _name, _default in (
+    ("batch", 32),
+    ("steps", 200),
+    ("setting", "results/hopper-medium-expert/sweep/stochastic_table/meta.json:rdm-f0.122-s0.282"),
+    ("checkpoint", "rdm_jax/checkpoints/hopper-medium-expert"),
+    ("repeats", 3),
+):
+    FLAGS.set_default(_name, _default)
+
+
+def _median_s(fn, *args, n: int = 200) -> float:
+    """Median wall seconds of `n` calls of `fn(*args)` after one warm call."""
+    jax.block_until_ready(fn(*args))
+    runs = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        runs.append(time.perf_counter() - t0)
+    return statistics.median(runs)
+
+
+def main(argv):
+    del argv  # Unused.
+    from_config.quiet_library_logs()
+    b = FLAGS.batch
+    env, planner, params, _ = build_trained(
+        FLAGS.checkpoint, "gym", 0.03, (0.5, 0.9), "native_batched", 1, FLAGS.setting
+    )
+    spec = planner.spec
+    keys = jax.random.split(jax.random.PRNGKey(0), b)
+    run = scheduler.make_scheduler(env, planner, FLAGS.steps).lower(params, keys).compile()
+    walls = []
+    for _ in range(FLAGS.repeats):
+        t0 = time.perf_counter()
+        log, stats = jax.block_until_ready(run(params, keys))
+        walls.append(time.perf_counter() - t0)
+    ticks = int(stats.ticks)
+    decisions = int(np.asarray(log.alive).sum())
+    print(
+        f"scheduler B={b}: {statistics.median(walls):.3f} s, {ticks} ticks, "
+        f"{1e3 * statistics.median(walls) / ticks:.2f} ms/tick, {decisions / ticks:.1f} "
+        "decisions/tick"
+    )
+    h, d = spec.horizon, spec.model.config.transition_dim
+    x = jax.random.normal(jax.random.PRNGKey(1), (b, h, d))  # [B, H, D]
+    t = jnp.full((b,), 3, jnp.int32)
+    kl = jnp.zeros((b,), bool).at[: b // 3].set(True)
+    net = jax.jit(lambda p, x, t, kl: phases.model_x0(spec, p, x, t, kl))
+    print(f"network, {b} rows guided: {1e3 * _median_s(net, params, x, t, kl):.2f} ms")
+    env_state = jax.jit(jax.vmap(env.reset))(keys)
+    step = jax.jit(jax.vmap(env.step))
+    action = jnp.zeros((b, env.action_size))
+    print(f"env step, {b} envs: {1e3 * _median_s(step, env_state, action):.2f} ms")
+    normal = jax.jit(jax.vmap(lambda k: jax.random.normal(k, (1, h, d))))
+    print(f"normal draw [{b}, 1, {h}, {d}]: {1e6 * _median_s(normal, keys):.0f} us")
+    u = jax.random.uniform(jax.random.PRNGKey(2), (b * h * d,), minval=-0.99, maxval=0.99)
+    erf_inv = jax.jit(jax.lax.erf_inv)
+    for shape in [(b, 1, h, d), (b * h, d), (b, h * d), (b * h * d // 16, 16)]:
+        us = 1e6 * _median_s(erf_inv, u.reshape(shape))
+        print(f"erf_inv {shape}: {us:.0f} us")
+
+
+if __name__ == "__main__":
+    app.run(main)
