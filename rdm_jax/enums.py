@@ -141,3 +141,19 @@ class StepPhase(enum.IntEnum):
     KL = 0  # a likelihood level of the plan in use.
     DENOISE = 1  # a reverse step of the decided plan update.
     DONE = 2  # nothing left to compute: the decision is made and any update is done.
+
+
+class RepairDepth(enum.StrEnum):
+    """How deep a repair (future or past context) re-noises the plan (`repair_depth`).
+
+    With n = N_f (future) or N_p (past), a repair noises the plan to some paper step and
+    then runs n denoising steps at network indices n − 1, …, 0 (`ReplanConfig.repair_levels`).
+    """
+
+    # The paper's text: re-noise to step n, denoise n steps (iterate and network agree).
+    PAPER = "paper"
+    # The public release (`GaussianDiffusion.p_sample_loop(samples=..., diffusion_step=n)`):
+    # `q_sample` at network index n // 3, i.e. paper step n // 3 + 1 here, then the loop
+    # `for i in reversed(range(0, n))`: n denoising steps from network index n − 1, so the
+    # first steps are told a higher noise level than the iterate has.
+    RELEASE = "release"

@@ -1,5 +1,5 @@
 """The replanning configuration: `ReplanConfig` (static, one per method setting), its
-traced `ReplanKnobs`, the plan updates (`Decision`) and how deep a repair goes (`RepairDepth`).
+traced `ReplanKnobs` and the plan updates (`Decision`); repair depths: `enums.RepairDepth`.
 
 The rules that read a config (`decide`, `shift_plan`, forwards accounting,
 `thresholds_from_kl`) are in `rdm_jax.replan`, which re-exports `ReplanConfig` and `Decision`.
@@ -44,7 +44,7 @@ import numpy as np
 from flax import struct
 
 from rdm_jax import sampling
-from rdm_jax.enums import GoalTiming, KLContext, Method, Sampler, parse
+from rdm_jax.enums import GoalTiming, KLContext, Method, RepairDepth, Sampler, parse
 
 # The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
 MIN_KL_STEP = 2
@@ -62,22 +62,6 @@ KNOB_FIELDS = types.MappingProxyType(
         "repair_gap": 0,
     }
 )
-
-
-class RepairDepth(enum.StrEnum):
-    """How deep a repair (future or past context) re-noises the plan (`repair_depth`).
-
-    With n = N_f (future) or N_p (past), a repair noises the plan to some paper step and
-    then runs n denoising steps at network indices n − 1, …, 0 (`ReplanConfig.repair_levels`).
-    """
-
-    # The paper's text: re-noise to step n, denoise n steps (iterate and network agree).
-    PAPER = "paper"
-    # The public release (`GaussianDiffusion.p_sample_loop(samples=..., diffusion_step=n)`):
-    # `q_sample` at network index n // 3, i.e. paper step n // 3 + 1 here, then the loop
-    # `for i in reversed(range(0, n))`: n denoising steps from network index n − 1, so the
-    # first steps are told a higher noise level than the iterate has.
-    RELEASE = "release"
 
 
 REPAIR_DEPTHS = tuple(d.value for d in RepairDepth)
