@@ -57,6 +57,7 @@ import mujoco
 import numpy as np
 from brax.envs.base import State
 
+from rdm_jax import tasks
 from rdm_jax.data.maze_controller import (
     DEFAULT_WAYPOINT_RULE,
     WAYPOINT_JITTER,
@@ -277,7 +278,9 @@ def _native_chunk(
 
 def _check_request(name: str, num_steps: int, chunk_size: int, physics: str) -> None:
     if name not in MAZE_DATASETS:
-        hint = " (Multi2D trains on the maze2d-* data of its layout)" if "multi2d" in name else ""
+        task = tasks.find(name)
+        multi = task is not None and task.is_maze and not task.fixed_goal
+        hint = " (Multi2D trains on the maze2d-* data of its layout)" if multi else ""
         raise ValueError(f"Unknown maze dataset {name!r}; expected one of {MAZE_DATASETS}{hint}.")
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1; got {num_steps}.")
