@@ -100,9 +100,8 @@ def get_config() -> ml_collections.ConfigDict:
     # "kept": a plan from scratch for a late plan puts the goal back at H−1 when the
     # observation is farther than this from the goal (raw units); 0 = off.
     c.replan.late_goal_radius = 0.0
-    c.replan.late_goal_steps = (
-        0  # with late_goal_radius: a late plan's goal this far ahead; 0 = H−1.
-    )
+    # With late_goal_radius: a late plan's goal this many steps ahead; 0 = H−1.
+    c.replan.late_goal_steps = 0
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
     # Reverse steps: "ddpm" (ancestral, every step) or "ddim" (strided DDIM, Song et al.).
     c.replan.sampler = "ddpm"
