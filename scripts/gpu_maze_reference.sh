@@ -2,7 +2,8 @@
 # Reference-protocol maze tables on one GPU (scripts/maze_reference_tables.sh, 5 seeds x
 # EPISODES, scheduler runner, full float32): each JOB is one experiments.evaluate process,
 # PAR of them side by side on the GPU, each stopped when the call's BUDGET runs out. A job's
-# folder is packed into OUT_DIR as soon as it finishes, so a call cut short keeps what ended.
+# folder is packed as soon as it finishes, so a call cut short keeps what ended; at the end
+# every piece and log goes into one OUT_DIR/all.tar (the device returns only a few files).
 #   source scripts/gpu_setup.sh && BUDGET=560 bash scripts/gpu_maze_reference.sh "$OUT" \
 #     table:medium:dd,diffuser table:medium:diffuser@64 multi:large:dd,diffuser
 # JOB = STAGE:MAZE:METHODS[@INTERVAL]; METHODS comma-separated; @INTERVAL runs Diffuser from
@@ -78,5 +79,6 @@ for j in "$@"; do
 done
 wait
 cp /tmp/rdm_logs/*.log "$OUT_DIR/" 2>/dev/null
+(cd "$OUT_DIR" && tar -cf all.tar --remove-files -- *.tgz *.log 2>/dev/null)
 nvidia-smi --query-gpu=memory.used --format=csv,noheader 2>/dev/null
 echo "total $(($(date +%s) - T0)) s"
