@@ -19,8 +19,11 @@ case "$MAZE" in
   *) echo "unknown maze $MAZE; expected umaze, medium or large" >&2; exit 2 ;;
 esac
 q=$((H / 4)); e=$((H / 16)); h2=$((H / 2)); e2=$((H / 8))
+ckpt="rdm_jax/checkpoints/maze2d-$MAZE"
+# The v1 Medium / Large planners live in git history, not in the tree.
+[ -d "$ckpt" ] || { echo "$ckpt is not in the tree; restore it with: git checkout 78cd070 -- $ckpt" >&2; exit 2; }
 cfg=(--config=experiments/configs/maze2d.py --config.env_name="maze2d-$MAZE"
-  --checkpoint="rdm_jax/checkpoints/maze2d-$MAZE" --overwrite)
+  --checkpoint="$ckpt" --overwrite)
 if [ "$STAGE" = multi ]; then
   cfg+=(--workdir="results/multi2d-$MAZE" --config.eval.env_name="multi2d-$MAZE")
 else
