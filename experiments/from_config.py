@@ -117,7 +117,9 @@ def load_for_eval(
     another env than `config.env_name` is refused unless `config.eval.env_name` names the
     env explicitly (conflicting config and checkpoint). `allow_unverified` loads a
     checkpoint without its SHA256SUMS (`--allow_unverified`); otherwise such a checkpoint is
-    refused (`integrity.UnverifiedError`).
+    refused (`integrity.UnverifiedError`). `config.replan.n_scratch` must equal the
+    checkpoint's N (ValueError otherwise): a chain started below N from pure noise is not a
+    plan from scratch.
 
     Returns:
       (Checkpoint, evaluation.EvalEnv).
@@ -127,6 +129,15 @@ def load_for_eval(
         mc = dataclasses.replace(loaded.config, matmul_dtype=config.eval.matmul_dtype)
         loaded = loaded._replace(config=mc)
     mc = loaded.config
+    n_s = config.replan.n_scratch
+    if n_s != mc.n_diffusion_steps:
+        raise ValueError(
+            f"config.replan.n_scratch={n_s} but the checkpoint at {checkpoint!r} was trained "
+            f"with N={mc.n_diffusion_steps} diffusion steps; a plan from scratch must start at "
+            f"step N. Set --config.replan.n_scratch={mc.n_diffusion_steps} (and scale N_f, N_p "
+            "and the likelihood steps I with it), or keep N and sample fewer steps with "
+            "--config.replan.sampler=ddim --config.replan.sample_steps=S."
+        )
     env_name = config.eval.env_name or mc.env_name
     if not config.eval.env_name and config.env_name and config.env_name != mc.env_name:
         raise ValueError(

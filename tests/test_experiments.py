@@ -348,6 +348,16 @@ def test_random_pushes_come_from_eval_config(pipeline):
         from_config.load_for_eval(c, workdir)
 
 
+def test_load_for_eval_refuses_a_scratch_chain_shorter_than_the_planners(pipeline):
+    """A planner trained with N steps, evaluated with N_s != N, is refused by name."""
+    workdir = pipeline[0]
+    c = tiny.get_config()
+    from_config.load_for_eval(c, workdir)  # N_s = N = 8: loads
+    c.replan.n_scratch = 4
+    with pytest.raises(ValueError, match=r"n_scratch=4 but .* N=8 .*n_scratch=8"):
+        from_config.load_for_eval(c, workdir)
+
+
 def test_scheduler_options_come_from_eval_and_need_scheduler_mode():
     c = tiny.get_config()
     assert from_config.scheduler_options(c) is None  # mode "map"
