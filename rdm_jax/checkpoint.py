@@ -118,8 +118,29 @@ def latest_step(path: str) -> int | None:
         return mgr.latest_step()
 
 
+# Planners trained and evaluated here that left the package tree to keep it small: name ->
+# a commit whose tree holds rdm_jax/checkpoints/<name> (restore with `git checkout`).
+IN_GIT_HISTORY = {
+    "maze2d-medium": "78cd070",
+    "maze2d-large": "78cd070",
+    "open-box": "fafdbd0",
+    "close-box": "fafdbd0",
+    "close-fridge": "fafdbd0",
+    "walker2d-medium-expert-nopad": "78291ca",
+    "hopper-medium-expert-h64n200": "78291ca",
+    "walker2d-medium-expert-h64n200": "78291ca",
+}
+
+
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
+        name = os.path.basename(os.path.normpath(path))
+        if name in IN_GIT_HISTORY:
+            raise FileNotFoundError(
+                f"No checkpoint at {path!r}: the planner {name!r} is kept in git history, not "
+                f"the tree; restore it with `git checkout {IN_GIT_HISTORY[name]} -- "
+                f"rdm_jax/checkpoints/{name}`."
+            )
         raise FileNotFoundError(f"No checkpoint at {path!r}: the path does not exist.")
     root = checkpoint_root(path)
     with _manager(root) as mgr:

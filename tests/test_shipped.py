@@ -3,6 +3,7 @@
 import dataclasses
 import functools
 import os
+import subprocess
 
 import jax
 import jax.numpy as jnp
@@ -125,3 +126,23 @@ def test_eval_precision_is_a_run_time_choice_with_the_same_weights():
     cfg.eval.matmul_dtype = "float16"
     with pytest.raises(ValueError, match="matmul_dtype 'float16'; expected one of"):
         from_config.load_for_eval(cfg, path)
+
+
+def test_planners_in_git_history_name_their_restore_command(tmp_path):
+    """A planner kept in git history: not in the tree, held by its commit, and a load of
+    its missing folder says how to restore it."""
+    root = os.path.dirname(_ROOT)
+    for name, sha in ckpt.IN_GIT_HISTORY.items():
+        assert name not in _CHECKPOINTS, name
+        tree = subprocess.run(
+            ["git", "-C", root, "ls-tree", "--name-only", sha, f"rdm_jax/checkpoints/{name}/"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+        assert tree, (name, sha)  # the commit's tree holds the planner's step folder
+    missing = tmp_path / "rdm_jax" / "checkpoints" / "maze2d-medium"
+    with pytest.raises(FileNotFoundError, match=r"git checkout 78cd070 -- rdm_jax/checkpoints/"):
+        ckpt.load_checkpoint(str(missing))
+    with pytest.raises(FileNotFoundError, match="the path does not exist"):
+        ckpt.load_checkpoint(str(tmp_path / "not-a-planner"))
