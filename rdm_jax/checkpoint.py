@@ -129,6 +129,7 @@ IN_GIT_HISTORY = {
     "walker2d-medium-expert-nopad": "78291ca",
     "hopper-medium-expert-h64n200": "78291ca",
     "walker2d-medium-expert-h64n200": "78291ca",
+    "hopper-medium-expert-nopad": "04e64db",
 }
 
 
