@@ -135,8 +135,8 @@ IN_GIT_HISTORY = {
 
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
-        name = os.path.basename(os.path.normpath(path))
-        if name in IN_GIT_HISTORY:
+        parent, name = os.path.split(os.path.normpath(path))
+        if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
             raise FileNotFoundError(
                 f"No checkpoint at {path!r}: the planner {name!r} is kept in git history, not "
                 f"the tree; restore it with `git checkout {IN_GIT_HISTORY[name]} -- "
