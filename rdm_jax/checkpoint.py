@@ -133,14 +133,29 @@ IN_GIT_HISTORY = {
 }
 
 
+def history_hint(path: str) -> str | None:
+    """The command that restores a kept planner's folder `.../checkpoints/<name>`, or None.
+
+    Args:
+      path: a planner folder, e.g. "rdm_jax/checkpoints/maze2d-medium".
+
+    Returns:
+      "git checkout <sha> -- rdm_jax/checkpoints/<name>" for a name in `IN_GIT_HISTORY`
+      under a `checkpoints/` folder; None otherwise.
+    """
+    parent, name = os.path.split(os.path.normpath(path))
+    if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
+        return f"git checkout {IN_GIT_HISTORY[name]} -- rdm_jax/checkpoints/{name}"
+    return None
+
+
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
-        parent, name = os.path.split(os.path.normpath(path))
-        if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
+        hint = history_hint(path)
+        if hint:
             raise FileNotFoundError(
-                f"No checkpoint at {path!r}: the planner {name!r} is kept in git history, not "
-                f"the tree; restore it with `git checkout {IN_GIT_HISTORY[name]} -- "
-                f"rdm_jax/checkpoints/{name}`."
+                f"No checkpoint at {path!r}: the planner is kept in git history, not the "
+                f"tree; restore it with `{hint}`."
             )
         raise FileNotFoundError(f"No checkpoint at {path!r}: the path does not exist.")
     root = checkpoint_root(path)

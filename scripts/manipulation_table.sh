@@ -26,7 +26,7 @@ CKPT=rdm_jax/checkpoints/$TASK
 OUT=results/manipulation/$TASK
 # The trained planners live in git history (the tree stays small enough to copy whole).
 if [ "$STAGE" = table ] || [ "$STAGE" = media ]; then
-  [ -d "$CKPT" ] || { echo "$CKPT is not in the tree; restore it with: git checkout fafdbd0 -- $CKPT" >&2; exit 2; }
+  [ -d "$CKPT" ] || { echo "$CKPT is not in the tree; restore it with: $(python -c "from rdm_jax.checkpoint import history_hint; print(history_hint('$CKPT'))")" >&2; exit 2; }
 fi
 cfg=(--config=experiments/configs/manipulation.py --config.env_name="$TASK")
 case "$STAGE" in

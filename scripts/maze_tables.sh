@@ -21,7 +21,7 @@ esac
 q=$((H / 4)); e=$((H / 16)); h2=$((H / 2)); e2=$((H / 8))
 ckpt="rdm_jax/checkpoints/maze2d-$MAZE"
 # The v1 Medium / Large planners live in git history, not in the tree.
-[ -d "$ckpt" ] || { echo "$ckpt is not in the tree; restore it with: git checkout 78cd070 -- $ckpt" >&2; exit 2; }
+[ -d "$ckpt" ] || { echo "$ckpt is not in the tree; restore it with: $(python -c "from rdm_jax.checkpoint import history_hint; print(history_hint('$ckpt'))")" >&2; exit 2; }
 cfg=(--config=experiments/configs/maze2d.py --config.env_name="maze2d-$MAZE"
   --checkpoint="$ckpt" --overwrite)
 if [ "$STAGE" = multi ]; then
