@@ -118,6 +118,26 @@ def load_log(path: str) -> tuple[rollout.EpisodeLog, np.ndarray]:
         return log, z["pairs"]
 
 
+def log_paths(folder: str) -> dict[str, str]:
+    """The episode logs of an evaluate / sweep folder: setting -> path of logs/<setting>.npz.
+
+    Settings come in file-name order.
+
+    Raises:
+      FileNotFoundError: the folder holds no logs/*.npz (the message names the folder).
+    """
+    log_dir = os.path.join(folder, "logs")
+    names = []
+    if os.path.isdir(log_dir):
+        names = sorted(f for f in os.listdir(log_dir) if f.endswith(".npz"))
+    if not names:
+        raise FileNotFoundError(
+            f"No logs/*.npz in {folder!r}; expected a folder written by experiments/evaluate.py "
+            "or experiments/sweep.py."
+        )
+    return {name[: -len(".npz")]: os.path.join(log_dir, name) for name in names}
+
+
 def load_results(out_dir: str) -> dict[str, Any]:
     """Reads {"episodes", "summary", "meta"} from a results folder written by `write_results`."""
     out = {}

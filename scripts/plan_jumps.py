@@ -14,7 +14,6 @@ quantile) jump, the action's norm and change, and how often the episode ends wit
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 
@@ -41,12 +40,8 @@ def main(argv):
     def normalize(x):
         return np.asarray(obs_norm.normalize(jnp.asarray(x)))
 
-    paths = sorted(glob.glob(os.path.join(folder, "logs", "*.npz")))
-    if not paths:
-        raise FileNotFoundError(f"No logs/*.npz under {folder!r}; evaluate with plans logged.")
     tables = {}
-    for path in paths:
-        label = os.path.basename(path)[: -len(".npz")]
+    for label, path in results_io.log_paths(folder).items():
         log, _ = results_io.load_log(path)
         jumps = plan_jumps.plan_jumps(log, normalize, _HORIZON.value)
         tables[label] = plan_jumps.jump_table(jumps)

@@ -10,7 +10,6 @@ leave costs return one step at a time.
 
 from __future__ import annotations
 
-import glob
 import os
 
 import numpy as np
@@ -77,13 +76,9 @@ def folder_goal_stats(folder: str) -> dict[str, dict[str, float | int | None]]:
     Raises:
       FileNotFoundError: the folder has no logs/*.npz.
     """
-    paths = sorted(glob.glob(os.path.join(folder, "logs", "*.npz")))
-    if not paths:
-        raise FileNotFoundError(f"No logs/*.npz in {folder!r}; expected an evaluate folder.")
     out = {}
-    for path in paths:
+    for setting, path in results_io.log_paths(folder).items():
         log, _ = results_io.load_log(path)
-        setting = os.path.splitext(os.path.basename(path))[0]
         out[f"{os.path.normpath(folder)}:{setting}"] = goal_stats(
             np.asarray(log.reward), np.asarray(log.obs)
         )
