@@ -64,3 +64,15 @@ def test_a_log_without_plans_is_refused_with_the_flag_to_set():
     log = _episode()._replace(plan=np.zeros((0, 5, 0, 0), np.float32))
     with pytest.raises(ValueError, match="log_plans=True"):
         plan_jumps.plan_jumps(log)
+
+
+def test_tracking_by_index_averages_the_distance_per_plan_position():
+    log = _episode()._replace(
+        distance=np.array([[np.nan, 1.0, 2.0, 3.0, 9.0]], np.float32),
+        plan_index=np.array([[0, 1, 0, 1, 2]], np.int32),
+    )
+    table = plan_jumps.tracking_by_index(log)
+    # Step 0 has no distance (NaN), step 4 is not alive: index 0 holds t = 2, index 1 t = 1, 3.
+    assert set(table) == {0, 1}
+    assert table[0] == {"steps": 1, "distance": 2.0, "distance_p90": 2.0}
+    assert table[1]["steps"] == 2 and table[1]["distance"] == pytest.approx(2.0)

@@ -112,3 +112,34 @@ def jump_table(jumps: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
             "ends_soon": float(jumps["ends_soon"][m].mean()),
         }
     return out
+
+
+def tracking_by_index(log) -> dict[int, dict[str, float]]:
+    """How closely executed steps follow their plan, by the plan position they were at.
+
+    Uses the distance every episode log carries (`EpisodeLog.distance`: ‖s̄_t − s_t‖ between
+    the state the plan had for step t and the state reached, in the planner's normalized
+    units), so no plans need to be logged. A planner whose plans the inverse dynamics cannot
+    follow shows an error that grows with the plan index.
+
+    Args:
+      log: a numpy EpisodeLog [B, T, ...].
+
+    Returns:
+      {plan index k: {"steps": n, "distance": mean, "distance_p90": 90 % quantile}} over the
+      alive steps whose plan index is k and whose distance is finite (the first step of an
+      episode has none), for every k that occurs.
+    """
+    alive = np.asarray(log.alive).astype(bool)
+    idx = np.asarray(log.plan_index).astype(int)
+    dist = np.asarray(log.distance, np.float64)
+    valid = alive & np.isfinite(dist)
+    out = {}
+    for k in np.unique(idx[valid]):
+        d = dist[valid & (idx == k)]
+        out[int(k)] = {
+            "steps": int(d.size),
+            "distance": float(d.mean()),
+            "distance_p90": float(np.quantile(d, 0.9)),
+        }
+    return out
