@@ -3,7 +3,7 @@
 # generated on the host CPU and their planners (the CPU recipe of experiments/configs/
 # locomotion.py) train on the GPU in a background process session that outlives the first
 # call; the second call, made at once (the machine stays warm ~30 s), waits for them and
-# returns float16 exports of up to four kept steps per planner (two tars per dataset).
+# returns float16 exports of up to four kept steps per planner (tars of two, <dataset>_<k>.tar).
 # Manipulation demos (DATASET = <task>-demos) are not generated there: copy them and their
 # cards into .gpudata/ (ignored; name it in carry) and they train with configs/manipulation.py.
 #   source scripts/gpu_setup.sh && bash scripts/gpu_locomotion.sh start "$OUT" DATASET...
@@ -51,11 +51,12 @@ s = [int(x) for x in sys.stdin.read().split()]
 k = [x for x in s if x % ${KEEP:-20000} == 0 and x >= 40000] or s
 pick = sorted({k[round(i * (len(k) - 1) / 3)] for i in range(4)} | {s[-1]})[-4:]
 print(*(sorted(set(k) | {s[-1]}) if '${EXPORT_ALL:-0}' == '1' else pick))")
-  for st in $steps; do
-    JAX_PLATFORMS=cpu python -c "from rdm_jax import checkpoint as c
-c.export_planner('$W/wd/$ds', '$W/export/$ds/$st', step=$st, dtype='float16')" \
-      >>"$W/logs/export_$ds.log" 2>&1
-  done
+  # On the GPU: orbax refuses to restore a GPU-saved training checkpoint under
+  # JAX_PLATFORMS=cpu ("Topology mismatch"); the float16 exports load anywhere.
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.05 python -c "from rdm_jax import checkpoint as c
+for st in '$steps'.split():
+    c.export_planner('$W/wd/$ds', '$W/export/$ds/' + st, step=int(st), dtype='float16')" \
+    >>"$W/logs/export_$ds.log" 2>&1
   if [ -n "${SCORE_SEEDS:-}" ]; then
     for st in $steps; do
       JAX_PLATFORMS=cpu python -m experiments.evaluate --config="$config" --config.env_name="$env" \
@@ -98,15 +99,18 @@ for ds in "$@"; do
   cp "$W/wd/$ds/train_history.json" "$W/logs/train_history_$ds.json" 2>/dev/null
   if [ -f "$W/done_$ds" ]; then
     mapfile -t st < <(ls "$W/export/$ds" | sort -n)
-    if [ -d "$W/logs/score/$ds" ]; then # return the RETURN_TOP best-scored steps only
+    if [ -n "$(ls "$W/logs/score/$ds" 2>/dev/null)" ]; then # the RETURN_TOP best-scored steps
       mapfile -t st < <(python3 -c "
 import json, os, sys
 d = sys.argv[1]
 s = {f[:-5]: json.load(open(os.path.join(d, f)))[0]['normalized_score_mean'] for f in os.listdir(d)}
 print(*sorted(s, key=s.get, reverse=True)[:${RETURN_TOP:-2}], sep='\\n')" "$W/logs/score/$ds")
     fi
-    tar -C "$W/export/$ds" -cf "$OUT_DIR/${ds}_a.tar" "${st[@]:0:2}"
-    [ ${#st[@]} -gt 2 ] && tar -C "$W/export/$ds" -cf "$OUT_DIR/${ds}_b.tar" "${st[@]:2}"
+    # Two exports (~9 MB) per tar: a returned file must stay under ~11 MB.
+    part=0
+    for ((i = 0; i < ${#st[@]}; i += 2)); do
+      tar -C "$W/export/$ds" -cf "$OUT_DIR/${ds}_$((part++)).tar" "${st[@]:i:2}"
+    done
   fi
 done
 tar -C "$W" -czf "$OUT_DIR/logs.tgz" logs
