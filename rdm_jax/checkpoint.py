@@ -132,6 +132,48 @@ IN_GIT_HISTORY = {
     "hopper-medium-expert-nopad": "04e64db",
 }
 
+# Planners evaluated here whose weights the repository does not hold (trained on a GPU; their
+# exports never reached a commit): name -> (dataset, the training step that was evaluated).
+# All four are the locomotion CPU recipe without padded windows. Their results folders
+# (results/<name>/) record what was measured; `history_hint` gives the commands that train a
+# planner of the same recipe, which matches in distribution, not bit for bit.
+NOT_KEPT = {
+    "hopper-medium-expert-nopad-300k": ("hopper-medium-expert", 300_000),
+    "walker2d-medium-nopad": ("walker2d-medium", 100_000),
+    "walker2d-medium-replay-nopad": ("walker2d-medium-replay", 932_000),
+    "hopper-medium-nopad": ("hopper-medium", 200_000),
+}
+
+
+def retrain_commands(name: str) -> str:
+    """The shell commands that train and export a planner of `NOT_KEPT[name]`'s recipe.
+
+    Args:
+      name: a key of `NOT_KEPT`, e.g. "walker2d-medium-nopad".
+
+    Returns:
+      Three commands joined by " && ": make the dataset, train to the evaluated step without
+      padded windows, export float16 weights to rdm_jax/checkpoints/<name>.
+
+    Raises:
+      KeyError: `name` is not in `NOT_KEPT` (the message lists the names).
+    """
+    if name not in NOT_KEPT:
+        raise KeyError(
+            f"{name!r} is not a planner without kept weights; expected one of {sorted(NOT_KEPT)}."
+        )
+    dataset, step = NOT_KEPT[name]
+    env = dataset.split("-")[0]
+    data, wd = f"workdir/data/{dataset}.hdf5", f"workdir/wd/{name}"
+    return (
+        f"python experiments/make_dataset.py --dataset={dataset} --out={data} && "
+        f"python -m experiments.train --config=experiments/configs/locomotion.py "
+        f"--config.env_name={env} --config.dataset={data} --config.data.use_padding=False "
+        f"--config.train.num_steps={step} --workdir={wd} && "
+        f'python -c "from rdm_jax import checkpoint as c; '
+        f"c.export_planner('{wd}', 'rdm_jax/checkpoints/{name}', step={step}, dtype='float16')\""
+    )
+
 
 def history_hint(path: str) -> str | None:
     """The command that restores a kept planner's folder `.../checkpoints/<name>`, or None.
@@ -141,17 +183,29 @@ def history_hint(path: str) -> str | None:
 
     Returns:
       "git checkout <sha> -- rdm_jax/checkpoints/<name>" for a name in `IN_GIT_HISTORY`
-      under a `checkpoints/` folder; None otherwise.
+      under a `checkpoints/` folder, `retrain_commands(name)` for a name in `NOT_KEPT`;
+      None otherwise.
     """
     parent, name = os.path.split(os.path.normpath(path))
-    if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
+    if os.path.basename(parent) != "checkpoints":
+        return None
+    if name in IN_GIT_HISTORY:
         return f"git checkout {IN_GIT_HISTORY[name]} -- rdm_jax/checkpoints/{name}"
+    if name in NOT_KEPT:
+        return retrain_commands(name)
     return None
 
 
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
         hint = history_hint(path)
+        name = os.path.basename(os.path.normpath(path))
+        if hint and name in NOT_KEPT:
+            raise FileNotFoundError(
+                f"No checkpoint at {path!r}: the repository does not hold this planner's "
+                f"weights (its results are in results/{name}/); train one of the same recipe "
+                f"(not the same floats) with `{hint}`."
+            )
         if hint:
             raise FileNotFoundError(
                 f"No checkpoint at {path!r}: the planner is kept in git history, not the "

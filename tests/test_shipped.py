@@ -146,3 +146,21 @@ def test_planners_in_git_history_name_their_restore_command(tmp_path):
         ckpt.load_checkpoint(str(missing))
     with pytest.raises(FileNotFoundError, match="the path does not exist"):
         ckpt.load_checkpoint(str(tmp_path / "not-a-planner"))
+
+
+def test_planners_without_kept_weights_name_their_results_and_recipe(tmp_path):
+    """A planner whose weights are not kept: not in the tree or in IN_GIT_HISTORY, its
+    results folder exists, and a load of its folder names that folder and the commands
+    that train one of its recipe at the evaluated step."""
+    root = os.path.dirname(_ROOT)
+    for name, (dataset, step) in ckpt.NOT_KEPT.items():
+        assert name not in _CHECKPOINTS and name not in ckpt.IN_GIT_HISTORY, name
+        assert os.path.isdir(os.path.join(root, "results", name)), name
+        cmd = ckpt.retrain_commands(name)
+        assert f"--dataset={dataset} " in cmd and f"--config.train.num_steps={step} " in cmd
+        assert "--config.data.use_padding=False" in cmd and f"checkpoints/{name}'" in cmd
+    missing = tmp_path / "rdm_jax" / "checkpoints" / "walker2d-medium-nopad"
+    with pytest.raises(FileNotFoundError, match=r"results/walker2d-medium-nopad/.*make_dataset"):
+        ckpt.load_checkpoint(str(missing))
+    with pytest.raises(KeyError, match="expected one of"):
+        ckpt.retrain_commands("maze2d-medium")
