@@ -130,13 +130,16 @@ IN_GIT_HISTORY = {
     "hopper-medium-expert-h64n200": "78291ca",
     "walker2d-medium-expert-h64n200": "78291ca",
     "hopper-medium-expert-nopad": "04e64db",
+    "hopper-medium": "a177777",
+    "walker2d-medium": "a177777",
 }
 
 # Planners evaluated here whose weights the repository does not hold (trained on a GPU; their
 # exports never reached a commit): name -> (dataset, the training step that was evaluated).
 # All four are the locomotion CPU recipe without padded windows. Their results folders
 # (results/<name>/) record what was measured; `history_hint` gives the commands that train a
-# planner of the same recipe, which matches in distribution, not bit for bit.
+# planner of the same recipe, which matches in distribution, not bit for bit (three of them
+# trained that way ship as rdm_jax/checkpoints/<dataset>-nopad-cpu).
 NOT_KEPT = {
     "hopper-medium-expert-nopad-300k": ("hopper-medium-expert", 300_000),
     "walker2d-medium-nopad": ("walker2d-medium", 100_000),
