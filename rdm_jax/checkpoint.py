@@ -132,6 +132,7 @@ IN_GIT_HISTORY = {
     "hopper-medium-expert-nopad": "04e64db",
     "hopper-medium": "a177777",
     "walker2d-medium": "a177777",
+    "walker2d-medium-replay": "a177777",
 }
 
 # Planners evaluated here whose weights the repository does not hold (trained on a GPU; their
