@@ -138,7 +138,7 @@ IN_GIT_HISTORY = {
 # Planners evaluated here whose weights the repository does not hold (trained on a GPU; their
 # exports never reached a commit): name -> (dataset, the training step that was evaluated).
 # All four are the locomotion CPU recipe without padded windows. Their results folders
-# (results/<name>/) record what was measured; `history_hint` gives the commands that train a
+# (results/<name>/) record what was measured; `retrain_commands` gives the commands that train a
 # planner of the same recipe, which matches in distribution, not bit for bit (three of them
 # trained that way ship as rdm_jax/checkpoints/<dataset>-nopad-cpu).
 NOT_KEPT = {
@@ -187,29 +187,24 @@ def history_hint(path: str) -> str | None:
 
     Returns:
       "git checkout <sha> -- rdm_jax/checkpoints/<name>" for a name in `IN_GIT_HISTORY`
-      under a `checkpoints/` folder, `retrain_commands(name)` for a name in `NOT_KEPT`;
-      None otherwise.
+      under a `checkpoints/` folder; None otherwise.
     """
     parent, name = os.path.split(os.path.normpath(path))
-    if os.path.basename(parent) != "checkpoints":
-        return None
-    if name in IN_GIT_HISTORY:
+    if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
         return f"git checkout {IN_GIT_HISTORY[name]} -- rdm_jax/checkpoints/{name}"
-    if name in NOT_KEPT:
-        return retrain_commands(name)
     return None
 
 
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
-        hint = history_hint(path)
-        name = os.path.basename(os.path.normpath(path))
-        if hint and name in NOT_KEPT:
+        parent, name = os.path.split(os.path.normpath(path))
+        if name in NOT_KEPT and os.path.basename(parent) == "checkpoints":
             raise FileNotFoundError(
                 f"No checkpoint at {path!r}: the repository does not hold this planner's "
                 f"weights (its results are in results/{name}/); train one of the same recipe "
-                f"(not the same floats) with `{hint}`."
+                f"(not the same floats) with `{retrain_commands(name)}`."
             )
+        hint = history_hint(path)
         if hint:
             raise FileNotFoundError(
                 f"No checkpoint at {path!r}: the planner is kept in git history, not the "
