@@ -20,7 +20,7 @@ import numpy as np
 from absl import app, flags
 from bench_runners import build_trained
 
-from experiments import from_config
+from experiments import quiet_logs
 from rdm_jax import phases, scheduler
 
 # bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats), with this
@@ -49,7 +49,7 @@ def _median_s(fn, *args, n: int = 200) -> float:
 
 def main(argv):
     del argv  # Unused.
-    from_config.quiet_library_logs()
+    quiet_logs.quiet_library_logs()
     b = FLAGS.batch
     env, planner, params, _ = build_trained(
         FLAGS.checkpoint, "gym", 0.03, (0.5, 0.9), "native_batched", 1, FLAGS.setting

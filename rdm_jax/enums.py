@@ -78,6 +78,14 @@ class Segmentation(enum.StrEnum):
     EVAL_GOAL = "eval_goal"
 
 
+# Optional brax `State.info` key: a bool [] (one per row under vmap) saying whether the
+# caller uses this step's result. A batched caller that discards some rows' steps (the
+# scheduler's padding rows) sets it; the host-physics backends (NATIVE, NATIVE_BATCHED)
+# skip the physics of rows marked False, whose next state is then unspecified (their
+# physics state passes through). MJX ignores it. Absent: every row steps.
+PHYSICS_ACTIVE = "physics_active"
+
+
 class PhysicsBackend(enum.StrEnum):
     """The physics engine behind an env (`make(..., backend=...)`); members equal their values.
 

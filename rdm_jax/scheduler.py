@@ -32,9 +32,17 @@ Acting rows. Only the episodes that act in a tick (an RDM episode acts once per 
 ticks, about a third of the slots per tick on the shipped hopper planner) need the action,
 the env step and the next observation and decision. They are gathered to the front and
 run on P/2 rows when they fit there, else on P (`act_envs`; P = S unless `env_slots` is
-set), so a tick's physics host callback steps about as many envs as act, not all S. Every
+set), so a tick's physics host callback steps about as many envs as act, not all S. The
+padding rows of a width (slots that do not act) are marked in their env state's info
+(`enums.PHYSICS_ACTIVE`), so host physics skips them; their results are discarded. Every
 row's math is the same at either width: the 5 × 10 stochastic hopper table's 300 episodes
 came out bit for bit as when every slot stepped (docs/performance.md).
+
+Layout. The while_loop carries every slot leaf flat (1-D), and the acting rows are gathered
+and written back as [S, K] rows. XLA:CPU vectorizes a fused elementwise loop along its
+output's minor dimension only, and plans are [.., H, D] with D the state size (11 for
+hopper): carried in that shape, the fusions that write them (the reverse step with its
+normal draw, the plan starts) ran element by element. The values are the same bit for bit.
 
 Env slots. MJX physics does not get cheaper per env with the batch on a CPU. With
 `env_slots = P < S`, each tick steps at most P acting episodes (round robin over slots,
@@ -61,7 +69,7 @@ from rdm_jax import phases, rollout
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import step as step_lib
-from rdm_jax.enums import StepPhase
+from rdm_jax.enums import PHYSICS_ACTIVE, StepPhase
 from rdm_jax.plan_state import StepWork
 
 KL, DENOISE, DONE = (int(p) for p in (StepPhase.KL, StepPhase.DENOISE, StepPhase.DONE))
@@ -231,7 +239,8 @@ def make_scheduler(
             keep their env state and the `work` of this tick. Each row's math is the
             same whatever the width, so episodes do not depend on it.
             """
-            waited = Slot(slots.env_state, work, slots.episode, slots.alive)
+            # Every leaf as [S, K] rows (`_rows`), gathered and written back row-wise.
+            waited = _rows(Slot(slots.env_state, work, slots.episode, slots.alive))
             rank = jnp.arange(s) if p == s else (jnp.arange(s) - ticks) % s
             order = jnp.argsort(jnp.where(want, rank, s + rank))  # acting slots first
             count = jnp.minimum(want.sum(), p)
@@ -239,15 +248,14 @@ def make_scheduler(
             def acted(w):
                 idx = order[:w]  # [W]
                 take = want[idx]
-                gather = lambda a: a[idx]
-                mine = jax.tree.map(gather, slots)
-                mine_work = jax.tree.map(gather, work)
-                action, pstate, info = finish_all(mine_work)
-                env_state = step_all(mine.env_state, action)
+                mine = _unflat(jax.tree.map(lambda a: a[idx], waited), slot_shapes, w)
+                action, pstate, info = finish_all(mine.work)
+                # Padding rows (not acting) are marked: host physics skips them.
+                env_state = _unmark(step_all(_mark(mine.env_state, take), action))
                 new, entry = settle_all(
-                    params, mine, mine_work, take, action, pstate, info, env_state
+                    params, mine, mine.work, take, action, pstate, info, env_state
                 )
-                out = jax.tree.map(lambda a, b: a.at[idx].set(b), waited, new)
+                out = jax.tree.map(lambda a, b: a.at[idx].set(b), waited, _rows(new))
                 # Acted steps go to (episode, t); other rows get index N and are dropped.
                 row = jnp.where(take, mine.episode, n)
                 t = mine.work.state.t
@@ -258,7 +266,8 @@ def make_scheduler(
             level = jnp.where(
                 count == 0, 0, 1 + sum((count <= w).astype(jnp.int32) for w in act_widths[1:])
             )
-            return jax.lax.switch(level, branches)
+            slots, log = jax.lax.switch(level, branches)
+            return _unflat(slots, slot_shapes), log
 
         def refill(slots, next_episode):
             """Free slots (in slot order) take the next episodes of the queue."""
@@ -273,6 +282,7 @@ def make_scheduler(
             return jnp.any(c.slots.alive) & (c.ticks < max_ticks)
 
         def body(c: _Carry):
+            c = c._replace(slots=_unflat(c.slots, slot_shapes))
             work = c.slots.work
             row_x, row_t, kl_row = rows_all(work)  # [S, 1, H, D], [S, 1], [S]
             in_kl = c.slots.alive & (work.phase == KL)
@@ -297,11 +307,13 @@ def make_scheduler(
             needed = c.needed + kl_passes * in_kl.sum(dtype=jnp.int32)
             needed = needed + passes * in_den.sum(dtype=jnp.int32)
             executed = c.executed + width
-            return _Carry(slots, log, next_episode, c.ticks + 1, needed, executed)
+            return _Carry(_flat(slots), log, next_episode, c.ticks + 1, needed, executed)
 
         first = init_all(params, keys[:s], jnp.arange(s, dtype=jnp.int32))
+        slot_shapes = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), first)
         log = _empty_log(env, planner, params, keys[0], t_max, goal_fn, n)
-        c = jax.lax.while_loop(cond, body, _Carry(first, log, jnp.int32(s), *(jnp.int32(0),) * 3))
+        carry = _Carry(_flat(first), log, jnp.int32(s), *(jnp.int32(0),) * 3)
+        c = jax.lax.while_loop(cond, body, carry)
         stats = ScheduleStats(
             ticks=c.ticks,
             rows_needed=c.needed,
@@ -335,6 +347,45 @@ def make_runner(env, planner, episode_length, goal_fn=None, options=None):
         raise ValueError(f"Unknown scheduler options {unknown}; expected {', '.join(OPTIONS)}.")
     run = make_scheduler(env, planner, episode_length, goal_fn, **options)
     return jax.jit(lambda params, keys: run(params, keys)[0])
+
+
+def _flat(tree):
+    """Every array leaf of `tree` as one flat 1-D array (the while_loop carry's layout).
+
+    XLA:CPU vectorizes an elementwise loop along its output's minor dimension only, and a
+    slot's plans are [.., H, D] with D the state size (11 for hopper). Carried flat, the
+    fusions that write them (the reverse step with its normal draw, the starts, the
+    selects) run over long vectors; the values are the same, only the layout differs.
+    """
+    return jax.tree.map(lambda a: a.reshape(-1), tree)
+
+
+def _mark(env_state, active):
+    """`env_state` with `enums.PHYSICS_ACTIVE` = active [W] in its info (brax States)."""
+    info = getattr(env_state, "info", None)
+    if not isinstance(info, dict):
+        return env_state
+    return env_state.replace(info={**info, PHYSICS_ACTIVE: active})
+
+
+def _unmark(env_state):
+    """`env_state` without the `_mark` key, so its structure is the slots' again."""
+    info = getattr(env_state, "info", None)
+    if not isinstance(info, dict) or PHYSICS_ACTIVE not in info:
+        return env_state
+    return env_state.replace(info={k: v for k, v in info.items() if k != PHYSICS_ACTIVE})
+
+
+def _rows(tree):
+    """Every array leaf of `tree` [R, ...] as [R, K] rows (K the product of the rest)."""
+    return jax.tree.map(lambda a: a.reshape(a.shape[0], -1), tree)
+
+
+def _unflat(tree, like, lead=None):
+    """`_flat` / `_rows`' inverse: the leaves of `tree` reshaped as those of `like` (the
+    same structure; shapes or arrays), with the leading axis `lead` if given."""
+    shape = lambda b: b.shape if lead is None else (lead, *b.shape[1:])
+    return jax.tree.map(lambda a, b: a.reshape(shape(b)), tree, like)
 
 
 def _empty_log(env, planner, params, key, t_max, goal_fn, n):

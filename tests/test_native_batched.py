@@ -132,3 +132,35 @@ def test_walker2d_bit_compatible():
     got = run(new)
     _assert_bits_equal(run(old), got)
     assert np.asarray(got[0]).shape == (3, STEPS, 17)
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["native", "native_batched"])
+def test_inactive_rows_are_not_stepped(pair, which):
+    """`enums.PHYSICS_ACTIVE` False in a row's info: that row's physics state comes back
+    unchanged; the active rows' next states equal an unmarked step bit for bit."""
+    env = pair[which]
+    keys = jax.random.split(jax.random.PRNGKey(13), 5)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(14), (5, 3), minval=-1.0, maxval=1.0)
+    step = jax.jit(jax.vmap(env.step))
+    # A few steps first, so the warm starts are not zero.
+    for _ in range(3):
+        state = step(state, actions)
+    active = np.array([True, False, True, False, False])
+    marked = state.replace(info={**state.info, envs.PHYSICS_ACTIVE: jax.numpy.asarray(active)})
+    got, ref = step(marked, actions), step(state, actions)
+    for field in ("qpos", "qvel", "qacc_warmstart"):
+        g, r, before = (np.asarray(getattr(s.pipeline_state, field)) for s in (got, ref, state))
+        np.testing.assert_array_equal(g[active], r[active])
+        np.testing.assert_array_equal(g[~active], before[~active])
+        assert not np.array_equal(r[~active], before[~active])  # unmarked, they moved
+    np.testing.assert_array_equal(np.asarray(got.obs)[active], np.asarray(ref.obs)[active])
+    # No row active: nothing steps; every row active: the unmarked step.
+    none = state.replace(info={**state.info, envs.PHYSICS_ACTIVE: jax.numpy.zeros(5, bool)})
+    np.testing.assert_array_equal(
+        np.asarray(step(none, actions).pipeline_state.qpos), np.asarray(state.pipeline_state.qpos)
+    )
+    every = state.replace(info={**state.info, envs.PHYSICS_ACTIVE: jax.numpy.ones(5, bool)})
+    np.testing.assert_array_equal(
+        np.asarray(step(every, actions).pipeline_state.qpos), np.asarray(ref.pipeline_state.qpos)
+    )

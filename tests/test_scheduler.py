@@ -7,10 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import toys
+from brax.envs.base import Wrapper
 
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
 from rdm_jax import rollout, scheduler
+from rdm_jax.enums import PHYSICS_ACTIVE
 from rdm_jax.envs import toy
 from rdm_jax.envs.wrappers import InterventionWrapper
 
@@ -116,6 +118,38 @@ def test_scheduler_narrow_ticks_run_the_same_episodes_on_fewer_rows():
         assert int(narrow[s].rows_executed) < int(full[s].rows_executed)
     with pytest.raises(ValueError, match="min_rows"):
         scheduler.make_scheduler(SHIFTED, toys.make("rdm"), T, min_rows=0)
+
+
+class _Skipping(Wrapper):
+    """An env that honours `enums.PHYSICS_ACTIVE` as host physics does, with a vengeance:
+    a row marked inactive gets a NaN next state. Records every mark it sees (host side)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.marks = []
+
+    def step(self, state, action):
+        nxt = self.env.step(state, action)
+        active = state.info.get(PHYSICS_ACTIVE)
+        if active is None:
+            return nxt
+        jax.debug.callback(lambda a: self.marks.append(np.asarray(a)), active)
+        poison = lambda a: (
+            jnp.where(active, a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating) else a
+        )
+        return nxt.replace(
+            obs=poison(nxt.obs), pipeline_state=jax.tree.map(poison, nxt.pipeline_state)
+        )
+
+
+def test_scheduler_uses_no_result_of_a_row_it_marks_inactive():
+    # With fewer acting episodes than the acting width, padding rows are marked inactive;
+    # the episodes must not see their (here NaN) results, and must equal the map runner's
+    # (which marks nothing). DD keeps its plan most steps, so the acting counts vary.
+    env = _Skipping(SHIFTED)
+    _compare("dd", slots=(None, 3), env=env, scratch_interval=4, future_interval=2)
+    marks = np.concatenate([m.ravel() for m in env.marks])
+    assert marks.any() and not marks.all()  # some rows stepped, some were skipped
 
 
 def test_scheduler_reads_traced_knobs():

@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from rdm_jax import tasks
+from rdm_jax.enums import PHYSICS_ACTIVE as PHYSICS_ACTIVE  # the info key host physics reads
 from rdm_jax.enums import PhysicsBackend
 from rdm_jax.tasks import Domain
 

@@ -43,6 +43,7 @@ import mujoco
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from rdm_jax.enums import PHYSICS_ACTIVE
 from rdm_jax.envs.validation import check_action
 
 EPISODE_LENGTH = 1000  # Steps per episode in gym / D4RL; enforced by wrappers, not here.
@@ -200,8 +201,14 @@ class LocomotionEnv(Env):
             healthy &= jnp.all(_in_open_interval(state, spec.healthy_state))
         return healthy
 
-    def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        """Applies `ctrl` [action_size] (already in range) for FRAME_SKIP MuJoCo steps."""
+    def physics_step(
+        self, data: mjx.Data, ctrl: jax.Array, active: jax.Array | None = None
+    ) -> mjx.Data:
+        """Applies `ctrl` [action_size] (already in range) for FRAME_SKIP MuJoCo steps.
+
+        `active` ([] bool or None, `enums.PHYSICS_ACTIVE`) is ignored: MJX steps every row.
+        """
+        del active  # Unused: under vmap, skipping a row would not save work here.
         data = data.replace(ctrl=ctrl)
         return jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(self.sys, d), data)
 
@@ -250,7 +257,7 @@ class LocomotionEnv(Env):
         action = check_action(action, self.action_size, self.name)
         data_before = state.pipeline_state
         ctrl = jnp.clip(action, self._ctrl_low, self._ctrl_high)
-        data = self.physics_step(data_before, ctrl)
+        data = self.physics_step(data_before, ctrl, state.info.get(PHYSICS_ACTIVE))
         x_velocity = (data.qpos[0] - data_before.qpos[0]) / self.dt
         reward_forward = _FORWARD_REWARD_WEIGHT * x_velocity
         reward_ctrl = -_CTRL_COST_WEIGHT * jnp.sum(jnp.square(action))

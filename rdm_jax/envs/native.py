@@ -89,6 +89,7 @@ class _NativeStepper:
         return data
 
     def _run(self, qpos, qvel, warm, ctrl, out, rows) -> None:
+        """Steps `rows` (indices) of the inputs, writing [qpos, qvel, warm start] to `out`."""
         d = self._data()
         nq, nv = self.model.nq, self.model.nv
         for i in rows:
@@ -101,23 +102,35 @@ class _NativeStepper:
             out[i, nq : nq + nv] = d.qvel
             out[i, nq + nv :] = d.qacc_warmstart
 
-    def __call__(self, qpos, qvel, warm, ctrl) -> np.ndarray:
-        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32."""
+    def __call__(self, qpos, qvel, warm, ctrl, active=None) -> np.ndarray:
+        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32.
+
+        `active` [...] bool (or None: all): rows marked False are not stepped; their
+        output is their input state.
+        """
         args = [np.asarray(x, np.float64) for x in (qpos, qvel, warm, ctrl)]
         lead = np.broadcast_shapes(*(x.shape[:-1] for x in args))
         qpos, qvel, warm, ctrl = (
             np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1]) for x in args
         )
         n = qpos.shape[0]
-        out = np.empty((n, self.model.nq + 2 * self.model.nv), np.float64)
-        if n < 2 * self.num_threads:
-            self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, range(n)).result()
+        out = np.concatenate([qpos, qvel, warm], axis=1)
+        rows = _active_rows(active, lead, n)
+        if len(rows) < 2 * self.num_threads:
+            self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, rows).result()
         else:
-            chunks = np.array_split(np.arange(n), self.num_threads)
+            chunks = np.array_split(rows, self.num_threads)
             futures = [self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, c) for c in chunks]
             for f in futures:
                 f.result()
         return out.astype(np.float32).reshape(*lead, -1)
+
+
+def _active_rows(active, lead: tuple, n: int) -> np.ndarray:
+    """[k] int indices of the rows to step: those `active` marks (None: all n)."""
+    if active is None:
+        return np.arange(n)
+    return np.flatnonzero(np.broadcast_to(np.asarray(active, bool), lead).reshape(n))
 
 
 class _BatchStepper:
@@ -157,18 +170,24 @@ class _BatchStepper:
             entry = self._batches[n] = (batch, batch.state.copy(), *views)
         return entry
 
-    def __call__(self, qpos, qvel, warm, ctrl) -> np.ndarray:
-        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32."""
+    def __call__(self, qpos, qvel, warm, ctrl, active=None) -> np.ndarray:
+        """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32.
+
+        `active` [...] bool (or None: all): rows marked False are not stepped; their
+        output is their input state.
+        """
         args = [np.asarray(x) for x in (qpos, qvel, warm, ctrl)]
         lead = np.broadcast_shapes(*(x.shape[:-1] for x in args))
         args = [np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1]) for x in args]
         n = args[0].shape[0]
+        rows = _active_rows(active, lead, n)
         with self._lock:
             batch, reset_rows, *views = self._get(n)
             batch.state[:] = reset_rows
             for view, x in zip(views, args, strict=True):
                 view[:] = x  # float32 -> float64, as `_NativeStepper`'s np.asarray
-            batch.step(nstep=self.frame_skip)
+            if len(rows):
+                batch.step(ids=None if len(rows) == n else rows, nstep=self.frame_skip)
             out = np.concatenate(views[:3], axis=1).astype(np.float32)
         return out.reshape(*lead, -1)
 
@@ -201,17 +220,23 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         """The parent's reset draws qpos / qvel; the state starts with a zero warm start."""
         return NativeData(qpos, qvel, jnp.zeros_like(qvel))
 
-    def physics_step(self, data: NativeData, ctrl: jax.Array) -> NativeData:
-        """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (a `pure_callback`)."""
+    def physics_step(
+        self, data: NativeData, ctrl: jax.Array, active: jax.Array | None = None
+    ) -> NativeData:
+        """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (a `pure_callback`).
+
+        With `active` False ([] bool, `enums.PHYSICS_ACTIVE`) the row is not stepped
+        and `data` comes back unchanged; a batch's callback steps only the active rows.
+        """
         nq, nv = self.mj_model.nq, self.mj_model.nv
         out_shape = jax.ShapeDtypeStruct((nq + 2 * nv,), jnp.float32)
+        args = (data.qpos, data.qvel, data.qacc_warmstart, ctrl)
+        if active is not None:
+            args += (jnp.asarray(active, bool),)
         out = jax.pure_callback(
             self._stepper,
             out_shape,
-            data.qpos,
-            data.qvel,
-            data.qacc_warmstart,
-            ctrl,
+            *args,
             vmap_method="broadcast_all",  # the callback gets [batch, ...] arrays
         )
         return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
