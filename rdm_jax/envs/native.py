@@ -25,6 +25,9 @@ returns the "native" backend's states, observations, rewards and dones bit for b
 It saves the per-env Python work (~8 us an env on a 2-core AMD EPYC) and, at batch 1, the
 hand-off to a worker thread (~20 us); the physics itself (~40 us a hopper env step there)
 is the same, so per tick it costs ~B x that / threads (docs/performance_physics.md).
+Both backends skip the rows a batched caller marks unused (`enums.PHYSICS_ACTIVE` False in
+the state's info; the scheduler marks its padding rows): those rows' physics state comes back
+as it went in.
 `mujoco.rollout` cannot do this: it returns mjSTATE_FULLPHYSICS states, which omit the
 solver warm start that the next step starts from. `mujoco.batch` ships with recent MuJoCo
 (tested with 4.2.0); where it is missing, `make_native_locomotion(..., batched=True)` raises
