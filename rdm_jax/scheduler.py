@@ -60,6 +60,7 @@ pass (the conditional one) though the tick's guided forward runs both for every 
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -378,7 +379,7 @@ def _unmark(env_state):
 
 def _rows(tree):
     """Every array leaf of `tree` [R, ...] as [R, K] rows (K the product of the rest)."""
-    return jax.tree.map(lambda a: a.reshape(a.shape[0], -1), tree)
+    return jax.tree.map(lambda a: a.reshape(a.shape[0], math.prod(a.shape[1:])), tree)
 
 
 def _unflat(tree, like, lead=None):

@@ -223,3 +223,21 @@ def test_scheduler_matches_map_with_a_position_mixing_denoiser(method, kw, repai
                 equal_nan=True,
                 err_msg=f"{method} {kw} {field} slots={s}",
             )
+
+
+def test_flat_layout_round_trips_every_leaf_shape():
+    """The carry's layout helpers: per-slot scalars, plans and zero-size leaves come back
+    with their shapes and values from the flat (1-D) and the row ([S, K]) forms."""
+    tree = {
+        "scalar": jnp.arange(4, dtype=jnp.int32),
+        "plan": jnp.arange(4 * 3 * 2, dtype=jnp.float32).reshape(4, 1, 3, 2),
+        "empty": jnp.zeros((4, 0, 0)),
+    }
+    flat, rows = scheduler._flat(tree), scheduler._rows(tree)
+    assert all(a.ndim == 1 for a in jax.tree.leaves(flat))
+    assert [a.shape for a in jax.tree.leaves(rows)] == [(4, 0), (4, 6), (4, 1)]
+    for packed in (flat, rows):
+        back = scheduler._unflat(packed, tree)
+        jax.tree.map(np.testing.assert_array_equal, back, tree)
+    two = scheduler._unflat(jax.tree.map(lambda a: a[:2], rows), tree, lead=2)
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b[:2]), two, tree)
