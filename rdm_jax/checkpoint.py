@@ -189,16 +189,22 @@ def history_hint(path: str) -> str | None:
       "git checkout <sha> -- rdm_jax/checkpoints/<name>" for a name in `IN_GIT_HISTORY`
       under a `checkpoints/` folder; None otherwise.
     """
-    parent, name = os.path.split(os.path.normpath(path))
-    if name in IN_GIT_HISTORY and os.path.basename(parent) == "checkpoints":
+    name = _shipped_name(path)
+    if name in IN_GIT_HISTORY:
         return f"git checkout {IN_GIT_HISTORY[name]} -- rdm_jax/checkpoints/{name}"
     return None
 
 
+def _shipped_name(path: str) -> str | None:
+    """`<name>` of a folder `.../checkpoints/<name>` (a shipped planner's place), else None."""
+    parent, name = os.path.split(os.path.normpath(path))
+    return name if os.path.basename(parent) == "checkpoints" else None
+
+
 def _resolve_step(path: str, step: int | None) -> tuple[str, int]:
     if not os.path.exists(path):
-        parent, name = os.path.split(os.path.normpath(path))
-        if name in NOT_KEPT and os.path.basename(parent) == "checkpoints":
+        name = _shipped_name(path)
+        if name in NOT_KEPT:
             raise FileNotFoundError(
                 f"No checkpoint at {path!r}: the repository does not hold this planner's "
                 f"weights (its results are in results/{name}/); train one of the same recipe "
