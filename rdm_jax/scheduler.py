@@ -192,7 +192,7 @@ def make_scheduler(
         per_ep = per_episode + (t_max * s if env_slots is not None and env_slots < s else 0)
         max_ticks = per_ep + (0 if s == n else (n - 1) * per_ep // s)
         init_all = jax.vmap(init_slot, in_axes=(None, 0, 0))
-        rows_all = jax.vmap(lambda w: step_lib.row(spec, w))
+        rows_all = jax.vmap(lambda w: step_lib.row(spec, w, flat=True))
         advance_all = jax.vmap(lambda w, x, t, x0: step_lib.advance(spec, params, w, x, t, x0))
         finish_all = jax.vmap(lambda w: step_lib.finish(spec, params, w))
         settle_all = jax.vmap(settle, in_axes=(None,) + (0,) * 7)
@@ -285,7 +285,8 @@ def make_scheduler(
         def body(c: _Carry):
             c = c._replace(slots=_unflat(c.slots, slot_shapes))
             work = c.slots.work
-            row_x, row_t, kl_row = rows_all(work)  # [S, 1, H, D], [S, 1], [S]
+            row_x, row_t, kl_row = rows_all(work)  # [S, H·D], [S, 1], [S]
+            row_x = row_x.reshape(s, 1, *spec_shape)  # [S, 1, H, D]
             in_kl = c.slots.alive & (work.phase == KL)
             in_den = c.slots.alive & (work.phase == DENOISE)
             busy = in_kl | in_den
@@ -311,6 +312,7 @@ def make_scheduler(
             return _Carry(_flat(slots), log, next_episode, c.ticks + 1, needed, executed)
 
         first = init_all(params, keys[:s], jnp.arange(s, dtype=jnp.int32))
+        spec_shape = first.work.update.x.shape[2:]  # (H, D)
         slot_shapes = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), first)
         log = _empty_log(env, planner, params, keys[0], t_max, goal_fn, n)
         carry = _Carry(_flat(first), log, jnp.int32(s), *(jnp.int32(0),) * 3)

@@ -138,16 +138,23 @@ def take_denoise(spec: PlannerSpec, work: StepWork, x0_hat: jax.Array) -> StepWo
     return work._replace(update=rs._replace(x=x, n=n), phase=phase)
 
 
-def row(spec: PlannerSpec, work: StepWork) -> tuple[jax.Array, jax.Array, jax.Array]:
+def row(
+    spec: PlannerSpec, work: StepWork, flat: bool = False
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """This step's next network row: (x [1, H, D], t [1], a likelihood row [] bool).
 
     A likelihood level in phase `KL`, else a reverse step (meaningful in `DENOISE` only).
+    `flat`: x comes as [H·D], the same values. XLA:CPU vectorizes a fused loop along its
+    output's minor dimension only, so a batch of rows selected flat runs over H·D-long
+    vectors instead of D-long ones (the likelihood row's noise draw is fused in).
     """
     x, t = denoise_row(work)
+    shape = (-1,) if flat else x.shape
+    x = x.reshape(shape)
     in_kl = work.phase == KL
     if spec.n_levels:
         xk, tk = kl_row(spec, work)
-        x, t = jnp.where(in_kl, xk, x), jnp.where(in_kl, tk, t)
+        x, t = jnp.where(in_kl, xk.reshape(shape), x), jnp.where(in_kl, tk, t)
     return x, t, in_kl
 
 

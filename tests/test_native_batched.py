@@ -1,6 +1,8 @@
 """Backend "native_batched" (`envs.native.BatchedNativeLocomotionEnv`): bit-compatibility with
 the "native" backend, determinism, vmap = single runs, backend selection and its errors."""
 
+import threading
+
 import jax
 import numpy as np
 import pytest
@@ -164,3 +166,43 @@ def test_inactive_rows_are_not_stepped(pair, which):
     np.testing.assert_array_equal(
         np.asarray(step(every, actions).pipeline_state.qpos), np.asarray(ref.pipeline_state.qpos)
     )
+
+
+def test_two_threads_step_at_once_with_the_same_results(pair):
+    """Callers on two threads (the devices of a sharded run) step batches of the same size
+    concurrently, each on its own `mujoco.batch.Batch`; results equal sequential calls."""
+    stepper = pair[1]._stepper
+    model = pair[1].mj_model
+    rng = np.random.default_rng(0)
+    rows = 4
+    args = [
+        (
+            rng.normal(0, 0.01, (rows, model.nq)).astype(np.float32) + model.qpos0,
+            rng.normal(0, 0.1, (rows, model.nv)).astype(np.float32),
+            np.zeros((rows, model.nv), np.float32),
+            rng.uniform(-1, 1, (rows, model.nu)).astype(np.float32),
+        )
+        for _ in range(2)
+    ]
+    sequential = [stepper(*a) for a in args]
+    barrier = threading.Barrier(2)
+    got = [None, None]
+
+    def work(i):
+        barrier.wait()
+        for _ in range(20):
+            got[i] = stepper(*args[i])
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for g, s in zip(got, sequential, strict=True):
+        np.testing.assert_array_equal(g, s)
+    # A call while another holds a Batch of the size (a step in flight) gets a Batch of its
+    # own instead of waiting, and both go back to the idle ones.
+    held = stepper._take(rows)
+    np.testing.assert_array_equal(stepper(*args[0]), sequential[0])
+    stepper._put(held)
+    assert len(stepper._idle[rows]) >= 2

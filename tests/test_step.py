@@ -118,3 +118,21 @@ def test_the_planners_check_is_plan_kl_of_the_scored_plan():
         spec.model.diffusion, P.denoiser, ob.kl_key, ob.scored[None] + 0.2, spec.config.kl_steps
     )
     assert float(other.mean[0]) != pytest.approx(want, rel=1e-3)
+
+
+def test_a_flat_row_holds_the_same_values():
+    """`row(flat=True)` (the scheduler's layout) is `row`'s x as [H·D], in both phases."""
+    planner = make("rdm")
+    spec = planner.spec
+    state = _plan_state(planner, X_STAR, 3)
+    ob = phases.observe(spec, P, state, X_STAR[3] + 0.3, None)
+    work = step_lib.begin(spec, P, state, ob)
+    assert int(work.phase) == StepPhase.KL
+    for phase in (StepPhase.KL, StepPhase.DENOISE):
+        w = work._replace(phase=jnp.int32(phase))
+        x, t, kl = jax.jit(lambda w: step_lib.row(spec, w))(w)
+        xf, tf, klf = jax.jit(lambda w: step_lib.row(spec, w, flat=True))(w)
+        assert x.shape == (1, H, X_STAR.shape[-1]) and xf.shape == (x.size,)
+        np.testing.assert_array_equal(np.asarray(xf), np.asarray(x).reshape(-1))
+        np.testing.assert_array_equal(np.asarray(tf), np.asarray(t))
+        assert bool(klf) == bool(kl) == (phase == StepPhase.KL)

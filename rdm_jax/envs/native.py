@@ -37,6 +37,7 @@ an ImportError that says so.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import os
 import threading
 
@@ -129,6 +130,16 @@ class _NativeStepper:
         return out.astype(np.float32).reshape(*lead, -1)
 
 
+def _unpack(stepper, packed) -> np.ndarray:
+    """`stepper(qpos, qvel, warm, ctrl, active)` of one packed operand [..., nq + 2 nv + nu + 1]
+    (the last column is 1 for an active row), as `physics_step`'s callback passes it."""
+    x = np.asarray(packed)
+    nq, nv = stepper.model.nq, stepper.model.nv
+    cuts = np.cumsum([nq, nv, nv, stepper.model.nu])
+    qpos, qvel, warm, ctrl, active = np.split(x, cuts, axis=-1)
+    return stepper(qpos, qvel, warm, ctrl, active[..., 0] != 0)
+
+
 def _active_rows(active, lead: tuple, n: int) -> np.ndarray:
     """[k] int indices of the rows to step: those `active` marks (None: all n)."""
     if active is None:
@@ -139,10 +150,12 @@ def _active_rows(active, lead: tuple, n: int) -> np.ndarray:
 class _BatchStepper:
     """Steps batches of (qpos, qvel, warm start, ctrl) with one `mujoco.batch.Batch` call.
 
-    One Batch of n simulations is kept per batch size n seen (a jitted program calls with a
-    fixed n). Every call starts each row from the model's reset state with the given qpos,
-    qvel, warm start and ctrl, so a step is a pure function of its inputs, as in
-    `_NativeStepper` (whose reused MjData differs only in `time`, which these models ignore).
+    Batches of n simulations are kept per batch size n seen (a jitted program calls with a
+    fixed n), one for each call in flight at once: the devices of a sharded run call from
+    their own threads and never wait for each other's step. Every call starts each row from
+    the model's reset state with the given qpos, qvel, warm start and ctrl, so a step is a
+    pure function of its inputs, as in `_NativeStepper` (whose reused MjData differs only in
+    `time`, which these models ignore).
     """
 
     def __init__(self, mj_model: mujoco.MjModel, frame_skip: int, num_threads: int):
@@ -157,21 +170,30 @@ class _BatchStepper:
         self.model = mj_model
         self.frame_skip = frame_skip
         self.num_threads = max(1, num_threads)
-        self._batches: dict[int, tuple] = {}
-        self._lock = threading.Lock()  # a Batch must not be used from two threads at once
+        # Idle Batches per size n. A Batch must not be used from two threads at once, but
+        # callers on different threads (one per device of a sharded run) must not wait for
+        # each other either: each call takes an idle Batch, or builds one, and returns it.
+        self._idle: dict[int, list[tuple]] = {}
+        self._lock = threading.Lock()  # guards `_idle` only, never a step
         # One small batch now, so that a broken install fails at construction, not mid-jit.
-        self._get(1)
+        self._put(self._take(1))
 
-    def _get(self, n: int) -> tuple:
-        """(batch, reset rows [n, nstate], qpos, qvel, warm start, ctrl views) for size n."""
-        entry = self._batches.get(n)
-        if entry is None:
-            # Threads include the caller's; more threads than envs would idle.
-            batch = self._batch_cls(self.model, nsim=n, nthread=min(self.num_threads, n))
-            batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)  # the model's default state
-            views = [batch.bind(f) for f in ("qpos", "qvel", "qacc_warmstart", "ctrl")]
-            entry = self._batches[n] = (batch, batch.state.copy(), *views)
-        return entry
+    def _take(self, n: int) -> tuple:
+        """An idle (batch, reset rows [n, nstate], qpos, qvel, warm start, ctrl views)."""
+        with self._lock:
+            idle = self._idle.setdefault(n, [])
+            if idle:
+                return idle.pop()
+        # Threads include the caller's; more threads than envs would idle.
+        batch = self._batch_cls(self.model, nsim=n, nthread=min(self.num_threads, n))
+        batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)  # the model's default state
+        views = [batch.bind(f) for f in ("qpos", "qvel", "qacc_warmstart", "ctrl")]
+        return (batch, batch.state.copy(), *views)
+
+    def _put(self, entry: tuple) -> None:
+        """Returns a Batch taken with `_take` to the idle ones of its size."""
+        with self._lock:
+            self._idle[entry[0].nsim].append(entry)
 
     def __call__(self, qpos, qvel, warm, ctrl, active=None) -> np.ndarray:
         """[..., nq], [..., nv], [..., nv], [..., nu] -> [..., nq + 2 nv] float32.
@@ -184,14 +206,17 @@ class _BatchStepper:
         args = [np.broadcast_to(x, lead + x.shape[-1:]).reshape(-1, x.shape[-1]) for x in args]
         n = args[0].shape[0]
         rows = _active_rows(active, lead, n)
-        with self._lock:
-            batch, reset_rows, *views = self._get(n)
+        entry = self._take(n)
+        try:
+            batch, reset_rows, *views = entry
             batch.state[:] = reset_rows
             for view, x in zip(views, args, strict=True):
                 view[:] = x  # float32 -> float64, as `_NativeStepper`'s np.asarray
             if len(rows):
                 batch.step(ids=None if len(rows) == n else rows, nstep=self.frame_skip)
             out = np.concatenate(views[:3], axis=1).astype(np.float32)
+        finally:
+            self._put(entry)
         return out.reshape(*lead, -1)
 
 
@@ -233,13 +258,15 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         """
         nq, nv = self.mj_model.nq, self.mj_model.nv
         out_shape = jax.ShapeDtypeStruct((nq + 2 * nv,), jnp.float32)
-        args = (data.qpos, data.qvel, data.qacc_warmstart, ctrl)
-        if active is not None:
-            args += (jnp.asarray(active, bool),)
+        flag = jnp.ones((1,), jnp.float32) if active is None else jnp.asarray(active)[None]
+        # One operand, not five: each operand of a callback costs a host transfer (~30 us
+        # on a 2-core AMD EPYC), about as much as the Python of a whole batch step.
+        parts = (data.qpos, data.qvel, data.qacc_warmstart, ctrl, flag)
+        packed = jnp.concatenate([jnp.asarray(x, jnp.float32) for x in parts], axis=-1)
         out = jax.pure_callback(
-            self._stepper,
+            functools.partial(_unpack, self._stepper),
             out_shape,
-            *args,
+            packed,
             vmap_method="broadcast_all",  # the callback gets [batch, ...] arrays
         )
         return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
