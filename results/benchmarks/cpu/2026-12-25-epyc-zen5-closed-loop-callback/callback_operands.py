@@ -8,12 +8,15 @@ operand, each returning [32, 18] zeros. Prints microseconds per callback (median
     callback_operands.py
 """
 
-import statistics
-import time
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+sys.path.insert(0, os.path.join(os.getcwd(), "benchmarks"))
+from planner_configs import median_after_warmup
 
 OUT = jax.ShapeDtypeStruct((32, 18), jnp.float32)
 
@@ -24,13 +27,8 @@ def _zeros(*args):
 
 
 def _median_us(fn, *args, n=50):
-    jax.block_until_ready(fn(*args))
-    runs = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - t0)
-    return 1e6 * statistics.median(runs)
+    """Median microseconds of `n` calls of `fn(*args)` after a warm-up (the benchmarks' rule)."""
+    return 1e6 * median_after_warmup(lambda: jax.block_until_ready(fn(*args)), n)
 
 
 @jax.jit
