@@ -1,6 +1,7 @@
 """Backend "native_batched" (`envs.native.BatchedNativeLocomotionEnv`): bit-compatibility with
 the "native" backend, determinism, vmap = single runs, backend selection and its errors."""
 
+import ctypes
 import threading
 
 import jax
@@ -206,3 +207,36 @@ def test_two_threads_step_at_once_with_the_same_results(pair):
     np.testing.assert_array_equal(stepper(*args[0]), sequential[0])
     stepper._put(held)
     assert len(stepper._idle[rows]) >= 2
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_steps_turn_off_the_bindings_timer_and_keep_a_users(pair, which):
+    """A native step sets `mjcb_time` back to NULL while it holds the Python bindings' own
+    timer, and leaves a timer set with `set_mjcb_time` alone."""
+    timer = native._DEFAULT_TIMER
+    if timer._slot is None:
+        pytest.fail("libmujoco's mjcb_time was not found next to the mujoco package")
+    stepper = pair[which]._stepper
+    model = pair[which].mj_model
+    args = (
+        model.qpos0[None].astype(np.float32),
+        np.zeros((1, model.nv), np.float32),
+        np.zeros((1, model.nv), np.float32),
+        np.zeros((1, model.nu), np.float32),
+    )
+    import mujoco
+
+    timer._slot.value = timer._default  # as the bindings leave it
+    before = stepper(*args)
+    assert timer._slot.value is None
+    # A C function, as `mujoco.batch` accepts no Python callbacks (ctypes keeps it alive).
+    users_timer = ctypes.CFUNCTYPE(ctypes.c_double)(lambda: 0.0)
+    mujoco.set_mjcb_time(users_timer)
+    try:
+        users = timer._slot.value
+        assert users not in (None, timer._default)
+        np.testing.assert_array_equal(stepper(*args), before)  # timing never changes a state
+        assert timer._slot.value == users
+    finally:
+        mujoco.set_mjcb_time(None)
+        timer._slot.value = None

@@ -25,9 +25,11 @@ returns the "native" backend's states, observations, rewards and dones bit for b
 It saves the per-env Python work (~8 us an env on a 2-core AMD EPYC) and, at batch 1, the
 hand-off to a worker thread (~20 us); the physics itself (~40 us a hopper env step there)
 is the same, so per tick it costs ~B x that / threads (docs/performance_physics.md).
-Both backends skip the rows a batched caller marks unused (`enums.PHYSICS_ACTIVE` False in
-the state's info; the scheduler marks its padding rows): those rows' physics state comes back
-as it went in.
+Both backends turn off the stage timer that MuJoCo's Python bindings install for
+`mjData.timer` (`_DefaultTimer`: ~30 % of a hopper step on a 2-core AMD EPYC; a timer set
+with `mujoco.set_mjcb_time` is kept). Both skip the rows a batched caller marks unused
+(`enums.PHYSICS_ACTIVE` False in the state's info; the scheduler marks its padding rows):
+those rows' physics state comes back as it went in.
 `mujoco.rollout` cannot do this: it returns mjSTATE_FULLPHYSICS states, which omit the
 solver warm start that the next step starts from. `mujoco.batch` ships with recent MuJoCo
 (tested with 4.2.0); where it is missing, `make_native_locomotion(..., batched=True)` raises
@@ -37,7 +39,9 @@ an ImportError that says so.
 from __future__ import annotations
 
 import concurrent.futures
+import ctypes
 import functools
+import glob
 import os
 import threading
 
@@ -51,6 +55,62 @@ from rdm_jax.enums import PhysicsBackend
 from rdm_jax.envs import locomotion
 
 _STACK_BYTES = 64 * 1024 * 1024  # C stack of the stepping threads
+
+
+class _DefaultTimer:
+    """Turns off the per-stage timer that MuJoCo's Python bindings install (see `drop`).
+
+    `mj_step` reads the clock through the global `mjcb_time` callback around every stage of
+    the pipeline (for `mjData.timer` profiling). MuJoCo itself leaves `mjcb_time` NULL (no
+    timing); the Python bindings set it to their own steady-clock function (MuJoCo 4.2.0 on
+    import; newer sources whenever an `MjData` is created while it is NULL). On a 2-core AMD
+    EPYC VM those clock reads were 29 % of a hopper step inside `mujoco.batch` (15.3 against
+    10.9 us an `mj_step`, the same states bit for bit). The native backends therefore set
+    `mjcb_time` back to NULL before they step, but only while it holds the bindings' own
+    timer: a timer installed with `mujoco.set_mjcb_time` is left alone. `mjData.timer` then
+    stays zero.
+    """
+
+    def __init__(self):
+        self._slot = None  # ctypes view of libmujoco's global `mjcb_time`, or None
+        self._default = None  # address of the bindings' timer function
+        lib = self._libmujoco()
+        if lib is None:
+            return  # no library found where the wheel keeps it: leave timing as it is
+        slot = ctypes.c_void_p.in_dll(lib, "mjcb_time")
+        if mujoco.get_mjcb_time() is not None:
+            return  # a user's timer is installed, so the bindings' own address is unknown
+        saved = slot.value
+        if saved is None:  # bindings that install their timer with the first MjData
+            mujoco.MjData(mujoco.MjModel.from_xml_string("<mujoco/>"))
+            self._default = slot.value
+            slot.value = saved
+        else:  # installed on import: NULL unless `set_mjcb_time` is used
+            self._default = saved
+        if self._default is not None:
+            self._slot = slot
+
+    @staticmethod
+    def _libmujoco():
+        """The loaded MuJoCo library of the `mujoco` package, or None."""
+        folder = os.path.dirname(mujoco.__file__)
+        for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+            for path in sorted(glob.glob(os.path.join(folder, pattern))):
+                try:
+                    lib = ctypes.CDLL(path)  # the already-loaded copy: same globals
+                    ctypes.c_void_p.in_dll(lib, "mjcb_time")
+                    return lib
+                except (OSError, ValueError):
+                    continue
+        return None
+
+    def drop(self) -> None:
+        """Sets `mjcb_time` to NULL if it holds the bindings' default timer (~1 us)."""
+        if self._slot is not None and self._slot.value == self._default:
+            self._slot.value = None
+
+
+_DEFAULT_TIMER = _DefaultTimer()
 
 
 @struct.dataclass
@@ -120,6 +180,7 @@ class _NativeStepper:
         n = qpos.shape[0]
         out = np.concatenate([qpos, qvel, warm], axis=1)
         rows = _active_rows(active, lead, n)
+        _DEFAULT_TIMER.drop()  # at every call: some bindings re-install it with an MjData
         if len(rows) < 2 * self.num_threads:
             self._pool.submit(self._run, qpos, qvel, warm, ctrl, out, rows).result()
         else:
@@ -207,6 +268,7 @@ class _BatchStepper:
         n = args[0].shape[0]
         rows = _active_rows(active, lead, n)
         entry = self._take(n)
+        _DEFAULT_TIMER.drop()
         try:
             batch, reset_rows, *views = entry
             batch.state[:] = reset_rows
