@@ -68,7 +68,10 @@ _MIN_ROWS = flags.DEFINE_integer(
 _RUNNERS = flags.DEFINE_list("runners", ["scheduler", "map", "vmap"], "Runners to time.")
 _PHYSICS = flags.DEFINE_enum("physics", "gym", ["gym", "gym_lite", "fast"], "Hopper physics.")
 _BACKEND = flags.DEFINE_enum(
-    "backend", "mjx", list(BACKENDS), "Physics backend (envs.make): mjx, native, native_batched."
+    "backend",
+    "mjx",
+    list(BACKENDS),
+    "Physics backend (envs.make): mjx, native, native_batched, native_ffi.",
 )
 _THREADS = flags.DEFINE_integer(
     "threads", None, "Native backends: stepping threads (default: the CPU count)."

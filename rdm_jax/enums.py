@@ -93,16 +93,23 @@ class PhysicsBackend(enum.StrEnum):
     a host callback (hopper / walker2d; CPU), a vmapped batch stepped in a Python loop over
     threads. NATIVE_BATCHED: NATIVE's results bit for bit, a vmapped batch stepped in one
     `mujoco.batch` call (MuJoCo's C++ batch stepper; recent MuJoCo, tested with 4.2.0).
+    NATIVE_FFI: NATIVE's results bit for bit, the physics an XLA FFI call into a C++
+    handler built on first use (no Python per step; CPU programs; a C++17 compiler).
     """
 
     MJX = "mjx"
     NATIVE = "native"
     NATIVE_BATCHED = "native_batched"
+    NATIVE_FFI = "native_ffi"
 
     @property
     def is_native(self) -> bool:
         """Whether the physics runs in MuJoCo's C library on the host (locomotion only)."""
-        return self in (PhysicsBackend.NATIVE, PhysicsBackend.NATIVE_BATCHED)
+        return self in (
+            PhysicsBackend.NATIVE,
+            PhysicsBackend.NATIVE_BATCHED,
+            PhysicsBackend.NATIVE_FFI,
+        )
 
 
 def parse(cls: type[E], value: str, what: str) -> E:

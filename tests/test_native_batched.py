@@ -1,13 +1,15 @@
-"""Backend "native_batched" (`envs.native.BatchedNativeLocomotionEnv`): bit-compatibility with
-the "native" backend, determinism, vmap = single runs, backend selection and its errors."""
+"""Backends "native_batched" (`envs.native.BatchedNativeLocomotionEnv`) and "native_ffi"
+(`envs.native_ffi.FfiNativeLocomotionEnv`): bit-compatibility with the "native" backend,
+determinism, vmap = single runs, skipped rows, backend selection and its errors. The
+FFI handler's own build and errors: tests/test_native_ffi.py."""
 
 import ctypes
-import threading
 
 import jax
 import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_wrappers
+from threads import run_at_once  # tests/ is on sys.path
 
 from rdm_jax import envs
 from rdm_jax.envs import PhysicsBackend, native
@@ -15,13 +17,17 @@ from rdm_jax.envs import PhysicsBackend, native
 STEPS = 30  # random actions topple the hopper within this, so contacts and dones are covered
 
 
-@pytest.fixture(scope="module")
-def pair():
-    """(native, native_batched) hoppers; 2 threads, so a batch of 4 is split over threads."""
-    return (
-        native.make_native_locomotion("hopper", num_threads=2),
-        native.make_native_locomotion("hopper", num_threads=2, batched=True),
-    )
+@pytest.fixture(scope="module", params=["native_batched", "native_ffi"])
+def pair(request):
+    """(native, the other backend) hoppers; the native one (and native_batched) on 2
+    threads, so a batch of 4 is split over threads; native_ffi steps on the caller's."""
+    other = envs.make("hopper", backend=request.param, num_threads=_threads(request.param))
+    return native.make_native_locomotion("hopper", num_threads=2), other
+
+
+def _threads(backend: str) -> int:
+    """Stepping threads for a backend: 2 where a batch can be split, 1 for native_ffi."""
+    return 1 if backend == "native_ffi" else 2
 
 
 def _episode(env, key):
@@ -114,11 +120,14 @@ def test_make_selects_the_backend():
     assert type(env) is native.NativeLocomotionEnv and env.backend == "native"
     assert envs.make("hopper").backend == "mjx"
     assert envs.parse_backend("native_batched") is PhysicsBackend.NATIVE_BATCHED
-    assert envs.BACKENDS == ("mjx", "native", "native_batched")
+    assert envs.BACKENDS == ("mjx", "native", "native_batched", "native_ffi")
+    env = envs.make("hopper", backend="native_ffi")
+    assert type(env).__name__ == "FfiNativeLocomotionEnv" and env.backend == "native_ffi"
 
 
 def test_bad_backend_names_the_value_and_the_choices():
-    with pytest.raises(ValueError, match=r"backend='warp'.*'mjx', 'native', 'native_batched'"):
+    choices = r"'mjx', 'native', 'native_batched', 'native_ffi'"
+    with pytest.raises(ValueError, match=rf"backend='warp'.*{choices}"):
         envs.make("hopper", backend="warp")
     with pytest.raises(ValueError, match="native-batched"):
         envs.parse_backend("native-batched")
@@ -126,10 +135,11 @@ def test_bad_backend_names_the_value_and_the_choices():
         envs.make("maze2d-umaze", backend="native_batched")
 
 
-def test_walker2d_bit_compatible():
-    """Walker2d (6 actuators) through both native steppers, B = 3."""
+@pytest.mark.parametrize("backend", ["native_batched", "native_ffi"])
+def test_walker2d_bit_compatible(backend):
+    """Walker2d (6 actuators) through the native steppers, B = 3."""
     old = native.make_native_locomotion("walker2d", num_threads=2)
-    new = native.make_native_locomotion("walker2d", num_threads=2, batched=True)
+    new = envs.make("walker2d", backend=backend, num_threads=_threads(backend))
     keys = jax.random.split(jax.random.PRNGKey(2), 3)
     run = lambda env: jax.jit(jax.vmap(lambda k: _episode(env, k)))(keys)
     got = run(new)
@@ -137,7 +147,7 @@ def test_walker2d_bit_compatible():
     assert np.asarray(got[0]).shape == (3, STEPS, 17)
 
 
-@pytest.mark.parametrize("which", [0, 1], ids=["native", "native_batched"])
+@pytest.mark.parametrize("which", [0, 1], ids=["native", "other"])
 def test_inactive_rows_are_not_stepped(pair, which):
     """`enums.PHYSICS_ACTIVE` False in a row's info: that row's physics state comes back
     unchanged; the active rows' next states equal an unmarked step bit for bit."""
@@ -169,11 +179,12 @@ def test_inactive_rows_are_not_stepped(pair, which):
     )
 
 
-def test_two_threads_step_at_once_with_the_same_results(pair):
+def test_two_threads_step_at_once_with_the_same_results():
     """Callers on two threads (the devices of a sharded run) step batches of the same size
     concurrently, each on its own `mujoco.batch.Batch`; results equal sequential calls."""
-    stepper = pair[1]._stepper
-    model = pair[1].mj_model
+    env = native.make_native_locomotion("hopper", num_threads=2, batched=True)
+    stepper = env._stepper
+    model = env.mj_model
     rng = np.random.default_rng(0)
     rows = 4
     args = [
@@ -186,19 +197,13 @@ def test_two_threads_step_at_once_with_the_same_results(pair):
         for _ in range(2)
     ]
     sequential = [stepper(*a) for a in args]
-    barrier = threading.Barrier(2)
     got = [None, None]
 
     def work(i):
-        barrier.wait()
         for _ in range(20):
             got[i] = stepper(*args[i])
 
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    run_at_once(work)
     for g, s in zip(got, sequential, strict=True):
         np.testing.assert_array_equal(g, s)
     # A call while another holds a Batch of the size (a step in flight) gets a Batch of its
@@ -209,15 +214,16 @@ def test_two_threads_step_at_once_with_the_same_results(pair):
     assert len(stepper._idle[rows]) >= 2
 
 
-@pytest.mark.parametrize("which", [0, 1])
-def test_steps_turn_off_the_bindings_timer_and_keep_a_users(pair, which):
+@pytest.mark.parametrize("batched", [False, True], ids=["native", "native_batched"])
+def test_steps_turn_off_the_bindings_timer_and_keep_a_users(batched):
     """A native step sets `mjcb_time` back to NULL while it holds the Python bindings' own
     timer, and leaves a timer set with `set_mjcb_time` alone."""
     timer = native._DEFAULT_TIMER
     if timer._slot is None:
         pytest.fail("libmujoco's mjcb_time was not found next to the mujoco package")
-    stepper = pair[which]._stepper
-    model = pair[which].mj_model
+    env = native.make_native_locomotion("hopper", num_threads=1, batched=batched)
+    stepper = env._stepper
+    model = env.mj_model
     args = (
         model.qpos0[None].astype(np.float32),
         np.zeros((1, model.nv), np.float32),

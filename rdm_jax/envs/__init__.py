@@ -48,7 +48,9 @@ def make(
         device) or, for hopper / walker2d, "native" (MuJoCo's C library through a host
         callback; CPU only, the cross-check of MJX's physics; see `envs.native`) or
         "native_batched" (the same, bit for bit, with a vmapped batch stepped in one
-        `mujoco.batch` call: the fast CPU choice for batched episodes).
+        `mujoco.batch` call) or "native_ffi" (the same, bit for bit, as an XLA FFI call
+        into C++ built on first use: the fastest CPU choice; needs a C++17 compiler and
+        num_threads 1; see `envs.native_ffi`).
       check_finite_actions: wrap the env in `wrappers.FiniteActionCheck`, whose `step`
         raises `ValueError` (under `jit`: a `JaxRuntimeError` with the same message) on an
         action with a NaN/inf entry. Off by default: it costs a host callback per step
@@ -74,7 +76,8 @@ def make(
             from rdm_jax.envs import native
 
             batched = backend == PhysicsBackend.NATIVE_BATCHED
-            env = native.make_native_locomotion(base, batched=batched, **kwargs)
+            ffi = backend == PhysicsBackend.NATIVE_FFI
+            env = native.make_native_locomotion(base, batched=batched, ffi=ffi, **kwargs)
         else:
             from rdm_jax.envs import locomotion
 

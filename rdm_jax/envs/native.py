@@ -289,6 +289,7 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
     """
 
     _stepper_cls = _NativeStepper  # steps a batch: [..., nq], [..., nv] x 2, [..., nu]
+    _calling_thread_only = False  # True: a call steps on the thread that makes it
 
     def __init__(
         self,
@@ -297,8 +298,19 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         reset_noise_scale: float = 5e-3,
         num_threads: int | None = None,
     ):
+        if self._calling_thread_only and num_threads not in (None, 1):
+            raise ValueError(
+                f"backend {self.backend.value!r} steps a call's rows on the XLA thread that "
+                f"makes it, so num_threads must be 1 or None; got {num_threads!r}. For "
+                "several cores, run one host device per core (sharding.shard_batched)."
+            )
         super().__init__(name, physics, reset_noise_scale)
-        self.num_threads = int(num_threads or os.cpu_count() or 1)
+        default = 1 if self._calling_thread_only else os.cpu_count() or 1
+        self.num_threads = int(num_threads or default)
+        self._make_stepper()
+
+    def _make_stepper(self) -> None:
+        """Builds what `_physics_call` steps with (here a `_stepper_cls` stepper)."""
         self._stepper = self._stepper_cls(self.mj_model, locomotion.FRAME_SKIP, self.num_threads)
 
     @property
@@ -325,13 +337,17 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
         # on a 2-core AMD EPYC), about as much as the Python of a whole batch step.
         parts = (data.qpos, data.qvel, data.qacc_warmstart, ctrl, flag)
         packed = jnp.concatenate([jnp.asarray(x, jnp.float32) for x in parts], axis=-1)
-        out = jax.pure_callback(
+        out = self._physics_call(packed, out_shape)
+        return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
+
+    def _physics_call(self, packed: jax.Array, out_shape: jax.ShapeDtypeStruct) -> jax.Array:
+        """The host callback: packed [..., nq + 2 nv + nu + 1] -> [..., nq + 2 nv] float32."""
+        return jax.pure_callback(
             functools.partial(_unpack, self._stepper),
             out_shape,
             packed,
             vmap_method="broadcast_all",  # the callback gets [batch, ...] arrays
         )
-        return NativeData(out[..., :nq], out[..., nq : nq + nv], out[..., nq + nv :])
 
 
 class BatchedNativeLocomotionEnv(NativeLocomotionEnv):
@@ -354,6 +370,7 @@ def make_native_locomotion(
     reset_noise_scale: float = 5e-3,
     num_threads: int | None = None,
     batched: bool = False,
+    ffi: bool = False,
 ) -> NativeLocomotionEnv:
     """A native-physics hopper / walker2d (see the module doc).
 
@@ -364,14 +381,23 @@ def make_native_locomotion(
       num_threads: threads stepping a batch (default: the CPU count).
       batched: a `BatchedNativeLocomotionEnv` (one `mujoco.batch` call per batched step;
         backend "native_batched") instead of a `NativeLocomotionEnv`.
+      ffi: a `native_ffi.FfiNativeLocomotionEnv` (an XLA FFI call into C++; backend
+        "native_ffi"; num_threads must be 1 or None). Not with `batched`.
 
     Raises:
       ValueError: unknown name or physics.
       ImportError: `batched` on a MuJoCo without `mujoco.batch`.
+      RuntimeError: `ffi` without a C++ compiler, or its build failed.
     """
     if name not in locomotion.SPECS:
         raise ValueError(
             f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
         )
+    if batched and ffi:
+        raise ValueError("make_native_locomotion: pick one of batched=True and ffi=True.")
+    if ffi:
+        from rdm_jax.envs import native_ffi
+
+        return native_ffi.FfiNativeLocomotionEnv(name, physics, reset_noise_scale, num_threads)
     cls = BatchedNativeLocomotionEnv if batched else NativeLocomotionEnv
     return cls(name, physics, reset_noise_scale, num_threads)
