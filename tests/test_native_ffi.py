@@ -107,3 +107,17 @@ def test_the_handler_turns_off_the_bindings_timer(env):
     first = np.asarray(step(state, actions).pipeline_state.qpos)
     assert timer._slot.value is None
     np.testing.assert_array_equal(np.asarray(step(state, actions).pipeline_state.qpos), first)
+
+
+def test_an_unusable_cache_folder_falls_back_to_the_temporary_one(tmp_path, monkeypatch):
+    """$RDM_JAX_CACHE under a file cannot be made: the build goes under the temporary
+    directory instead; a folder passed explicitly is not replaced."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("RDM_JAX_CACHE", str(blocker / "cache"))
+    monkeypatch.setattr(native_ffi.tempfile, "tempdir", str(tmp_path / "tmp"))
+    os.makedirs(tmp_path / "tmp")
+    path = native_ffi.build()
+    assert path.startswith(str(tmp_path / "tmp")) and os.path.getsize(path) > 0
+    with pytest.raises(OSError):
+        native_ffi.build(str(blocker / "cache"))

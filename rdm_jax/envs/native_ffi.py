@@ -90,7 +90,8 @@ def _mujoco_library() -> str:
 
 
 def _cache_dir() -> str:
-    """Where built handlers are kept: $RDM_JAX_CACHE, else ~/.cache/rdm_jax."""
+    """Where built handlers are kept: $RDM_JAX_CACHE, else ~/.cache/rdm_jax (`build` falls
+    back to a folder under the system's temporary directory if that cannot be made)."""
     return os.environ.get("RDM_JAX_CACHE") or os.path.join(
         os.path.expanduser("~"), ".cache", "rdm_jax"
     )
@@ -118,7 +119,13 @@ def build(cache_dir: str | None = None) -> str:
         )
     ).hexdigest()[:16]
     folder = cache_dir or _cache_dir()
-    os.makedirs(folder, exist_ok=True)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        if cache_dir:  # a folder the caller asked for: say so rather than build elsewhere
+            raise
+        folder = os.path.join(tempfile.gettempdir(), f"rdm_jax-{os.getuid()}")
+        os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"native_step-{key}.so")
     if os.path.exists(path):
         return path
