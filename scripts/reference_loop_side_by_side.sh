@@ -5,7 +5,8 @@
 #   bash scripts/reference_loop_side_by_side.sh [out]
 # TORCH_PYTHON: an interpreter with torch, numpy, gymnasium and mujoco (default
 # .venv-torch/bin/python); CORE: the core to pin to (default 1); ROUNDS (default 3);
-# STEPS: env steps per episode, episodes end earlier on a fall (default 200).
+# STEPS: env steps per episode, episodes end earlier on a fall (default 200); BACKEND: our
+# physics backend (default native_batched; native_ffi needs a C++ compiler).
 # Writes ours_b{1,64}_r<r>.json, reference_b{1,64}_r<r>.json, summary.json, TABLE.md and
 # meta.json into out (the runs' logs go to a temporary folder). ~12 min on a 2-core EPYC.
 set -euo pipefail
@@ -22,7 +23,7 @@ set_=results/hopper-medium-expert/sweep/stochastic_table/meta.json:rdm-f0.122-s0
 weights="$logs/weights.npz"
 python benchmarks/reference_loop_dump.py --checkpoint="$ck" --out="$weights"
 ours=(taskset -c "$core" python benchmarks/bench_runners.py --checkpoint="$ck" --setting="$set_"
-  --backend=native_batched --runners=map,scheduler --steps="$steps" --threads=1)
+  --backend="${BACKEND:-native_batched}" --runners=map,scheduler --steps="$steps" --threads=1)
 ref=(taskset -c "$core" "$tp" benchmarks/reference_loop.py --weights="$weights" --setting="$set_"
   --steps="$steps" --threads=1)
 for r in $(seq 1 "${ROUNDS:-3}"); do

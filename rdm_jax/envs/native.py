@@ -26,8 +26,8 @@ It saves the per-env Python work (~8 us an env on a 2-core AMD EPYC) and, at bat
 hand-off to a worker thread (~20 us); the physics itself (~40 us a hopper env step there)
 is the same, so per tick it costs ~B x that / threads (docs/performance_physics.md).
 Both backends turn off the stage timer that MuJoCo's Python bindings install for
-`mjData.timer` (`_DefaultTimer`: ~30 % of a hopper step on a 2-core AMD EPYC; a timer set
-with `mujoco.set_mjcb_time` is kept). Both skip the rows a batched caller marks unused
+`mjData.timer` (`_DefaultTimer`: 26-38 % of a hopper step on a 2-core AMD EPYC; a timer
+set with `mujoco.set_mjcb_time` is kept). Both skip the rows a batched caller marks unused
 (`enums.PHYSICS_ACTIVE` False in the state's info; the scheduler marks its padding rows):
 those rows' physics state comes back as it went in.
 `mujoco.rollout` cannot do this: it returns mjSTATE_FULLPHYSICS states, which omit the
@@ -64,11 +64,11 @@ class _DefaultTimer:
     the pipeline (for `mjData.timer` profiling). MuJoCo itself leaves `mjcb_time` NULL (no
     timing); the Python bindings set it to their own steady-clock function (MuJoCo 4.2.0 on
     import; newer sources whenever an `MjData` is created while it is NULL). On a 2-core AMD
-    EPYC VM those clock reads were 29 % of a hopper step inside `mujoco.batch` (15.3 against
-    10.9 us an `mj_step`, the same states bit for bit). The native backends therefore set
-    `mjcb_time` back to NULL before they step, but only while it holds the bindings' own
-    timer: a timer installed with `mujoco.set_mjcb_time` is left alone. `mjData.timer` then
-    stays zero.
+    EPYC VM those clock reads took 26-38 % of a hopper step inside `mujoco.batch`, with the
+    same states bit for bit (docs/performance.md, "Physics as an XLA FFI call"). The native
+    backends therefore set `mjcb_time` back to NULL before they step, but only while it
+    holds the bindings' own timer: a timer installed with `mujoco.set_mjcb_time` is left
+    alone. `mjData.timer` then stays zero.
     """
 
     def __init__(self):
