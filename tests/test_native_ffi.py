@@ -63,8 +63,8 @@ def test_failed_build_shows_the_compiler_output(tmp_path, monkeypatch):
 def test_threads_other_than_one_are_refused():
     with pytest.raises(ValueError, match="num_threads must be 1 or None; got 4"):
         envs.make("hopper", backend="native_ffi", num_threads=4)
-    with pytest.raises(ValueError, match="pick one of batched=True and ffi=True"):
-        native.make_native_locomotion("hopper", batched=True, ffi=True)
+    with pytest.raises(ValueError, match="Unknown locomotion env 'ant'"):
+        native_ffi.make_ffi_locomotion("ant")
 
 
 def test_a_wrong_row_width_is_an_error_not_a_crash(env):

@@ -72,12 +72,15 @@ def make(
             "use 'mjx'."
         )
     if base in LOCOMOTION_ENVS:
-        if backend.is_native:
+        if backend == PhysicsBackend.NATIVE_FFI:
+            from rdm_jax.envs import native_ffi
+
+            env = native_ffi.make_ffi_locomotion(base, **kwargs)
+        elif backend.is_native:
             from rdm_jax.envs import native
 
             batched = backend == PhysicsBackend.NATIVE_BATCHED
-            ffi = backend == PhysicsBackend.NATIVE_FFI
-            env = native.make_native_locomotion(base, batched=batched, ffi=ffi, **kwargs)
+            env = native.make_native_locomotion(base, batched=batched, **kwargs)
         else:
             from rdm_jax.envs import locomotion
 

@@ -364,13 +364,20 @@ class BatchedNativeLocomotionEnv(NativeLocomotionEnv):
         return PhysicsBackend.NATIVE_BATCHED
 
 
+def check_name(name: str) -> None:
+    """Raises ValueError unless `name` is a locomotion env with native physics."""
+    if name not in locomotion.SPECS:
+        raise ValueError(
+            f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
+        )
+
+
 def make_native_locomotion(
     name: str,
     physics: str = "gym",
     reset_noise_scale: float = 5e-3,
     num_threads: int | None = None,
     batched: bool = False,
-    ffi: bool = False,
 ) -> NativeLocomotionEnv:
     """A native-physics hopper / walker2d (see the module doc).
 
@@ -381,23 +388,11 @@ def make_native_locomotion(
       num_threads: threads stepping a batch (default: the CPU count).
       batched: a `BatchedNativeLocomotionEnv` (one `mujoco.batch` call per batched step;
         backend "native_batched") instead of a `NativeLocomotionEnv`.
-      ffi: a `native_ffi.FfiNativeLocomotionEnv` (an XLA FFI call into C++; backend
-        "native_ffi"; num_threads must be 1 or None). Not with `batched`.
 
     Raises:
       ValueError: unknown name or physics.
       ImportError: `batched` on a MuJoCo without `mujoco.batch`.
-      RuntimeError: `ffi` without a C++ compiler, or its build failed.
     """
-    if name not in locomotion.SPECS:
-        raise ValueError(
-            f"Unknown locomotion env {name!r}; expected one of {sorted(locomotion.SPECS)}."
-        )
-    if batched and ffi:
-        raise ValueError("make_native_locomotion: pick one of batched=True and ffi=True.")
-    if ffi:
-        from rdm_jax.envs import native_ffi
-
-        return native_ffi.FfiNativeLocomotionEnv(name, physics, reset_noise_scale, num_threads)
+    check_name(name)
     cls = BatchedNativeLocomotionEnv if batched else NativeLocomotionEnv
     return cls(name, physics, reset_noise_scale, num_threads)

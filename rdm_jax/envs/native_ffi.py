@@ -12,7 +12,8 @@ unchanged, as in the other native backends.
 Why: a Python callback pays for the GIL, `pure_callback`'s argument conversion and NumPy
 work on every call. In a batch-64 scheduler tick on a 2-core AMD EPYC, the physics
 callback took ~1.6 ms of which ~0.7 ms was not MuJoCo (docs/performance.md, "Physics as
-an XLA FFI call"). Here a call costs the MuJoCo steps and a few microseconds.
+an XLA FFI call"). With this backend the handler's own code was 0.07 % of such a run's
+profile samples; the rest of a call is MuJoCo's.
 
 What it needs and where it runs:
 - A C++17 compiler (`$CXX`, else `c++`, `g++` or `clang++` on PATH). The handler is built
@@ -190,3 +191,21 @@ class FfiNativeLocomotionEnv(native.NativeLocomotionEnv):
         """The FFI call: packed [..., nq + 2 nv + nu + 1] -> [..., nq + 2 nv] float32."""
         call = jax.ffi.ffi_call(TARGET, out_shape, vmap_method="broadcast_all")
         return call(packed, stepper=np.int64(self._handle))
+
+
+def make_ffi_locomotion(
+    name: str,
+    physics: str = "gym",
+    reset_noise_scale: float = 5e-3,
+    num_threads: int | None = None,
+) -> FfiNativeLocomotionEnv:
+    """A native-physics hopper / walker2d stepped by the FFI handler (backend "native_ffi").
+
+    Args: as `native.make_native_locomotion`; num_threads must be 1 or None.
+
+    Raises:
+      ValueError: unknown name or physics, or num_threads other than 1 / None.
+      RuntimeError: no C++ compiler, or the handler's build failed.
+    """
+    native.check_name(name)
+    return FfiNativeLocomotionEnv(name, physics, reset_noise_scale, num_threads)
