@@ -42,7 +42,8 @@ class Task:
       disturbances: the `eval.disturbance` values it allows besides "none" (manipulation's
         mid-episode grasp and hinge disturbances).
       pushes: random qvel pushes (`eval.push_prob`) exist for it (MJX mazes and locomotion).
-      native_physics: the `native` / `native_batched` physics backends exist for it.
+      native_physics: the native MuJoCo backends (`native`, `native_batched`, `native_ffi`) exist
+        for it.
       goal_dims: the observation dims on which arrival at a goal is judged (mazes: the
         position (0, 1), as D4RL's reward tests ‖xy − goal‖ <= 0.5); () = every dim.
     """
