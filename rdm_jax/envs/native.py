@@ -325,7 +325,7 @@ class NativeLocomotionEnv(locomotion.LocomotionEnv):
     def physics_step(
         self, data: NativeData, ctrl: jax.Array, active: jax.Array | None = None
     ) -> NativeData:
-        """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (a `pure_callback`).
+        """FRAME_SKIP native `mj_step`s of `ctrl` [action_size] (`_physics_call`: a callback).
 
         With `active` False ([] bool, `enums.PHYSICS_ACTIVE`) the row is not stepped
         and `data` comes back unchanged; a batch's callback steps only the active rows.
