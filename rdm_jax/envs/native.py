@@ -57,6 +57,20 @@ from rdm_jax.envs import locomotion
 _STACK_BYTES = 64 * 1024 * 1024  # C stack of the stepping threads
 
 
+def libmujoco_path() -> str | None:
+    """Path of the MuJoCo library the `mujoco` package loaded (it exports `mjcb_time`), or
+    None where none is found next to the package."""
+    folder = os.path.dirname(mujoco.__file__)
+    for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+        for path in sorted(glob.glob(os.path.join(folder, pattern))):
+            try:
+                ctypes.c_void_p.in_dll(ctypes.CDLL(path), "mjcb_time")
+                return path
+            except (OSError, ValueError):
+                continue
+    return None
+
+
 class _DefaultTimer:
     """Turns off the per-stage timer that MuJoCo's Python bindings install (see `drop`).
 
@@ -74,9 +88,10 @@ class _DefaultTimer:
     def __init__(self):
         self._slot = None  # ctypes view of libmujoco's global `mjcb_time`, or None
         self._default = None  # address of the bindings' timer function
-        lib = self._libmujoco()
-        if lib is None:
+        path = libmujoco_path()
+        if path is None:
             return  # no library found where the wheel keeps it: leave timing as it is
+        lib = ctypes.CDLL(path)  # the already-loaded copy: the same globals
         slot = ctypes.c_void_p.in_dll(lib, "mjcb_time")
         if mujoco.get_mjcb_time() is not None:
             return  # a user's timer is installed, so the bindings' own address is unknown
@@ -90,24 +105,15 @@ class _DefaultTimer:
         if self._default is not None:
             self._slot = slot
 
-    @staticmethod
-    def _libmujoco():
-        """The loaded MuJoCo library of the `mujoco` package, or None."""
-        folder = os.path.dirname(mujoco.__file__)
-        for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
-            for path in sorted(glob.glob(os.path.join(folder, pattern))):
-                try:
-                    lib = ctypes.CDLL(path)  # the already-loaded copy: same globals
-                    ctypes.c_void_p.in_dll(lib, "mjcb_time")
-                    return lib
-                except (OSError, ValueError):
-                    continue
-        return None
-
     def drop(self) -> None:
         """Sets `mjcb_time` to NULL if it holds the bindings' default timer (~1 us)."""
         if self._slot is not None and self._slot.value == self._default:
             self._slot.value = None
+
+    @property
+    def default(self) -> int | None:
+        """Address of the bindings' timer function (None where it was not found)."""
+        return self._default
 
 
 _DEFAULT_TIMER = _DefaultTimer()

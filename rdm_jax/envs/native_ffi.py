@@ -83,11 +83,11 @@ def _compiler() -> str:
 
 def _mujoco_library() -> str:
     """Path of the `mujoco` wheel's shared library (the one the bindings loaded)."""
-    lib = native._DefaultTimer._libmujoco()
-    if lib is None:
+    path = native.libmujoco_path()
+    if path is None:
         folder = os.path.dirname(mujoco.__file__)
         raise RuntimeError(f"no MuJoCo shared library (libmujoco*) found in {folder!r}.")
-    return lib._name
+    return path
 
 
 def _cache_dir() -> str:
@@ -174,12 +174,10 @@ class FfiNativeLocomotionEnv(native.NativeLocomotionEnv):
 
     def _make_stepper(self) -> None:
         """The handler's stepper: a copy of the model and its mjData, kept by the library."""
-        lib = load()
-        native._DEFAULT_TIMER.drop()
-        timer = native._DEFAULT_TIMER._default  # None where the slot was not found
         # The handler drops the bindings' default timer itself before every call.
+        timer = native._DEFAULT_TIMER.default
         self._handle = int(
-            lib.rdm_native_stepper_new(self.mj_model._address, locomotion.FRAME_SKIP, timer)
+            load().rdm_native_stepper_new(self.mj_model._address, locomotion.FRAME_SKIP, timer)
         )
 
     @property
