@@ -363,3 +363,88 @@ def test_parse_cpuinfo_names_family_model_and_fast_path_flags():
     env = dict(info, backend="cpu", cpu_count=2)
     line = next(x for x in ht.env_lines(env) if x.startswith("- CPU:"))
     assert line.startswith("- CPU: AMD EPYC (family 25, model 1; avx2, fma), 2 cores")
+
+
+def _reference_json(decisions, wall, forwards, ret, episodes, threads=1, setting="s"):
+    """A reference_loop.py JSON with one row (decisions over `wall` s, `forwards` calls)."""
+    counts = dict(keep=decisions - 2, future=1, scratch=1)
+    row = dict(
+        impl="torch_reference_loop",
+        episodes=episodes,
+        steps=decisions // episodes,
+        wall_s=wall,
+        cpu_s=wall,
+        cpu_over_wall=1.0,
+        env_steps=decisions,
+        env_steps_per_s=decisions / wall,
+        decisions=decisions,
+        decisions_per_s=decisions / wall,
+        decision_counts=counts,
+        kl_checks=decisions - 1,
+        network_calls=forwards,
+        forwards=forwards,
+        forwards_per_decision=forwards / decisions,
+        ms_per_forward=1e3 * wall / forwards,
+        episode_steps=[decisions // episodes] * episodes,
+        mean_return=ret,
+        threads=threads,
+    )
+    return dict(env=dict(threads=threads), setting=setting, parity={}, rows=[row])
+
+
+def _ours_json(decisions, wall, runner="scheduler", devices=1):
+    """A bench_runners.py JSON with one row of `runner` (decisions over `wall` s)."""
+    row = dict(
+        runner=runner,
+        env_steps=decisions,
+        wall_s=wall,
+        cpu_s=[wall],
+        forwards_executed=6 * decisions,
+        forwards_needed=5 * decisions,
+        compile_s=1.0,
+        mean_return=1.0,
+        devices=devices,
+    )
+    return dict(env={}, rows=[row])
+
+
+def test_reference_loop_table_merges_processes_run_at_once(tmp_path):
+    import reference_loop_table as rlt
+
+    # Two processes at once: 3,200 decisions each in 20 s and 25 s -> 6,400 in 25 s (256/s);
+    # one process of 6,400 in 40 s (160/s); ours 6,400 in 1.6 s (4,000/s): 15.6x and 25x.
+    parts = [
+        _reference_json(3200, 20.0, 16000, 500.0, 16),
+        _reference_json(3200, 25.0, 17000, 530.0, 16),
+    ]
+    for p, part in enumerate(parts):
+        (tmp_path / f"reference_split_b64_r1_p{p}.json").write_text(json.dumps(part))
+    one = _reference_json(6400, 40.0, 33000, 515.0, 32, threads=2)
+    (tmp_path / "reference_b64_r1.json").write_text(json.dumps(one))
+    (tmp_path / "ours_b64_r1.json").write_text(json.dumps(_ours_json(6400, 1.6, devices=2)))
+    merged = rlt.merge_parts(parts)["rows"][0]
+    assert merged["decisions"] == 6400 and merged["wall_s"] == 25.0
+    assert merged["decisions_per_s"] == 256.0 and merged["forwards"] == 33000
+    assert merged["mean_return"] == 515.0 and merged["processes"] == 2
+    assert merged["decision_counts"] == dict(keep=6396, future=2, scratch=2)
+    sides = rlt.summarize(str(tmp_path))
+    split = sides["reference_split"]["64"]["median"]
+    assert split["scheduler"]["ratio_median"] == pytest.approx(4000 / 256)
+    single = sides["reference"]["64"]["median"]
+    assert single["scheduler"]["ratio_median"] == pytest.approx(4000 / 160)
+    table = rlt.table(sides)
+    assert "| 2 processes at once, 1 thread each | 64 | scheduler | 4000 | 256 | 15.62×" in table
+    assert "| one process, 2 threads | 64 | scheduler | 4000 | 160 | 25.00×" in table
+
+
+def test_reference_loop_table_rejects_parts_that_do_not_match():
+    import reference_loop_table as rlt
+
+    a = _reference_json(100, 1.0, 500, 1.0, 1)
+    with pytest.raises(ValueError, match="at least one part"):
+        rlt.merge_parts([])
+    with pytest.raises(ValueError, match="different settings"):
+        rlt.merge_parts([a, _reference_json(100, 1.0, 500, 1.0, 1, setting="other")])
+    two_rows = dict(a, rows=a["rows"] * 2)
+    with pytest.raises(ValueError, match=r"\[1, 2\] rows"):
+        rlt.merge_parts([a, two_rows])
