@@ -2,16 +2,26 @@
 
 Times, on the current process's CPU, the scheduler over B episodes of the shipped hopper
 planner at a recorded RDM setting, and the pieces of its tick alone: the guided network
-call of B rows (2B forwards), the env step of all B envs (native physics host callback),
-and a [B, 1, H, D] normal draw; and XLA:CPU's erf_inv (the normal transform) on the same
+call of B rows (2B forwards), the env step of all B envs (`--backend`'s physics), and a
+[B, 1, H, D] normal draw; and XLA:CPU's erf_inv (the normal transform) on the same
 11,264 numbers in shapes whose minor dimension is 11 (the plans' D) or a multiple of 16.
 
+The run's floor: what the sweep would take if a tick cost only its network call and every
+network call did useful work (rows needed / 2B full-width calls), plus one env step per
+decision at the batch-B step's cost per env. A run at the floor has no scheduling, no
+likelihood or reverse-step math and no idle rows; the network and the physics are the
+same programs as in the run.
+
   taskset -c 0 python benchmarks/profile_scheduler_tick.py --batch=32
+  taskset -c 1 python benchmarks/profile_scheduler_tick.py --batch=64 --backend=native_ffi \
+      --json=OUT.json
 """
 
 from __future__ import annotations
 
+import json
 import statistics
+import sys
 import time
 
 import jax
@@ -21,9 +31,10 @@ from absl import app, flags
 from bench_runners import build_trained
 
 from experiments import quiet_logs
-from rdm_jax import phases, scheduler
+from rdm_jax import phases, provenance, scheduler
 
-# bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats), with this
+# bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats, --backend;
+# --json writes the timings there), with this
 # benchmark's defaults: one device's block of the batch-64 run at the table's RDM setting.
 FLAGS = flags.FLAGS
 for _name, _default in (
@@ -32,6 +43,7 @@ for _name, _default in (
     ("setting", "results/hopper-medium-expert/sweep/stochastic_table/meta.json:rdm-f0.122-s0.282"),
     ("checkpoint", "rdm_jax/checkpoints/hopper-medium-expert"),
     ("repeats", 3),
+    ("backend", "native_batched"),
 ):
     FLAGS.set_default(_name, _default)
 
@@ -52,33 +64,67 @@ def main(argv):
     quiet_logs.quiet_library_logs()
     b = FLAGS.batch
     env, planner, params, _ = build_trained(
-        FLAGS.checkpoint, "gym", 0.03, (0.5, 0.9), "native_batched", 1, FLAGS.setting
+        FLAGS.checkpoint, "gym", 0.03, (0.5, 0.9), FLAGS.backend, 1, FLAGS.setting
     )
     spec = planner.spec
     keys = jax.random.split(jax.random.PRNGKey(0), b)
     run = scheduler.make_scheduler(env, planner, FLAGS.steps).lower(params, keys).compile()
-    walls = []
-    for _ in range(FLAGS.repeats):
-        t0 = time.perf_counter()
-        log, stats = jax.block_until_ready(run(params, keys))
-        walls.append(time.perf_counter() - t0)
-    ticks = int(stats.ticks)
-    decisions = int(np.asarray(log.alive).sum())
-    print(
-        f"scheduler B={b}: {statistics.median(walls):.3f} s, {ticks} ticks, "
-        f"{1e3 * statistics.median(walls) / ticks:.2f} ms/tick, {decisions / ticks:.1f} "
-        "decisions/tick"
-    )
     h, d = spec.horizon, spec.model.config.transition_dim
     x = jax.random.normal(jax.random.PRNGKey(1), (b, h, d))  # [B, H, D]
     t = jnp.full((b,), 3, jnp.int32)
     kl = jnp.zeros((b,), bool).at[: b // 3].set(True)
     net = jax.jit(lambda p, x, t, kl: phases.model_x0(spec, p, x, t, kl))
-    print(f"network, {b} rows guided: {1e3 * _median_s(net, params, x, t, kl):.2f} ms")
     env_state = jax.jit(jax.vmap(env.reset))(keys)
     step = jax.jit(jax.vmap(env.step))
     action = jnp.zeros((b, env.action_size))
-    print(f"env step, {b} envs: {1e3 * _median_s(step, env_state, action):.2f} ms")
+    # Each repeat: the run, then its pieces right after it (the VM's speed drifts).
+    rows = []
+    for _ in range(FLAGS.repeats):
+        t0 = time.perf_counter()
+        log, stats = jax.block_until_ready(run(params, keys))
+        wall = time.perf_counter() - t0
+        net_s = _median_s(net, params, x, t, kl)
+        step_s = _median_s(step, env_state, action)
+        rows.append(dict(wall_s=wall, network_call_s=net_s, env_step_s=step_s))
+    ticks = int(stats.ticks)
+    decisions = int(np.asarray(log.alive).sum())
+    needed, executed = int(stats.rows_needed), int(stats.rows_executed)
+    for r in rows:
+        r["floor_network_s"] = needed / (spec.passes * b) * r["network_call_s"]
+        r["floor_physics_s"] = decisions * r["env_step_s"] / b
+        r["floor_s"] = r["floor_network_s"] + r["floor_physics_s"]
+        r["run_over_floor"] = r["wall_s"] / r["floor_s"]
+    med = lambda k: statistics.median(r[k] for r in rows)
+    wall = med("wall_s")
+    print(
+        f"scheduler B={b}: {wall:.3f} s, {ticks} ticks, {1e3 * wall / ticks:.2f} ms/tick, "
+        f"{decisions / ticks:.1f} decisions/tick, {decisions / wall:.0f} decisions/s; forwards "
+        f"needed {needed}, executed {executed}"
+    )
+    print(f"network, {b} rows guided: {1e3 * med('network_call_s'):.2f} ms")
+    print(f"env step, {b} envs ({FLAGS.backend}): {1e3 * med('env_step_s'):.2f} ms")
+    print(
+        f"floor: {med('floor_s'):.3f} s ({med('floor_network_s'):.3f} network for the needed "
+        f"forwards, {med('floor_physics_s'):.3f} physics), {decisions / med('floor_s'):.0f} "
+        f"decisions/s; the run takes {med('run_over_floor'):.2f}x the floor"
+    )
+    if FLAGS.json:
+        out = dict(
+            batch=b,
+            steps=FLAGS.steps,
+            backend=FLAGS.backend,
+            setting=FLAGS.setting,
+            checkpoint=FLAGS.checkpoint,
+            ticks=ticks,
+            decisions=decisions,
+            forwards_needed=needed,
+            forwards_executed=executed,
+            repeats=rows,
+            median={k: med(k) for k in rows[0]},
+            meta=provenance.provenance(sys.argv),
+        )
+        with open(FLAGS.json, "w") as f:
+            json.dump(out, f, indent=1)
     normal = jax.jit(jax.vmap(lambda k: jax.random.normal(k, (1, h, d))))
     print(f"normal draw [{b}, 1, {h}, {d}]: {1e6 * _median_s(normal, keys):.0f} us")
     u = jax.random.uniform(jax.random.PRNGKey(2), (b * h * d,), minval=-0.99, maxval=0.99)
