@@ -263,6 +263,38 @@ class ConvTranspose1d(nn.Module):
         return y + bias
 
 
-def _dense(features: int, fan_in: int, dtype: Any, name: str | None = None) -> nn.Dense:
+def _dense(
+    features: int, fan_in: int, dtype: Any, name: str | None = None, matmul_dtype: Any = None
+) -> nn.Dense:
+    """`nn.Dense` [..., fan_in] -> [..., features] with PyTorch's init.
+
+    `matmul_dtype` (e.g. bfloat16): the matmul's operands are rounded to it and summed in
+    float32 (`_matmul`); the parameters, the bias add and the output stay in `dtype`.
+    """
     init = _torch_uniform(fan_in)
-    return nn.Dense(features, dtype=dtype, kernel_init=init, bias_init=init, name=name)
+    kw = {} if matmul_dtype is None else dict(dot_general=_RoundedDot(matmul_dtype))
+    return nn.Dense(features, dtype=dtype, kernel_init=init, bias_init=init, name=name, **kw)
+
+
+class _RoundedDot:
+    """A `dot_general` for `nn.Dense` whose operands are rounded to `matmul_dtype` and whose
+    products are summed in float32 (a hashable callable, as Module attributes must be)."""
+
+    def __init__(self, matmul_dtype: Any):
+        self.matmul_dtype = jnp.dtype(matmul_dtype)
+
+    def __call__(self, lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+        del preferred_element_type  # Always a float32 sum.
+        return lax.dot_general(
+            lhs.astype(self.matmul_dtype),
+            rhs.astype(self.matmul_dtype),
+            dimension_numbers,
+            precision=precision,
+            preferred_element_type=jnp.float32,
+        )
+
+    def __eq__(self, other):
+        return isinstance(other, _RoundedDot) and other.matmul_dtype == self.matmul_dtype
+
+    def __hash__(self):
+        return hash((_RoundedDot, self.matmul_dtype))

@@ -25,7 +25,7 @@ from rdm_jax import schedule as schedule_lib
 from rdm_jax.enums import Architecture, Condition, parse
 
 CONDITIONS = tuple(c.value for c in Condition)
-# ModelConfig.matmul_dtype -> the networks' matmul_dtype (None: convs in float32).
+# ModelConfig.matmul_dtype -> the networks' matmul_dtype (None: float32 matmuls).
 MATMUL_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}
 ARCHITECTURES = tuple(a.value for a in Architecture)
 
@@ -67,9 +67,10 @@ class ModelConfig:
     architecture: Architecture = Architecture.UNET
     mlp_width: int = 512  # hidden width of the MLP denoiser's residual blocks.
     mlp_depth: int = 3  # residual blocks of the MLP denoiser.
-    # Operand precision of the U-Net's convolutions: "float32", or "bfloat16" (operands
-    # rounded to bf16, sums in f32; everything else stays f32). A run-time choice, not part
-    # of the weights: a float32-trained checkpoint samples with either (BUILD_NOTES.md).
+    # Operand precision of the denoiser's big matmuls (the U-Net's convolutions; the MLP's
+    # input, residual-block and output layers): "float32", or "bfloat16" (operands rounded
+    # to bf16, sums in f32; everything else stays f32). A run-time choice, not part of the
+    # weights: a float32-trained checkpoint samples with either (BUILD_NOTES.md).
     matmul_dtype: str = "float32"
 
     def __post_init__(self):
@@ -92,11 +93,6 @@ class ModelConfig:
             )
         if self.architecture == Architecture.UNET:
             networks.check_horizon(self.horizon, self.dim_mults)
-        elif self.matmul_dtype != "float32":
-            raise ValueError(
-                f"matmul_dtype {self.matmul_dtype!r} applies to the U-Net's convolutions; the "
-                f"{self.architecture.value!r} denoiser expects 'float32'."
-            )
 
     @property
     def transition_dim(self) -> int:
@@ -230,6 +226,7 @@ def _denoiser(config: ModelConfig) -> networks.TemporalUnet | networks.Trajector
             width=config.mlp_width,
             depth=config.mlp_depth,
             cond_dim=config.cond_dim,
+            matmul_dtype=MATMUL_DTYPES[config.matmul_dtype],
         )
     return networks.TemporalUnet(
         horizon=config.horizon,

@@ -229,6 +229,10 @@ class TrajectoryMLP(nn.Module):
     depth: int = 3  # number of residual blocks.
     cond_dim: int = 0
     dtype: Any = jnp.float32
+    # Operand dtype of the input, residual-block and output matmuls (e.g. jnp.bfloat16:
+    # operands rounded to it, sums in float32; the embeddings, norms and adds stay float32);
+    # None: float32 throughout.
+    matmul_dtype: Any = None
 
     @nn.compact
     def __call__(
@@ -250,14 +254,15 @@ class TrajectoryMLP(nn.Module):
         batch = x.shape[0]
         flat = x.astype(dt).reshape(batch, -1)  # [B, H·D]
         h = jnp.concatenate([flat, emb], axis=-1)
-        h = _dense(self.width, h.shape[-1], dt, "in")(h)  # [B, width]
+        md = self.matmul_dtype
+        h = _dense(self.width, h.shape[-1], dt, "in", md)(h)  # [B, width]
         for i in range(self.depth):  # Static structure, unrolled at trace time.
             z = nn.LayerNorm(dtype=dt, name=f"block_{i}_norm")(h)
             z = z + _dense(self.width, emb.shape[-1], dt, f"block_{i}_emb")(mish(emb))
-            z = mish(_dense(self.width, self.width, dt, f"block_{i}_0")(z))
-            h = h + _dense(self.width, self.width, dt, f"block_{i}_1")(z)
+            z = mish(_dense(self.width, self.width, dt, f"block_{i}_0", md)(z))
+            h = h + _dense(self.width, self.width, dt, f"block_{i}_1", md)(z)
         h = nn.LayerNorm(dtype=dt, name="out_norm")(h)
-        out = _dense(flat.shape[-1], self.width, dt, "out")(h)
+        out = _dense(flat.shape[-1], self.width, dt, "out", md)(h)
         return out.reshape(x.shape).astype(x.dtype)  # [B, H, D]
 
 

@@ -473,3 +473,40 @@ def test_bf16_matmul_unet_is_close_to_float32_with_the_same_params(tiny):
     np.testing.assert_allclose(flipped, got[::-1], rtol=1e-6, atol=1e-6)
     err = float(jnp.max(jnp.abs(got - expected)))
     assert 0 < err < 0.05 * float(jnp.max(jnp.abs(expected))), err
+
+
+# ------------------------------------------------------- bf16 MLP operands (matmul_dtype)
+
+MLP = dict(horizon=8, transition_dim=3, dim=8, width=32, depth=2, cond_dim=1)
+
+
+def test_bf16_matmul_dense_is_the_f32_dense_of_rounded_operands():
+    x, w, b = _normal(10, (4, 48)), _normal(11, (48, 24)), _normal(12, (24,))
+    params = {"params": {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}}
+    exact = layers._dense(24, 48, jnp.float32).apply(params, jnp.asarray(x))
+    rounded = _bf16_rounded(x) @ _bf16_rounded(w) + b
+    got = layers._dense(24, 48, jnp.float32, matmul_dtype=jnp.bfloat16).apply(
+        params, jnp.asarray(x)
+    )
+    assert got.dtype == jnp.float32
+    np.testing.assert_allclose(got, rounded, rtol=1e-5, atol=1e-5)
+    assert float(jnp.max(jnp.abs(got - exact))) > 1e-3  # the rounding happened
+
+
+def test_bf16_matmul_mlp_is_close_to_float32_with_the_same_params():
+    x = jnp.asarray(_normal(13, (5, 8, 3)))
+    t = jnp.array([0, 3, 7, 1, 19], jnp.int32)
+    cond = jnp.asarray(_normal(14, (5, 1)))
+    f32 = networks.TrajectoryMLP(**MLP)
+    mixed = networks.TrajectoryMLP(**MLP, matmul_dtype=jnp.bfloat16)
+    params = f32.init(jax.random.PRNGKey(0), x, t, cond)
+    # The same parameters: bf16 is a run-time choice, not part of the weights.
+    assert jax.tree.structure(params) == jax.tree.structure(
+        mixed.init(jax.random.PRNGKey(0), x, t, cond)
+    )
+    got, expected = mixed.apply(params, x, t, cond), f32.apply(params, x, t, cond)
+    assert got.dtype == jnp.float32
+    flipped = mixed.apply(params, x[::-1], t[::-1], cond[::-1])
+    np.testing.assert_allclose(flipped, got[::-1], rtol=1e-6, atol=1e-6)
+    err = float(jnp.max(jnp.abs(got - expected)))
+    assert 0 < err < 0.05 * float(jnp.max(jnp.abs(expected))), err

@@ -306,8 +306,6 @@ def test_model_config_errors():
         model_lib.ModelConfig.from_dict({**tiny_model().to_dict(), "bogus": 1})
     with pytest.raises(ValueError, match=r"matmul_dtype 'float16'; expected one of"):
         tiny_model(matmul_dtype="float16")
-    with pytest.raises(ValueError, match=r"'mlp' denoiser expects 'float32'"):
-        tiny_model(architecture="mlp", matmul_dtype="bfloat16")
     mc = tiny_model()
     with pytest.raises(ValueError, match="obs_dim"):
         model_lib.check_env_dims(mc, obs_dim=11, act_dim=2)
@@ -340,6 +338,27 @@ def test_bf16_matmul_model_samples_with_float32_params():
         matmul_dtype=jnp.bfloat16,
     )
     np.testing.assert_array_equal(bf16, unet.apply(params, x, t))  # wired to the convs
+    assert bf16.dtype == jnp.float32 and float(jnp.max(jnp.abs(bf16 - f32))) > 0
+
+
+def test_bf16_matmul_mlp_model_is_wired_to_the_mlp_layers():
+    mc = tiny_model(architecture="mlp", mlp_width=32, mlp_depth=2, dim=8)
+    mixed = dataclasses.replace(mc, matmul_dtype="bfloat16")
+    params = model_lib.init_params(mc, jax.random.PRNGKey(0)).denoiser
+    x = jax.random.normal(jax.random.PRNGKey(1), (3, mc.horizon, mc.transition_dim))
+    t = jnp.array([0, 4, 9], jnp.int32)
+    f32 = model_lib.build_model(mc).diffusion.apply_fn(params, x, t)
+    bf16 = model_lib.build_model(mixed).diffusion.apply_fn(params, x, t)
+    mlp = networks.TrajectoryMLP(
+        horizon=mc.horizon,
+        transition_dim=mc.transition_dim,
+        dim=mc.dim,
+        width=mc.mlp_width,
+        depth=mc.mlp_depth,
+        cond_dim=mc.cond_dim,
+        matmul_dtype=jnp.bfloat16,
+    )
+    np.testing.assert_array_equal(bf16, mlp.apply(params, x, t))
     assert bf16.dtype == jnp.float32 and float(jnp.max(jnp.abs(bf16 - f32))) > 0
 
 

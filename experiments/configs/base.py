@@ -141,8 +141,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.eval.env_slots = 0  # scheduler: envs stepped per tick (0 = all slots; CPU: 8).
     c.eval.min_rows = 0  # scheduler: narrowest network call (0 = always full; CPU: 8).
     c.eval.batch_size = 0  # episodes per compiled call (0 = all); progress logs per call.
-    # Precision of the planner's U-Net convolutions at evaluation: "" = the checkpoint's
-    # (float32 for every shipped one), or "float32" / "bfloat16" (model.ModelConfig).
+    # Operand precision of the denoiser's matmuls at evaluation (U-Net convolutions, MLP
+    # layers): "" = the checkpoint's (float32 for every shipped one), or "float32" /
+    # "bfloat16" (model.ModelConfig.matmul_dtype).
     c.eval.matmul_dtype = ""
     c.eval.log_plans = False  # keep plans of the first plan_episodes episodes (memory).
     c.eval.plan_episodes = 2  # episodes whose plans are kept.
