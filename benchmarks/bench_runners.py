@@ -102,6 +102,12 @@ _SHARD = flags.DEFINE_bool(
     "Split the batch over all devices (sharding.shard_batched): on a CPU with "
     "XLA_FLAGS=--xla_force_host_platform_device_count=<cores>, one runner per core.",
 )
+_MATMUL_DTYPE = flags.DEFINE_enum(
+    "matmul_dtype",
+    None,
+    ["float32", "bfloat16"],
+    "With --checkpoint: the denoiser's matmul operands (default: the checkpoint's, float32).",
+)
 _JSON = flags.DEFINE_string("json", None, "Write results to this JSON file.")
 
 
@@ -139,15 +145,20 @@ def build_trained(
     backend: str = "mjx",
     threads: int | None = None,
     setting: str | None = None,
+    matmul_dtype: str | None = None,
 ):
     """Env, RDM planner and params of a trained locomotion checkpoint.
 
     Without `setting`, the replanning settings are experiments/configs/locomotion.py's RDM
     settings (N_s, N_f, I, guidance, target return) and the thresholds are `quantiles` of
     fresh-plan KL; with `setting` (META:NAME), a sweep's recorded setting as it ran.
+    `matmul_dtype` ("float32" / "bfloat16"): the denoiser's matmul operands at run time
+    (`ModelConfig.matmul_dtype`; None: the checkpoint's).
     """
     loaded = ckpt.load_checkpoint(path)
     mc = loaded.config
+    if matmul_dtype:
+        mc = dataclasses.replace(mc, matmul_dtype=matmul_dtype)
     env = StochasticActionWrapper(make_env(mc.env_name, physics, backend, threads), epsilon)
     model = model_lib.build_model(mc)
     if setting:
@@ -267,7 +278,13 @@ def main(argv):
     physics = (_BACKEND.value, _THREADS.value)
     if _CHECKPOINT.value:
         built = build_trained(
-            _CHECKPOINT.value, _PHYSICS.value, _EPSILON.value, q, *physics, _SETTING.value
+            _CHECKPOINT.value,
+            _PHYSICS.value,
+            _EPSILON.value,
+            q,
+            *physics,
+            _SETTING.value,
+            _MATMUL_DTYPE.value,
         )
         net = _CHECKPOINT.value.rstrip("/")
     else:
@@ -298,6 +315,7 @@ def main(argv):
         row.update(kw if name == "scheduler" else dict(env_slots=None, min_rows=None))
         row.update(ignore_done=_IGNORE_DONE.value, setting=_SETTING.value)
         row.update(shard=_SHARD.value, devices=jax.device_count())
+        row.update(matmul_dtype=_MATMUL_DTYPE.value)  # None: the checkpoint's
         rows.append(row)
         print(json.dumps(row), flush=True)
     base = {r["runner"]: r for r in rows}

@@ -18,13 +18,21 @@ import numpy as np
 SETTING = "results/hopper-medium-expert/sweep/stochastic_table/meta.json:rdm-f0.122-s0.282"
 
 
-def hopper_rdm(backend: str = "native_batched"):
+def hopper_rdm(backend: str = "native_batched", matmul_dtype: str | None = None):
     """(env, planner, params) of the shipped hopper-medium-expert planner at the stochastic
-    table's RDM setting (ε = 0.03, gym physics, one stepping thread), as bench_runners.py."""
+    table's RDM setting (ε = 0.03, gym physics, one stepping thread), as bench_runners.py;
+    `matmul_dtype`: its denoiser's matmul operands (None: the checkpoint's, float32)."""
     from bench_runners import build_trained
 
     env, planner, params, _ = build_trained(
-        "rdm_jax/checkpoints/hopper-medium-expert", "gym", 0.03, (0.5, 0.9), backend, 1, SETTING
+        "rdm_jax/checkpoints/hopper-medium-expert",
+        "gym",
+        0.03,
+        (0.5, 0.9),
+        backend,
+        1,
+        SETTING,
+        matmul_dtype,
     )
     return env, planner, params
 

@@ -33,9 +33,9 @@ from bench_runners import build_trained
 from experiments import quiet_logs
 from rdm_jax import phases, provenance, scheduler
 
-# bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats, --backend;
-# --json writes the timings there), with this
-# benchmark's defaults: one device's block of the batch-64 run at the table's RDM setting.
+# bench_runners' flags (--batch, --steps, --setting, --checkpoint, --repeats, --backend,
+# --matmul_dtype; --json writes the timings there), with this benchmark's defaults: one
+# device's block of the batch-64 run at the table's RDM setting.
 FLAGS = flags.FLAGS
 for _name, _default in (
     ("batch", 32),
@@ -64,7 +64,14 @@ def main(argv):
     quiet_logs.quiet_library_logs()
     b = FLAGS.batch
     env, planner, params, _ = build_trained(
-        FLAGS.checkpoint, "gym", 0.03, (0.5, 0.9), FLAGS.backend, 1, FLAGS.setting
+        FLAGS.checkpoint,
+        "gym",
+        0.03,
+        (0.5, 0.9),
+        FLAGS.backend,
+        1,
+        FLAGS.setting,
+        FLAGS.matmul_dtype,
     )
     spec = planner.spec
     keys = jax.random.split(jax.random.PRNGKey(0), b)
@@ -113,6 +120,7 @@ def main(argv):
             batch=b,
             steps=FLAGS.steps,
             backend=FLAGS.backend,
+            matmul_dtype=FLAGS.matmul_dtype,
             setting=FLAGS.setting,
             checkpoint=FLAGS.checkpoint,
             ticks=ticks,

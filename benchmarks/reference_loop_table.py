@@ -29,19 +29,35 @@ REFERENCE_SIDES = {"reference": "one process", "reference_split": "processes at 
 
 def _load(out: str, side: str, batch: int) -> dict[int, dict]:
     """{round: the JSON of `side` ("ours" or a `REFERENCE_SIDES` key) at `batch`} of folder
-    `out`; a round run as parts (`..._r<r>_p<k>.json`) comes merged (`merge_parts`)."""
-    found, parts = {}, {}
-    for path in glob.glob(os.path.join(out, f"{side}_b{batch}_r*.json")):
-        m = re.search(r"_r(\d+)(?:_p(\d+))?\.json$", path)
+    `out`. A round run as parts (`..._r<r>_p<k>.json`) comes merged (`merge_parts`); a
+    round's variants (`..._r<r>_<name>.json`, e.g. ours with bf16 operands) add their rows
+    to its JSON's."""
+    found, parts, variants = {}, {}, {}
+    for path in sorted(glob.glob(os.path.join(out, f"{side}_b{batch}_r*.json"))):
+        m = re.search(r"_r(\d+)(?:_p(\d+)|_([a-z0-9]+))?\.json$", path)
         with open(path) as f:
             data = json.load(f)
-        if m.group(2) is None:
-            found[int(m.group(1))] = data
+        r = int(m.group(1))
+        if m.group(2) is not None:
+            parts.setdefault(r, {})[int(m.group(2))] = data
+        elif m.group(3) is not None:
+            variants.setdefault(r, []).append(data)
         else:
-            parts.setdefault(int(m.group(1)), {})[int(m.group(2))] = data
+            found[r] = data
     for r, ps in parts.items():
         found[r] = merge_parts([ps[k] for k in sorted(ps)])
+    for r, vs in variants.items():
+        if r in found:
+            found[r] = dict(
+                found[r], rows=found[r]["rows"] + [row for v in vs for row in v["rows"]]
+            )
     return found
+
+
+def _label(row: dict) -> str:
+    """A bench_runners.py row's runner, with its matmul operands where not float32."""
+    dtype = row.get("matmul_dtype")
+    return row["runner"] if dtype in (None, "float32") else f"{row['runner']}, {dtype}"
 
 
 def merge_parts(parts: list[dict]) -> dict:
@@ -151,8 +167,8 @@ def _against(ours: dict[int, dict], ref: dict[int, dict]) -> dict | None:
             mine["ratio"] = mine["decisions_per_s"] / reference["decisions_per_s"]
             mine["cpu_ratio"] = mine["decisions_per_cpu_s"] / reference["decisions_per_cpu_s"]
             mine["devices"] = row.get("devices", 1)
-            entry[row["runner"]] = mine
-            ratios.setdefault(row["runner"], []).append(mine["ratio"])
+            entry[_label(row)] = mine
+            ratios.setdefault(_label(row), []).append(mine["ratio"])
         per_round.append(entry)
     if not rounds:
         return None

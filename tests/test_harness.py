@@ -392,10 +392,11 @@ def _reference_json(decisions, wall, forwards, ret, episodes, threads=1, setting
     return dict(env=dict(threads=threads), setting=setting, parity={}, rows=[row])
 
 
-def _ours_json(decisions, wall, runner="scheduler", devices=1):
+def _ours_json(decisions, wall, runner="scheduler", devices=1, matmul_dtype=None):
     """A bench_runners.py JSON with one row of `runner` (decisions over `wall` s)."""
     row = dict(
         runner=runner,
+        matmul_dtype=matmul_dtype,
         env_steps=decisions,
         wall_s=wall,
         cpu_s=[wall],
@@ -422,6 +423,8 @@ def test_reference_loop_table_merges_processes_run_at_once(tmp_path):
     one = _reference_json(6400, 40.0, 33000, 515.0, 32, threads=2)
     (tmp_path / "reference_b64_r1.json").write_text(json.dumps(one))
     (tmp_path / "ours_b64_r1.json").write_text(json.dumps(_ours_json(6400, 1.6, devices=2)))
+    bf16 = _ours_json(6400, 1.28, matmul_dtype="bfloat16")  # a variant: its rows join round 1
+    (tmp_path / "ours_b64_r1_bf16.json").write_text(json.dumps(bf16))
     merged = rlt.merge_parts(parts)["rows"][0]
     assert merged["decisions"] == 6400 and merged["wall_s"] == 25.0
     assert merged["decisions_per_s"] == 256.0 and merged["forwards"] == 33000
@@ -435,6 +438,7 @@ def test_reference_loop_table_merges_processes_run_at_once(tmp_path):
     table = rlt.table(sides)
     assert "| 2 processes at once, 1 thread each | 64 | scheduler | 4000 | 256 | 15.62×" in table
     assert "| one process, 2 threads | 64 | scheduler | 4000 | 160 | 25.00×" in table
+    assert "| one process, 2 threads | 64 | scheduler, bfloat16 | 5000 | 160 | 31.25×" in table
 
 
 def test_reference_loop_table_rejects_parts_that_do_not_match():
