@@ -314,11 +314,13 @@ def test_model_config_errors():
     model_lib.check_env_dims(mc, obs_dim=2, act_dim=2)
 
 
-def test_bf16_matmul_model_samples_with_float32_params():
-    # A run-time choice: the same params, the bf16-operand convs (test_networks checks their
-    # arithmetic and closeness; BUILD_NOTES.md the trained nets'), and a config that
-    # round-trips (checkpoints save it).
-    mc = tiny_model()
+@pytest.mark.parametrize("architecture", ["unet", "mlp"])
+def test_bf16_matmul_model_samples_with_float32_params(architecture):
+    # A run-time choice: the same params, the bf16-operand convs or MLP layers (test_networks
+    # checks their arithmetic and closeness; BUILD_NOTES.md the trained nets'), and a config
+    # that round-trips (checkpoints save it).
+    mlp = dict(mlp_width=32, mlp_depth=2, dim=8) if architecture == "mlp" else {}
+    mc = tiny_model(architecture=architecture, **mlp)
     mixed = dataclasses.replace(mc, matmul_dtype="bfloat16")
     assert model_lib.ModelConfig.from_dict(mixed.to_dict()) == mixed
     params = model_lib.init_params(mc, jax.random.PRNGKey(0)).denoiser
@@ -329,36 +331,18 @@ def test_bf16_matmul_model_samples_with_float32_params():
     t = jnp.array([0, 4, 9], jnp.int32)
     f32 = model_lib.build_model(mc).diffusion.apply_fn(params, x, t)
     bf16 = model_lib.build_model(mixed).diffusion.apply_fn(params, x, t)
-    unet = networks.TemporalUnet(
+    shared = dict(
         horizon=mc.horizon,
         transition_dim=mc.transition_dim,
         dim=mc.dim,
-        dim_mults=mc.dim_mults,
         cond_dim=mc.cond_dim,
         matmul_dtype=jnp.bfloat16,
     )
-    np.testing.assert_array_equal(bf16, unet.apply(params, x, t))  # wired to the convs
-    assert bf16.dtype == jnp.float32 and float(jnp.max(jnp.abs(bf16 - f32))) > 0
-
-
-def test_bf16_matmul_mlp_model_is_wired_to_the_mlp_layers():
-    mc = tiny_model(architecture="mlp", mlp_width=32, mlp_depth=2, dim=8)
-    mixed = dataclasses.replace(mc, matmul_dtype="bfloat16")
-    params = model_lib.init_params(mc, jax.random.PRNGKey(0)).denoiser
-    x = jax.random.normal(jax.random.PRNGKey(1), (3, mc.horizon, mc.transition_dim))
-    t = jnp.array([0, 4, 9], jnp.int32)
-    f32 = model_lib.build_model(mc).diffusion.apply_fn(params, x, t)
-    bf16 = model_lib.build_model(mixed).diffusion.apply_fn(params, x, t)
-    mlp = networks.TrajectoryMLP(
-        horizon=mc.horizon,
-        transition_dim=mc.transition_dim,
-        dim=mc.dim,
-        width=mc.mlp_width,
-        depth=mc.mlp_depth,
-        cond_dim=mc.cond_dim,
-        matmul_dtype=jnp.bfloat16,
-    )
-    np.testing.assert_array_equal(bf16, mlp.apply(params, x, t))
+    if architecture == "mlp":
+        net = networks.TrajectoryMLP(**shared, width=mc.mlp_width, depth=mc.mlp_depth)
+    else:
+        net = networks.TemporalUnet(**shared, dim_mults=mc.dim_mults)
+    np.testing.assert_array_equal(bf16, net.apply(params, x, t))  # wired to the network
     assert bf16.dtype == jnp.float32 and float(jnp.max(jnp.abs(bf16 - f32))) > 0
 
 
