@@ -8,7 +8,8 @@ call of B rows (2B forwards), the env step of all B envs (`--backend`'s physics)
 
 The run's floor: what the sweep would take if a tick cost only its network call and every
 network call did useful work (rows needed / 2B full-width calls), plus one env step per
-decision at the batch-B step's cost per env. A run at the floor has no scheduling, no
+decision at the batch-B step's cost per env, both timed as 100 calls in one compiled loop
+(no dispatch between calls, as in the run). A run at the floor has no scheduling, no
 likelihood or reverse-step math and no idle rows; the network and the physics are the
 same programs as in the run.
 
@@ -48,6 +49,20 @@ for _name, _default in (
     FLAGS.set_default(_name, _default)
 
 
+def _per_call_s(fn, carry, *args, n: int = 100, runs: int = 3) -> float:
+    """Median over `runs` timed runs (after a warm one) of the wall seconds per call of
+    `fn(carry, *args) -> carry`, called `n` times in one compiled loop: a call's cost as
+    inside the scheduler's program, with no dispatch between calls."""
+    loop = jax.jit(lambda c, *a: jax.lax.fori_loop(0, n, lambda i, c: fn(c, *a), c))
+    jax.block_until_ready(loop(carry, *args))
+    walls = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        jax.block_until_ready(loop(carry, *args))
+        walls.append((time.perf_counter() - t0) / n)
+    return statistics.median(walls)
+
+
 def _median_s(fn, *args, n: int = 200) -> float:
     """Median wall seconds of `n` calls of `fn(*args)` after one warm call."""
     jax.block_until_ready(fn(*args))
@@ -80,9 +95,9 @@ def main(argv):
     x = jax.random.normal(jax.random.PRNGKey(1), (b, h, d))  # [B, H, D]
     t = jnp.full((b,), 3, jnp.int32)
     kl = jnp.zeros((b,), bool).at[: b // 3].set(True)
-    net = jax.jit(lambda p, x, t, kl: phases.model_x0(spec, p, x, t, kl))
+    net = lambda x, p: phases.model_x0(spec, p, x, t, kl)  # τ⁰ [B, H, D] fed back as x
     env_state = jax.jit(jax.vmap(env.reset))(keys)
-    step = jax.jit(jax.vmap(env.step))
+    step = jax.vmap(env.step)
     action = jnp.zeros((b, env.action_size))
     # Each repeat: the run, then its pieces right after it (the VM's speed drifts).
     rows = []
@@ -90,8 +105,8 @@ def main(argv):
         t0 = time.perf_counter()
         log, stats = jax.block_until_ready(run(params, keys))
         wall = time.perf_counter() - t0
-        net_s = _median_s(net, params, x, t, kl)
-        step_s = _median_s(step, env_state, action)
+        net_s = _per_call_s(net, x, params)
+        step_s = _per_call_s(step, env_state, action)
         rows.append(dict(wall_s=wall, network_call_s=net_s, env_step_s=step_s))
     ticks = int(stats.ticks)
     decisions = int(np.asarray(log.alive).sum())
