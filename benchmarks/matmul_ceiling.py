@@ -5,6 +5,7 @@ after a warm-up, and prints GFLOP/s (2·M·K·N per call). Run it with each inte
 
   python benchmarks/matmul_ceiling.py --impl=jax
   .venv-torch/bin/python benchmarks/matmul_ceiling.py --impl=torch
+  python benchmarks/matmul_ceiling.py --impl=jax --shapes=128,512,512   # a planner layer
 
 The batch-64 forwards of the 60M-parameter nets are convolutions with 1,024–8,192 rows, so
 this ceiling bounds what either side can reach there.
@@ -30,10 +31,25 @@ def _time(fn, repeats: int) -> float:
     return statistics.median(runs)
 
 
-def run(impl: str, repeats: int) -> list[dict]:
-    """[{impl, m, k, n, ms, gflops}] per shape in SHAPES."""
+def parse_shapes(text: str) -> tuple[tuple[int, int, int], ...]:
+    """ "M,K,N;M,K,N" -> ((M, K, N), ...).
+
+    Raises:
+      ValueError: a shape that is not three positive integers (the message names it).
+    """
+    shapes = []
+    for part in text.split(";"):
+        dims = part.split(",")
+        if len(dims) != 3 or not all(d.strip().isdigit() and int(d) > 0 for d in dims):
+            raise ValueError(f"Shape {part!r}; expected three positive integers M,K,N.")
+        shapes.append(tuple(int(d) for d in dims))
+    return tuple(shapes)
+
+
+def run(impl: str, repeats: int, shapes=SHAPES) -> list[dict]:
+    """[{impl, m, k, n, ms, gflops}] per (M, K, N) shape in `shapes`."""
     rows = []
-    for m, k, n in SHAPES:
+    for m, k, n in shapes:
         if impl == "jax":
             import jax
             import jax.numpy as jnp
@@ -57,9 +73,14 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--impl", choices=("jax", "torch"), required=True)
     p.add_argument("--repeats", type=int, default=20)
+    p.add_argument(
+        "--shapes",
+        default=";".join(",".join(map(str, s)) for s in SHAPES),
+        help="M,K,N;M,K,N... (default: the compute-bound shapes above).",
+    )
     p.add_argument("--json", default=None, help="Write the rows here.")
     args = p.parse_args()
-    out = run(args.impl, args.repeats)
+    out = run(args.impl, args.repeats, parse_shapes(args.shapes))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(dict(rows=out), fh, indent=1)
