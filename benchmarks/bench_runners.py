@@ -276,6 +276,11 @@ def main(argv):
     quiet_logs.quiet_library_logs()
     q = tuple(float(x) for x in _QUANTILES.value)
     physics = (_BACKEND.value, _THREADS.value)
+    if _MATMUL_DTYPE.value and not _CHECKPOINT.value:
+        raise app.UsageError(
+            f"--matmul_dtype={_MATMUL_DTYPE.value} applies to a trained planner; expected "
+            "--checkpoint as well (the --net planners are float32)."
+        )
     if _CHECKPOINT.value:
         built = build_trained(
             _CHECKPOINT.value,

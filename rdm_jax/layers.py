@@ -93,9 +93,17 @@ def _matmul(a: jax.Array, b: jax.Array, matmul_dtype: Any = None) -> jax.Array:
     """a [..., K] @ b [K, N]; with `matmul_dtype`, operands in that dtype and a float32 sum."""
     if matmul_dtype is None:
         return a @ b
-    dims = (((a.ndim - 1,), (0,)), ((), ()))
+    return _rounded_dot_general(a, b, (((a.ndim - 1,), (0,)), ((), ())), matmul_dtype)
+
+
+def _rounded_dot_general(a, b, dimension_numbers, matmul_dtype: Any, precision=None) -> jax.Array:
+    """`lax.dot_general` of a and b rounded to `matmul_dtype`, the products summed in f32."""
     return lax.dot_general(
-        a.astype(matmul_dtype), b.astype(matmul_dtype), dims, preferred_element_type=jnp.float32
+        a.astype(matmul_dtype),
+        b.astype(matmul_dtype),
+        dimension_numbers,
+        precision=precision,
+        preferred_element_type=jnp.float32,
     )
 
 
@@ -285,13 +293,7 @@ class _RoundedDot:
 
     def __call__(self, lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
         del preferred_element_type  # Always a float32 sum.
-        return lax.dot_general(
-            lhs.astype(self.matmul_dtype),
-            rhs.astype(self.matmul_dtype),
-            dimension_numbers,
-            precision=precision,
-            preferred_element_type=jnp.float32,
-        )
+        return _rounded_dot_general(lhs, rhs, dimension_numbers, self.matmul_dtype, precision)
 
     def __eq__(self, other):
         return isinstance(other, _RoundedDot) and other.matmul_dtype == self.matmul_dtype
