@@ -9,7 +9,9 @@ config is refused unless `--overwrite`, which deletes `<workdir>/checkpoints/` a
 (results under `<workdir>/eval/` are left alone). Raising `--config.train.num_steps` and
 resuming continues a finished run. A checkpoint without its SHA256SUMS (resumed, `--init_from`
 or exported) is refused unless `--allow_unverified`; a dataset that differs from its card
-(`<file>.card.json`: size, SHA-256) is refused by name before it is opened.
+(`<file>.card.json`: size, SHA-256) is refused by name before it is opened. One run per
+workdir: a second run into a workdir that another process is training into is refused
+(`WorkdirBusyError`, naming the holder's pid).
 
 TensorBoard summaries (`train/loss`, its parts, `grad_norm`, `learning_rate`, `ema_decay`,
 `steps_per_s` at every log point) go to `<workdir>/tensorboard/` unless `--tensorboard=False`;
@@ -18,9 +20,12 @@ a resumed run's file hides what an earlier one logged past the resumed step.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shutil
+from collections.abc import Iterator
 from typing import Any
 
 import jax
@@ -38,6 +43,44 @@ from rdm_jax.enums import Segmentation
 
 # TrainConfig fields that may change between a run and its resumption.
 _RESUMABLE = ("num_steps", "log_every", "save_every", "steps_per_call", "keep_period")
+# The file a training run holds an exclusive lock on, in its workdir.
+LOCK_FILE = ".train.lock"
+
+
+class WorkdirBusyError(RuntimeError):
+    """Another process is training into the same workdir."""
+
+
+@contextlib.contextmanager
+def workdir_lock(workdir: str) -> Iterator[None]:
+    """Holds an exclusive `flock` on `<workdir>/.train.lock` (the folder is made if missing).
+
+    The kernel drops the lock when the holder exits, however it exits, so a crashed run
+    leaves no stale lock; the file keeps the last holder's pid for the message.
+
+    Raises:
+      WorkdirBusyError: another process (or another open of the file) holds the lock.
+    """
+    os.makedirs(workdir, exist_ok=True)
+    path = os.path.join(workdir, LOCK_FILE)
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            raise WorkdirBusyError(
+                f"{workdir!r} is in use by another training run (pid {holder}, lock {path}); "
+                "expected one run per workdir: wait for it, or use another --workdir."
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _check_resumable(workdir: str, mc, tc, extra: dict[str, Any]) -> None:
@@ -70,6 +113,9 @@ def train(
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
 
+    One run per workdir: the run holds `workdir_lock(workdir)` from its first check of the
+    workdir to its last write.
+
     `max_wall_s` stops training (and saves) at the first log point past that many seconds;
     rerunning the same command resumes exactly. `init_from` (an exported planner or a
     workdir of the same model config) warm-starts an empty workdir: params = EMA = its
@@ -80,6 +126,7 @@ def train(
 
     Raises:
       ValueError: no dataset configured, unknown env, or a workdir of another config.
+      WorkdirBusyError: another process is training into `workdir`.
       FileNotFoundError: the dataset file does not exist.
       data.DatasetMismatchError: the dataset file differs from its card (size or SHA-256).
       ValueError: `init_from` holds a different model config.
@@ -91,6 +138,14 @@ def train(
             "config.dataset is empty; expected a D4RL-layout HDF5 file, e.g. "
             "--config.dataset=data/maze2d-umaze.hdf5 (experiments/make_dataset.py writes one)."
         )
+    with workdir_lock(workdir):
+        return _train(
+            config, workdir, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
+        )
+
+
+def _train(config, workdir, overwrite, max_wall_s, init_from, tensorboard, allow_unverified):
+    """`train`'s work, under the workdir lock."""
     env = envs.make(config.env_name)  # ValueError if unknown.
     data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
     seq = from_config.sequence_config(config)

@@ -201,6 +201,23 @@ def test_train_resumes_and_refuses_other_configs(pipeline, tmp_path):
     )
 
 
+def test_train_refuses_a_workdir_another_run_holds(pipeline, tmp_path):
+    workdir = str(tmp_path / "wd")
+    shutil.copytree(pipeline[0], workdir)
+    cfg = tiny.get_config()
+    cfg.dataset = ckpt.read_meta(workdir)["extra"]["dataset"]
+    with train_script.workdir_lock(workdir):  # another run's lock (flock: per open file)
+        with pytest.raises(train_script.WorkdirBusyError, match=f"pid {os.getpid()}"):
+            train_script.train(cfg, workdir)
+        busy = pytest.raises(train_script.WorkdirBusyError, match="another training run")
+        with busy, train_script.workdir_lock(workdir):
+            pass
+    assert ckpt.latest_step(workdir) == 60  # nothing written while refused
+    assert int(train_script.train(cfg, workdir).step) == 60  # released: runs (a no-op here)
+    with train_script.workdir_lock(workdir):  # and train released it again
+        pass
+
+
 def test_train_warm_starts_from_an_export(pipeline, tmp_path):
     workdir = pipeline[0]
     export = str(tmp_path / "export")
