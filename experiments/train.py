@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +38,13 @@ from experiments import from_config, quiet_logs
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
-from rdm_jax.data import load_d4rl, make_sequence_dataset, maze_segments
+from rdm_jax.data import (
+    SequenceConfig,
+    TransitionData,
+    load_d4rl,
+    make_sequence_dataset,
+    maze_segments,
+)
 from rdm_jax.enums import Segmentation
 
 # TrainConfig fields that may change between a run and its resumption.
@@ -113,8 +119,8 @@ def train(
 ) -> training.TrainState:
     """Dataset → normalizers and windows → train (resuming) → checkpoints in `workdir`.
 
-    One run per workdir: the run holds `workdir_lock(workdir)` from its first check of the
-    workdir to its last write.
+    One run per workdir: the run holds `workdir_lock(workdir)` from its first look at the
+    workdir to its last write; invalid input is refused before the workdir is made.
 
     `max_wall_s` stops training (and saves) at the first log point past that many seconds;
     rerunning the same command resumes exactly. `init_from` (an exported planner or a
@@ -138,14 +144,6 @@ def train(
             "config.dataset is empty; expected a D4RL-layout HDF5 file, e.g. "
             "--config.dataset=data/maze2d-umaze.hdf5 (experiments/make_dataset.py writes one)."
         )
-    with workdir_lock(workdir):
-        return _train(
-            config, workdir, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
-        )
-
-
-def _train(config, workdir, overwrite, max_wall_s, init_from, tensorboard, allow_unverified):
-    """`train`'s work, under the workdir lock."""
     env = envs.make(config.env_name)  # ValueError if unknown.
     data = load_d4rl(config.dataset, obs_dim=env.observation_size, act_dim=env.action_size)
     seq = from_config.sequence_config(config)
@@ -159,6 +157,30 @@ def _train(config, workdir, overwrite, max_wall_s, init_from, tensorboard, allow
         "dataset_metadata": {k: v for k, v in data.metadata.items()},
         "sequence_config": seq.to_dict(),  # JSON form: compared with the saved one
     }
+    inputs = _Inputs(data, seq, mc, tc, extra)
+    with workdir_lock(workdir):  # Nothing above touches the workdir.
+        return _train_in_workdir(
+            config, workdir, inputs, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
+        )
+
+
+class _Inputs(NamedTuple):
+    """`train`'s validated inputs: the dataset, its windowing, the configs and the extra
+    metadata its checkpoints record."""
+
+    data: TransitionData
+    seq: SequenceConfig
+    mc: model_lib.ModelConfig
+    tc: training.TrainConfig
+    extra: dict[str, Any]
+
+
+def _train_in_workdir(
+    config, workdir, inputs, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
+) -> training.TrainState:
+    """`train` from its validated inputs on: the workdir's checks, training and writes
+    (under the workdir lock)."""
+    data, seq, mc, tc, extra = inputs
     if ckpt.latest_step(workdir) is not None:
         if overwrite:
             root = os.path.join(workdir, ckpt.CHECKPOINT_SUBDIR)
