@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -38,13 +38,7 @@ from experiments import from_config, quiet_logs
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import envs, summaries, training
 from rdm_jax import model as model_lib
-from rdm_jax.data import (
-    SequenceConfig,
-    TransitionData,
-    load_d4rl,
-    make_sequence_dataset,
-    maze_segments,
-)
+from rdm_jax.data import load_d4rl, make_sequence_dataset, maze_segments
 from rdm_jax.enums import Segmentation
 
 # TrainConfig fields that may change between a run and its resumption.
@@ -157,91 +151,71 @@ def train(
         "dataset_metadata": {k: v for k, v in data.metadata.items()},
         "sequence_config": seq.to_dict(),  # JSON form: compared with the saved one
     }
-    inputs = _Inputs(data, seq, mc, tc, extra)
     with workdir_lock(workdir):  # Nothing above touches the workdir.
-        return _train_in_workdir(
-            config, workdir, inputs, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
+        if ckpt.latest_step(workdir) is not None:
+            if overwrite:
+                root = os.path.join(workdir, ckpt.CHECKPOINT_SUBDIR)
+                logging.warning("--overwrite: deleting %s and training from scratch.", root)
+                shutil.rmtree(root)
+            else:
+                extra_cmp = {k: extra[k] for k in ("dataset", "sequence_config")}
+                _check_resumable(workdir, mc, tc, extra_cmp)
+        dataset = make_sequence_dataset(data, seq)
+        logging.info(
+            "Dataset %s: %d transitions, %d windows of H=%d.",
+            config.dataset,
+            data.num_transitions,
+            dataset.num_windows,
+            seq.horizon,
         )
+        planner = model_lib.build_model(mc)
+        step_fn = training.make_train_step(planner, tc)
+        state = training.init_train_state(mc, tc)
+        if ckpt.latest_step(workdir) is not None:
+            state, meta = ckpt.restore_train_state(
+                workdir, state, allow_unverified=allow_unverified
+            )
+            logging.info("Resuming from step %d of %s.", meta["step"], workdir)
+        elif init_from:
+            state = _warm_start(state, init_from, mc, allow_unverified)
+        if int(state.step) >= tc.num_steps:
+            logging.info(
+                "Already trained to step %d >= num_steps=%d.", int(state.step), tc.num_steps
+            )
+            return state
+        normalizers = {"observations": dataset.obs_normalizer, "actions": dataset.act_normalizer}
 
+        def save(s):
+            path = ckpt.save_checkpoint(
+                workdir, s, model_config=mc, train_config=tc, normalizers=normalizers, extra=extra
+            )
+            logging.info("Saved %s", path)
 
-class _Inputs(NamedTuple):
-    """`train`'s validated inputs: the dataset, its windowing, the configs and the extra
-    metadata its checkpoints record."""
-
-    data: TransitionData
-    seq: SequenceConfig
-    mc: model_lib.ModelConfig
-    tc: training.TrainConfig
-    extra: dict[str, Any]
-
-
-def _train_in_workdir(
-    config, workdir, inputs, overwrite, max_wall_s, init_from, tensorboard, allow_unverified
-) -> training.TrainState:
-    """`train` from its validated inputs on: the workdir's checks, training and writes
-    (under the workdir lock)."""
-    data, seq, mc, tc, extra = inputs
-    if ckpt.latest_step(workdir) is not None:
-        if overwrite:
-            root = os.path.join(workdir, ckpt.CHECKPOINT_SUBDIR)
-            logging.warning("--overwrite: deleting %s and training from scratch.", root)
-            shutil.rmtree(root)
-        else:
-            extra_cmp = {k: extra[k] for k in ("dataset", "sequence_config")}
-            _check_resumable(workdir, mc, tc, extra_cmp)
-    os.makedirs(workdir, exist_ok=True)
-    dataset = make_sequence_dataset(data, seq)
-    logging.info(
-        "Dataset %s: %d transitions, %d windows of H=%d.",
-        config.dataset,
-        data.num_transitions,
-        dataset.num_windows,
-        seq.horizon,
-    )
-    planner = model_lib.build_model(mc)
-    step_fn = training.make_train_step(planner, tc)
-    state = training.init_train_state(mc, tc)
-    if ckpt.latest_step(workdir) is not None:
-        state, meta = ckpt.restore_train_state(workdir, state, allow_unverified=allow_unverified)
-        logging.info("Resuming from step %d of %s.", meta["step"], workdir)
-    elif init_from:
-        state = _warm_start(state, init_from, mc, allow_unverified)
-    if int(state.step) >= tc.num_steps:
-        logging.info("Already trained to step %d >= num_steps=%d.", int(state.step), tc.num_steps)
+        with open(os.path.join(workdir, "config.json"), "w") as f:
+            f.write(config.to_json_best_effort(indent=2) + "\n")
+        writer = summary_fn = None
+        if tensorboard:
+            logdir = os.path.join(workdir, summaries.TENSORBOARD_SUBDIR)
+            writer = summaries.make_writer(logdir, purge_step=int(state.step))
+            summary_fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
+        try:
+            state, history = training.run_training(
+                step_fn,
+                state,
+                dataset,
+                tc.num_steps,
+                log_every=tc.log_every,
+                save_every=tc.save_every,
+                save_fn=save,
+                max_wall_s=max_wall_s,
+                steps_per_call=tc.steps_per_call,
+                summary_fn=summary_fn,
+            )
+        finally:
+            if writer is not None:
+                writer.close()
+        _append_history(os.path.join(workdir, "train_history.json"), history)
         return state
-    normalizers = {"observations": dataset.obs_normalizer, "actions": dataset.act_normalizer}
-
-    def save(s):
-        path = ckpt.save_checkpoint(
-            workdir, s, model_config=mc, train_config=tc, normalizers=normalizers, extra=extra
-        )
-        logging.info("Saved %s", path)
-
-    with open(os.path.join(workdir, "config.json"), "w") as f:
-        f.write(config.to_json_best_effort(indent=2) + "\n")
-    writer = summary_fn = None
-    if tensorboard:
-        logdir = os.path.join(workdir, summaries.TENSORBOARD_SUBDIR)
-        writer = summaries.make_writer(logdir, purge_step=int(state.step))
-        summary_fn = summaries.make_train_summary_fn(writer, tc, mc.use_inverse_dynamics)
-    try:
-        state, history = training.run_training(
-            step_fn,
-            state,
-            dataset,
-            tc.num_steps,
-            log_every=tc.log_every,
-            save_every=tc.save_every,
-            save_fn=save,
-            max_wall_s=max_wall_s,
-            steps_per_call=tc.steps_per_call,
-            summary_fn=summary_fn,
-        )
-    finally:
-        if writer is not None:
-            writer.close()
-    _append_history(os.path.join(workdir, "train_history.json"), history)
-    return state
 
 
 def _warm_start(
