@@ -30,11 +30,11 @@ REFERENCE_SIDES = {"reference": "one process", "reference_split": "processes at 
 def _load(out: str, side: str, batch: int) -> dict[int, dict]:
     """{round: the JSON of `side` ("ours" or a `REFERENCE_SIDES` key) at `batch`} of folder
     `out`. A round run as parts (`..._r<r>_p<k>.json`) comes merged (`merge_parts`); a
-    round's variants (`..._r<r>_<name>.json`, e.g. ours with bf16 operands) add their rows
-    to its JSON's."""
+    round's variants (`..._r<r>_<name>.json`: ours with bf16 operands `_bf16`, narrow ticks
+    `_mr8`, both `_bf16_mr8`) add their rows to its JSON's."""
     found, parts, variants = {}, {}, {}
     for path in sorted(glob.glob(os.path.join(out, f"{side}_b{batch}_r*.json"))):
-        m = re.search(r"_r(\d+)(?:_p(\d+)|_([a-z0-9]+))?\.json$", path)
+        m = re.search(r"_r(\d+)(?:_p(\d+)|_([a-z0-9]+(?:_[a-z0-9]+)*))?\.json$", path)
         with open(path) as f:
             data = json.load(f)
         r = int(m.group(1))
@@ -55,9 +55,14 @@ def _load(out: str, side: str, batch: int) -> dict[int, dict]:
 
 
 def _label(row: dict) -> str:
-    """A bench_runners.py row's runner, with its matmul operands where not float32."""
-    dtype = row.get("matmul_dtype")
-    return row["runner"] if dtype in (None, "float32") else f"{row['runner']}, {dtype}"
+    """A bench_runners.py row's runner, with its matmul operands where not float32 and its
+    narrowest network call (`min_rows`) where set."""
+    label = row["runner"]
+    if row.get("matmul_dtype") not in (None, "float32"):
+        label += f", {row['matmul_dtype']}"
+    if row.get("min_rows"):
+        label += f", min rows {row['min_rows']}"
+    return label
 
 
 def merge_parts(parts: list[dict]) -> dict:

@@ -12,7 +12,9 @@
 # .venv-torch/bin/python); CORE: the core to pin to with one core (default 1); ROUNDS
 # (default 3); STEPS: env steps per episode, episodes end earlier on a fall (default 200);
 # BACKEND: our physics backend (default native_batched; native_ffi needs a C++ compiler);
-# BF16=1: ours at batch 64 also with bf16 matmul operands (ours_b64_r<r>_bf16.json).
+# BF16=1: ours at batch 64 also with bf16 matmul operands (ours_b64_r<r>_bf16.json);
+# MIN_ROWS=k: ours at batch 64 also with narrow ticks (--min_rows=k: ours_b64_r<r>_mr<k>.json,
+# and with BF16=1 ours_b64_r<r>_bf16_mr<k>.json).
 # Writes ours_b{1,64}_r<r>.json, reference_b{1,64}_r<r>.json (and reference_split_b64_r<r>_p
 # {0,1}.json), summary.json, TABLE.md and meta.json into out (the runs' logs go to a
 # temporary folder). ~12 min on a 2-core EPYC with one core, ~10 with both.
@@ -59,6 +61,16 @@ for r in $(seq 1 "${ROUNDS:-3}"); do
     "${ours_b64[@]}" --batch=64 --runners=scheduler --matmul_dtype=bfloat16 \
       --json="$out/ours_b64_r${r}_bf16.json" >"$logs/ours_b64_r${r}_bf16.log" 2>&1
   fi
+  if [ -n "${MIN_ROWS:-}" ]; then
+    v=mr$MIN_ROWS
+    "${ours_b64[@]}" --batch=64 --runners=scheduler --min_rows="$MIN_ROWS" \
+      --json="$out/ours_b64_r${r}_$v.json" >"$logs/ours_b64_r${r}_$v.log" 2>&1
+    if [ "${BF16:-0}" = 1 ]; then
+      "${ours_b64[@]}" --batch=64 --runners=scheduler --min_rows="$MIN_ROWS" \
+        --matmul_dtype=bfloat16 --json="$out/ours_b64_r${r}_bf16_$v.json" \
+        >"$logs/ours_b64_r${r}_bf16_$v.log" 2>&1
+    fi
+  fi
   "${ref[@]}" --episodes=64 --json="$out/reference_b64_r$r.json" >"$logs/reference_b64_r$r.log" 2>&1
   if [ "$cores" = 2 ]; then
     for p in 0 1; do
@@ -70,4 +82,4 @@ for r in $(seq 1 "${ROUNDS:-3}"); do
   fi
 done
 python benchmarks/reference_loop_table.py --out="$out" \
-  --command="CORES=$cores BACKEND=${BACKEND:-native_batched} BF16=${BF16:-0} ROUNDS=${ROUNDS:-3} STEPS=$steps scripts/reference_loop_side_by_side.sh $out"
+  --command="CORES=$cores BACKEND=${BACKEND:-native_batched} BF16=${BF16:-0}${MIN_ROWS:+ MIN_ROWS=$MIN_ROWS} ROUNDS=${ROUNDS:-3} STEPS=$steps scripts/reference_loop_side_by_side.sh $out"

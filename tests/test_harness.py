@@ -392,11 +392,12 @@ def _reference_json(decisions, wall, forwards, ret, episodes, threads=1, setting
     return dict(env=dict(threads=threads), setting=setting, parity={}, rows=[row])
 
 
-def _ours_json(decisions, wall, runner="scheduler", devices=1, matmul_dtype=None):
+def _ours_json(decisions, wall, runner="scheduler", devices=1, matmul_dtype=None, min_rows=None):
     """A bench_runners.py JSON with one row of `runner` (decisions over `wall` s)."""
     row = dict(
         runner=runner,
         matmul_dtype=matmul_dtype,
+        min_rows=min_rows,
         env_steps=decisions,
         wall_s=wall,
         cpu_s=[wall],
@@ -425,6 +426,10 @@ def test_reference_loop_table_merges_processes_run_at_once(tmp_path):
     (tmp_path / "ours_b64_r1.json").write_text(json.dumps(_ours_json(6400, 1.6, devices=2)))
     bf16 = _ours_json(6400, 1.28, matmul_dtype="bfloat16")  # a variant: its rows join round 1
     (tmp_path / "ours_b64_r1_bf16.json").write_text(json.dumps(bf16))
+    narrow = _ours_json(6400, 1.5, min_rows=8)  # narrow ticks, alone and with bf16
+    (tmp_path / "ours_b64_r1_mr8.json").write_text(json.dumps(narrow))
+    both = _ours_json(6400, 1.024, matmul_dtype="bfloat16", min_rows=8)
+    (tmp_path / "ours_b64_r1_bf16_mr8.json").write_text(json.dumps(both))
     merged = rlt.merge_parts(parts)["rows"][0]
     assert merged["decisions"] == 6400 and merged["wall_s"] == 25.0
     assert merged["decisions_per_s"] == 256.0 and merged["forwards"] == 33000
@@ -439,6 +444,9 @@ def test_reference_loop_table_merges_processes_run_at_once(tmp_path):
     assert "| 2 processes at once, 1 thread each | 64 | scheduler | 4000 | 256 | 15.62×" in table
     assert "| one process, 2 threads | 64 | scheduler | 4000 | 160 | 25.00×" in table
     assert "| one process, 2 threads | 64 | scheduler, bfloat16 | 5000 | 160 | 31.25×" in table
+    assert "| one process, 2 threads | 64 | scheduler, min rows 8 | 4267 | 160 | 26.67×" in table
+    row = "| one process, 2 threads | 64 | scheduler, bfloat16, min rows 8 | 6250 | 160 | 39.06×"
+    assert row in table
 
 
 def test_reference_loop_table_rejects_parts_that_do_not_match():
