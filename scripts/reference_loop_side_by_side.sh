@@ -53,22 +53,23 @@ case "$cores" in
     exit 2
     ;;
 esac
+variant() { # name flags...: ours at batch 64 with the scheduler and flags, in round $r
+  local name=$1
+  shift
+  "${ours_b64[@]}" --batch=64 --runners=scheduler "$@" \
+    --json="$out/ours_b64_r${r}_$name.json" >"$logs/ours_b64_r${r}_$name.log" 2>&1
+}
 for r in $(seq 1 "${ROUNDS:-3}"); do
   "${ours_b1[@]}" --batch=1 --repeats=5 --json="$out/ours_b1_r$r.json" >"$logs/ours_b1_r$r.log" 2>&1
   "${ref[@]}" --episodes=1 --repeats=5 --json="$out/reference_b1_r$r.json" >"$logs/reference_b1_r$r.log" 2>&1
   "${ours_b64[@]}" --batch=64 --json="$out/ours_b64_r$r.json" >"$logs/ours_b64_r$r.log" 2>&1
   if [ "${BF16:-0}" = 1 ]; then
-    "${ours_b64[@]}" --batch=64 --runners=scheduler --matmul_dtype=bfloat16 \
-      --json="$out/ours_b64_r${r}_bf16.json" >"$logs/ours_b64_r${r}_bf16.log" 2>&1
+    variant bf16 --matmul_dtype=bfloat16
   fi
   if [ -n "${MIN_ROWS:-}" ]; then
-    v=mr$MIN_ROWS
-    "${ours_b64[@]}" --batch=64 --runners=scheduler --min_rows="$MIN_ROWS" \
-      --json="$out/ours_b64_r${r}_$v.json" >"$logs/ours_b64_r${r}_$v.log" 2>&1
+    variant "mr$MIN_ROWS" --min_rows="$MIN_ROWS"
     if [ "${BF16:-0}" = 1 ]; then
-      "${ours_b64[@]}" --batch=64 --runners=scheduler --min_rows="$MIN_ROWS" \
-        --matmul_dtype=bfloat16 --json="$out/ours_b64_r${r}_bf16_$v.json" \
-        >"$logs/ours_b64_r${r}_bf16_$v.log" 2>&1
+      variant "bf16_mr$MIN_ROWS" --min_rows="$MIN_ROWS" --matmul_dtype=bfloat16
     fi
   fi
   "${ref[@]}" --episodes=64 --json="$out/reference_b64_r$r.json" >"$logs/reference_b64_r$r.log" 2>&1
