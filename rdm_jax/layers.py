@@ -277,7 +277,7 @@ def _dense(
     """`nn.Dense` [..., fan_in] -> [..., features] with PyTorch's init.
 
     `matmul_dtype` (e.g. bfloat16): the matmul's operands are rounded to it and summed in
-    float32 (`_matmul`); the parameters, the bias add and the output stay in `dtype`.
+    float32 (`_RoundedDot`); the parameters, the bias add and the output stay in `dtype`.
     """
     init = _torch_uniform(fan_in)
     kw = {} if matmul_dtype is None else dict(dot_general=_RoundedDot(matmul_dtype))
