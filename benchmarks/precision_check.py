@@ -45,6 +45,21 @@ def _stats(a, b) -> dict:
     return dict(max_abs=float(d.max()), mean_abs=float(d.mean()))
 
 
+def plan_conditions(mc, b: int, k_start: jax.Array, k_goal: jax.Array):
+    """(inpaint, cond, guidance w) of b test plans of a planner with ModelConfig `mc`.
+
+    Start states (and goals for a goal-conditioned planner, at H − 1) uniform in
+    [−0.5, 0.5] of normalized space; a returns planner at 0.9 with w = 1.2, else None.
+    """
+    h = mc.horizon
+    known = {0: jax.random.uniform(k_start, (b, mc.obs_dim), minval=-0.5, maxval=0.5)}
+    if mc.condition == "goal":
+        known[h - 1] = jax.random.uniform(k_goal, (b, mc.obs_dim), minval=-0.5, maxval=0.5)
+    inpaint = schedule_lib.inpaint_states(b, h, mc.transition_dim, known, mc.obs_offset)
+    cond = jnp.full((b, 1), 0.9) if mc.condition == "returns" else None
+    return inpaint, cond, 1.2 if cond is not None else None
+
+
 def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) -> dict:
     """The report (a dict) for one checkpoint; see the module docstring."""
     loaded = ckpt.load_checkpoint(checkpoint)
@@ -57,12 +72,7 @@ def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) 
     b, h, dim, n = plans, mc.horizon, mc.transition_dim, mc.n_diffusion_steps
     key = jax.random.PRNGKey(0)
     k_start, k_goal, k_x, k_plan, k_rep, k_kl = jax.random.split(key, 6)
-    known = {0: jax.random.uniform(k_start, (b, mc.obs_dim), minval=-0.5, maxval=0.5)}
-    if mc.condition == "goal":
-        known[h - 1] = jax.random.uniform(k_goal, (b, mc.obs_dim), minval=-0.5, maxval=0.5)
-    inpaint = schedule_lib.inpaint_states(b, h, dim, known, mc.obs_offset)
-    cond = jnp.full((b, 1), 0.9) if mc.condition == "returns" else None
-    w = 1.2 if cond is not None else None
+    inpaint, cond, w = plan_conditions(mc, b, k_start, k_goal)
     n_f = repair_steps or max(2, n // 5)
     x = jax.random.normal(k_x, (b, h, dim))
     ts = (1, n // 2, n - 1)

@@ -129,6 +129,20 @@ class Sampler(enum.StrEnum):
     # DDIM (Song et al. 2021, eq. 12) on a strided table (`sampling.strided_steps`), noise
     # σ scaled by η (0: deterministic; 1: the respaced ancestral DDPM).
     DDIM = "ddim"
+    # DPM-Solver++(2M) (Lu et al. 2022, Algorithm 2) on the same strided table: the
+    # deterministic multistep second-order solver, first order at an update's first step
+    # and at its last (`sampling.dpmpp_2m_step`).
+    DPMPP_2M = "dpmpp_2m"
+
+    @property
+    def strided(self) -> bool:
+        """Whether the sampler runs a strided table (`sample_steps`, `repair_steps`)."""
+        return self != Sampler.DDPM
+
+    @property
+    def multistep(self) -> bool:
+        """Whether a step reads the previous step's τ⁰ estimate (`ReplanStart.x0_last`)."""
+        return self == Sampler.DPMPP_2M
 
 
 class RunnerMode(enum.StrEnum):

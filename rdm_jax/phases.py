@@ -280,7 +280,7 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
         inpaint = inpaint_for(spec, x, 0, ob.g, new_goal_index(spec, kind, state, ob))
         st = sampling.scratch_start(ob.plan_key, (1, h, d), config.scratch_temperature, inpaint)
         n = config.update_steps(kind)
-        return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, zero, table)
+        return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, zero, table, history(spec))
     if kind == rp.Decision.FUTURE:
         # (s̄_k, s_{k+1}, ..., s_H, s_H, ...): executed states dropped, s̄_k fixed at 0.
         x = rp.shift_plan(ob.plan, state.index).at[0, sl].set(ob.s)
@@ -300,12 +300,20 @@ def start(spec: PlannerSpec, kind: rp.Decision, state: PlannerState, ob: Observe
     inpaint = inpaint_for(spec, x, fixed_until, ob.g, new_goal_index(spec, kind, state, ob))
     # Noised to paper step `level`, then n denoising steps (`ReplanConfig.repair_depth`):
     # level = n (the paper), or the release's n // 3 + 1 with n steps still run.
-    # With sampler "ddim", `update_steps` strided steps over the same span.
+    # With a strided sampler, `update_steps` strided steps over the same span.
     level, _ = config.repair_levels(n)
     sched = spec.model.diffusion.schedule
     st = sampling.repair_start(sched, ob.plan_key, x[None], level, config.renoise_scale, inpaint)
     n = config.update_steps(kind)
-    return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index, table)
+    return ReplanStart(st.x, jnp.int32(n), inpaint, st.loop_key, index, table, history(spec))
+
+
+def history(spec: PlannerSpec) -> jax.Array:
+    """`ReplanStart.x0_last` before an update's first step: zeros [1, H, D] for a multistep
+    sampler, else an empty [0] (nothing carried)."""
+    if not spec.config.sampler.multistep:
+        return jnp.zeros((0,), jnp.float32)
+    return jnp.zeros((1, spec.horizon, spec.model.config.transition_dim), jnp.float32)
 
 
 def reverse(
@@ -314,7 +322,10 @@ def reverse(
     """Update `rs`'s step when r steps remain: x [1, H, D] → [1, H, D] (x0_hat [1, H, D]).
 
     "ddpm": the ancestral step from network index t = step_index(rs.steps, r); "ddim":
-    the DDIM step from t to the table's next lower index (−1, the clean plan, at r = 1).
+    the DDIM step from t to the table's next lower index (−1, the clean plan, at r = 1);
+    "dpmpp_2m": DPM-Solver++(2M) over the same indices, with the previous step's estimate
+    `rs.x0_last` at the table's next higher index (none at the update's first step, where
+    that entry is not higher: `step_table` pads with the top index).
     """
     config, sched = spec.config, spec.model.diffusion.schedule
     t = step_index(rs.steps, r)
@@ -323,6 +334,9 @@ def reverse(
             sched, rs.loop_key, x0_hat, x, t, config.temperature, rs.inpaint
         )
     t_prev = jnp.where(r >= 2, step_index(rs.steps, r - 1), -1)
+    if config.sampler == Sampler.DPMPP_2M:
+        t_last = rs.steps[jnp.minimum(r, rs.steps.shape[0] - 1)]
+        return sampling.dpmpp_2m_step(sched, x0_hat, x, t, t_prev, rs.x0_last, t_last, rs.inpaint)
     return sampling.ddim_step(
         sched, rs.loop_key, x0_hat, x, t, t_prev, config.eta, config.temperature, rs.inpaint
     )

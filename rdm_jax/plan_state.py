@@ -109,7 +109,8 @@ class ReplanStart(NamedTuple):
     "ddpm" n − 1, …, 0; a repair's noise level and the top index differ with
     `repair_depth` "release"). In progress (`StepWork.update`), `x` is the current iterate
     and `n` the steps left. `index` is the plan position of the current state once the
-    update is done.
+    update is done. `x0_last` is the previous step's τ⁰ estimate [1, H, D] for a multistep
+    sampler (`Sampler.multistep`: "dpmpp_2m"; zeros before the first step), else [0].
     """
 
     x: jax.Array
@@ -119,6 +120,7 @@ class ReplanStart(NamedTuple):
     index: jax.Array
     # [L] int32 network indices of the steps, ascending (`ReplanConfig.step_table`).
     steps: jax.Array
+    x0_last: jax.Array
 
 
 def step_index(steps: jax.Array, r: jax.Array) -> jax.Array:

@@ -202,18 +202,21 @@ class ReplanConfig:
     # step at every network index (n_scratch, N_f, N_p steps; the rdm_jax default, bit for
     # bit). "ddim": DDIM (Song et al. 2021, eq. 12) on the strided tables of
     # `sampling.strided_steps` ("trailing" spacing), `sample_steps` / `repair_steps` steps.
+    # "dpmpp_2m": DPM-Solver++(2M) (Lu et al. 2022) on the same tables, deterministic.
     sampler: Sampler = Sampler.DDPM
-    # sampler "ddim": S, the reverse steps of a plan from scratch, evenly spaced over the
-    # n_scratch network indices; 0 = all n_scratch. Must be 0 with "ddpm".
+    # Strided samplers ("ddim", "dpmpp_2m"): S, the reverse steps of a plan from scratch,
+    # evenly spaced over the n_scratch network indices; 0 = all n_scratch. Must be 0 with
+    # "ddpm".
     sample_steps: int = 0
-    # sampler "ddim": the reverse steps of a repair that spans n = N_f (N_p) indices. 0 = the
-    # scratch plans' stride, ceil(n · S / n_scratch) steps (a repair then moves through the
-    # noise levels at the step size a plan from scratch does); k > 0 = min(k, n) steps. Must
-    # be 0 with "ddpm".
+    # Strided samplers: the reverse steps of a repair that spans n = N_f (N_p) indices. 0 =
+    # the scratch plans' stride, ceil(n · S / n_scratch) steps (a repair then moves through
+    # the noise levels at the step size a plan from scratch does); k > 0 = min(k, n) steps.
+    # Must be 0 with "ddpm".
     repair_steps: int = 0
     # sampler "ddim": η in [0, 1], the noise of each step (0: deterministic given the start;
     # 1: the respaced ancestral DDPM); the noise is further scaled by `temperature`. Must be
-    # 0 with "ddpm" (its noise is the posterior variance).
+    # 0 with "ddpm" (its noise is the posterior variance) and with "dpmpp_2m" (an ODE
+    # solver: no noise).
     eta: float = 0.0
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
     target_return: float = 0.9  # returns condition, in the dataset's scaled units.
@@ -255,6 +258,11 @@ class ReplanConfig:
                         f"runs every step (expected {name}=0, or sampler='ddim' with eta=1 "
                         "for the strided ancestral sampler)."
                     )
+        if self.sampler == Sampler.DPMPP_2M and self.eta != 0:
+            raise ValueError(
+                f"eta={self.eta!r} needs sampler='ddim'; sampler='dpmpp_2m' draws no noise "
+                "(expected eta=0)."
+            )
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"eta must lie in [0, 1]; got {self.eta!r}.")
         if self.sample_steps > self.n_scratch:
@@ -350,9 +358,9 @@ class ReplanConfig:
     def update_steps(self, decision: Decision) -> int:
         """Reverse steps (denoiser evaluations per pass) of one plan update of `decision`.
 
-        "ddpm": n_scratch, N_f, N_p. "ddim": S (`sample_steps`, 0 = n_scratch) for a plan
-        from scratch; for a repair spanning n indices, `repair_steps` (capped at n) or
-        ceil(n · S / n_scratch). KEEP: 0.
+        "ddpm": n_scratch, N_f, N_p. Strided samplers ("ddim", "dpmpp_2m"): S (`sample_steps`,
+        0 = n_scratch) for a plan from scratch; for a repair spanning n indices,
+        `repair_steps` (capped at n) or ceil(n · S / n_scratch). KEEP: 0.
         """
         decision = Decision(decision)
         if decision == Decision.KEEP:
@@ -380,10 +388,12 @@ class ReplanConfig:
         """[table_length] int32: network indices of an update's reverse steps, ascending.
 
         Entry r − 1 is the index of the step run when r steps remain (r = `update_steps`,
-        …, 1); a DDIM step from entry r − 1 goes to entry r − 2 (the clean plan at r = 1).
+        …, 1); a strided step from entry r − 1 goes to entry r − 2 (the clean plan at r = 1),
+        and DPM-Solver++ reads entry r as its previous step's index.
         The span is n_scratch (scratch) or N_f / N_p (repairs; with `repair_depth`
-        "release" too, as its n steps start at index n − 1). "ddpm": 0, 1, …; "ddim":
-        `sampling.strided_steps(span, update_steps)`. Entries past `update_steps` are unused.
+        "release" too, as its n steps start at index n − 1). "ddpm": 0, 1, …; strided
+        samplers: `sampling.strided_steps(span, update_steps)`. Entries past `update_steps`
+        repeat the top index (unused, and no history for DPM-Solver++'s first step).
         """
         decision = Decision(decision)
         table = np.arange(self.table_length, dtype=np.int32)

@@ -1,10 +1,11 @@
-"""Sampling plans: one reverse step (ancestral or DDIM), the starts, the denoising loops.
+"""Sampling plans: one reverse step (ancestral, DDIM or DPM-Solver++), the starts, the loops.
 
-* `reverse_step` / `ddim_step`: one step τ^t → τ^{t−1} (or τ^s) from the model's τ⁰
-  estimate; `strided_steps`: the network indices of a k-step DDIM run.
+* `reverse_step` / `ddim_step` / `dpmpp_2m_step`: one step τ^t → τ^{t−1} (or τ^s) from the
+  model's τ⁰ estimate (and, for the multistep solver, the previous step's);
+  `strided_steps`: the network indices of a k-step strided run.
 * `scratch_start` / `repair_start`: the first iterate of a plan from noise or of a repair.
-* `denoise` / `denoise_ddim`: the loops; `sample_from_scratch` / `sample_from_trajectory`:
-  a start and a loop.
+* `denoise` / `denoise_ddim` / `denoise_dpmpp_2m`: the loops; `sample_from_scratch` /
+  `sample_from_trajectory`: a start and a loop.
 
 Step keys are `fold_in(key, t)` for network index t (`rdm_jax.schedule`'s conventions), so
 the noise drawn at an index does not depend on where a loop started.
@@ -128,6 +129,63 @@ def ddim_step(
     return maybe_inpaint(x, inpaint)
 
 
+def dpmpp_2m_step(
+    schedule: Schedule,
+    x0: jax.Array,
+    x: jax.Array,
+    ti: jax.Array,
+    ti_prev: jax.Array,
+    x0_last: jax.Array | None = None,
+    ti_last: jax.Array | int = -1,
+    inpaint: Inpaint | None = None,
+) -> jax.Array:
+    """One DPM-Solver++(2M) step τ^t → τ^s from network index t to s < t (deterministic).
+
+    Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided Sampling of Diffusion Probabilistic
+    Models", Algorithm 2 (data prediction, multistep, second order). With α_i = √ᾱ_i,
+    σ_i = √(1 − ᾱ_i), λ_i = log(α_i / σ_i), h = λ_s − λ_t:
+
+      first order:  D = x̂0                                   (= `ddim_step` at η = 0)
+      second order: r = (λ_t − λ_u) / h,  D = (1 + 1/(2r)) x̂0 − 1/(2r) x̂0_u
+      x_s = (σ_s / σ_t) x_t − α_s (e^{−h} − 1) D,
+
+    where x̂0_u = `x0_last` is the estimate of the previous step, at index u = `ti_last`.
+    The step is first order where there is no previous step (u <= t, e.g. −1: an update's
+    first step) and on the last step to the clean plan (s = −1: x_s = x̂0, as
+    `diffusers.DPMSolverMultistepScheduler(final_sigmas_type="zero")` ends). No noise is
+    drawn. Then the inpainting, as in `ddim_step`; a clipped x̂0 enters as it is (the
+    solver's data prediction, thresholded as in the paper's guided sampling).
+
+    Args:
+      x0: [B, H, D] estimate of τ⁰ at t; x: [B, H, D] current τ^t; ti: int scalar index t;
+      ti_prev: int scalar index s in [−1, t − 1]; x0_last: [B, H, D] the previous step's
+      estimate (None: first order); ti_last: int scalar index u of that step (> t).
+
+    Returns:
+      [B, H, D] τ^s.
+    """
+    ac = schedule.alphas_cumprod
+
+    def lam_alpha_sigma(i):
+        a = ac[jnp.clip(i, 0, ac.shape[0] - 1)]
+        alpha, sigma = jnp.sqrt(a), jnp.sqrt(1.0 - a)
+        return jnp.log(alpha) - jnp.log(sigma), alpha, sigma
+
+    lam_t, _, sigma_t = lam_alpha_sigma(ti)
+    lam_s, alpha_s, sigma_s = lam_alpha_sigma(ti_prev)
+    h = lam_s - lam_t
+    final = ti_prev < 0
+    d = x0
+    if x0_last is not None:
+        lam_u, _, _ = lam_alpha_sigma(ti_last)
+        second = (jnp.asarray(ti_last) > ti) & ~final
+        r = jnp.where(second, (lam_t - lam_u) / h, 1.0)
+        d = jnp.where(second, (1.0 + 0.5 / r) * x0 - (0.5 / r) * x0_last, x0)
+    x_s = (sigma_s / sigma_t) * x - alpha_s * jnp.expm1(-h) * d
+    x = jnp.where(final, x0, x_s)
+    return maybe_inpaint(x, inpaint)
+
+
 class SampleOutput(NamedTuple):
     """Result of a denoising loop.
 
@@ -207,25 +265,74 @@ def denoise_ddim(
     Returns:
       SampleOutput with x0 [B, H, D] and the forwards spent (k × passes).
     """
-    table = np.asarray(steps, np.int64)
-    if table.ndim != 1 or table.size == 0 or np.any(np.diff(table) <= 0):
-        raise ValueError(f"steps must be a non-empty increasing 1-D sequence; got {steps!r}.")
-    if table[0] < 0 or table[-1] >= diffusion.n_steps:
-        raise ValueError(f"steps must lie in [0, {diffusion.n_steps - 1}]; got {steps!r}.")
+
+    def step(x0, x, ti, ti_prev, x0_last, ti_last):
+        del x0_last, ti_last  # Unused: one-step method.
+        return ddim_step(diffusion.schedule, key, x0, x, ti, ti_prev, eta, temperature, inpaint)
+
+    return _strided_loop(diffusion, params, xn, steps, cond, inpaint, guidance_w, step)
+
+
+def denoise_dpmpp_2m(
+    diffusion: Diffusion,
+    params: Any,
+    xn: jax.Array,
+    steps: Sequence[int] | np.ndarray,
+    *,
+    cond: jax.Array | None = None,
+    inpaint: Inpaint | None = None,
+    guidance_w: float | None = None,
+) -> SampleOutput:
+    """Runs DPM-Solver++(2M) steps at the network indices `steps` (ascending).
+
+    As `denoise_ddim` with `dpmpp_2m_step`: steps[k−1] → … → steps[0] → the clean plan, one
+    denoiser evaluation each; the first step and the last are first order. Deterministic,
+    so there is no key. `xn` [B, H, D] is at index steps[k−1].
+
+    Returns:
+      SampleOutput with x0 [B, H, D] and the forwards spent (k × passes).
+    """
+
+    def step(x0, x, ti, ti_prev, x0_last, ti_last):
+        return dpmpp_2m_step(diffusion.schedule, x0, x, ti, ti_prev, x0_last, ti_last, inpaint)
+
+    return _strided_loop(diffusion, params, xn, steps, cond, inpaint, guidance_w, step)
+
+
+def _strided_loop(diffusion, params, xn, steps, cond, inpaint, guidance_w, step) -> SampleOutput:
+    """The loop of `denoise_ddim` / `denoise_dpmpp_2m` over the checked table `steps`.
+
+    `step(x0, x, t, s, x0_last, u) -> x_s` is one reverse step from index t to s (−1: the
+    clean plan) given the τ⁰ estimate x0 at t, the previous step's estimate x0_last and its
+    index u (−1 at the first step, x0_last then zeros).
+    """
+    table = _check_table(diffusion, steps)
     k = int(table.size)
     table = jnp.asarray(table, jnp.int32)
     b = xn.shape[0]
     x = maybe_inpaint(xn.astype(jnp.float32), inpaint)
 
-    def body(j, x):
+    def body(j, carry):
+        x, x0_last = carry
         r = k - j  # steps remaining, this one included
         ti = table[r - 1]
         ti_prev = jnp.where(r >= 2, table[jnp.maximum(r - 2, 0)], -1)
+        ti_last = jnp.where(r < k, table[jnp.minimum(r, k - 1)], -1)
         x0 = model_x0(diffusion, params, x, jnp.full((b,), ti, jnp.int32), cond, guidance_w)
-        return ddim_step(diffusion.schedule, key, x0, x, ti, ti_prev, eta, temperature, inpaint)
+        return step(x0, x, ti, ti_prev, x0_last, ti_last), x0
 
-    x = jax.lax.fori_loop(0, k, body, x)
+    x, _ = jax.lax.fori_loop(0, k, body, (x, jnp.zeros_like(x)))
     return SampleOutput(x0=x, n_forwards=jnp.int32(k * forwards_per_step(cond, guidance_w)))
+
+
+def _check_table(diffusion: Diffusion, steps) -> np.ndarray:
+    """`steps` as an int64 array, checked: non-empty, increasing, within [0, N − 1]."""
+    table = np.asarray(steps, np.int64)
+    if table.ndim != 1 or table.size == 0 or np.any(np.diff(table) <= 0):
+        raise ValueError(f"steps must be a non-empty increasing 1-D sequence; got {steps!r}.")
+    if table[0] < 0 or table[-1] >= diffusion.n_steps:
+        raise ValueError(f"steps must lie in [0, {diffusion.n_steps - 1}]; got {steps!r}.")
+    return table
 
 
 class Start(NamedTuple):

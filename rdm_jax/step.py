@@ -53,7 +53,9 @@ def _no_update(spec: PlannerSpec, ob: Observed) -> ReplanStart:
     zeros = jnp.zeros((1, h, d), jnp.float32)
     table = jnp.zeros_like(jnp.asarray(spec.config.step_table(rp.Decision.SCRATCH)))
     inpaint = schedule_lib.Inpaint(values=zeros, mask=jnp.zeros((1, h, d), bool))
-    return ReplanStart(zeros, jnp.int32(0), inpaint, ob.plan_key, jnp.int32(0), table)
+    return ReplanStart(
+        zeros, jnp.int32(0), inpaint, ob.plan_key, jnp.int32(0), table, phases.history(spec)
+    )
 
 
 def with_decision(spec: PlannerSpec, work: StepWork, kl: jax.Array, decision) -> StepWork:
@@ -135,7 +137,8 @@ def take_denoise(spec: PlannerSpec, work: StepWork, x0_hat: jax.Array) -> StepWo
     n = rs.n - 1
     x = phases.reverse(spec, rs, x0_hat, rs.x, rs.n)
     phase = jnp.where(n == 0, DONE, DENOISE).astype(jnp.int32)
-    return work._replace(update=rs._replace(x=x, n=n), phase=phase)
+    x0_last = x0_hat if spec.config.sampler.multistep else rs.x0_last
+    return work._replace(update=rs._replace(x=x, n=n, x0_last=x0_last), phase=phase)
 
 
 def row(

@@ -1,4 +1,5 @@
-"""The DDIM sampler (`sampling.ddim_step`, `ReplanConfig.sampler`): math, counts, wiring."""
+"""The strided samplers (`sampling.ddim_step`, `sampling.dpmpp_2m_step`,
+`ReplanConfig.sampler`): math, counts, wiring."""
 
 import dataclasses
 
@@ -9,11 +10,12 @@ import pytest
 import toys
 
 from rdm_jax import denoiser as denoiser_lib
+from rdm_jax import phases, rollout, sampling, scheduler
 from rdm_jax import planner as planner_lib
 from rdm_jax import replan as rp
-from rdm_jax import rollout, sampling, scheduler
 from rdm_jax import schedule as schedule_lib
 from rdm_jax.envs.wrappers import InterventionWrapper
+from rdm_jax.plan_state import ReplanStart
 
 N = 10
 SCHED = schedule_lib.cosine_schedule(N)
@@ -138,6 +140,108 @@ def test_denoise_ddim_rejects_bad_tables(steps):
         sampling.denoise_ddim(_net(True), None, jax.random.PRNGKey(0), jnp.zeros(SHAPE), steps)
 
 
+# --- DPM-Solver++(2M) --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("t,s", [(9, 5), (4, 0), (7, 6)])
+def test_dpmpp_first_order_step_is_ddim_eta0(t, s):
+    # Without a previous estimate D = x̂0 and x_s = (σ_s/σ_t) x_t − α_s (e^{−h} − 1) x̂0;
+    # e^{−h} = (α_t σ_s)/(σ_t α_s), so the x̂0 coefficient is α_s − σ_s α_t / σ_t: DDIM's
+    # √ᾱ_s x̂0 + √(1 − ᾱ_s) ε̂ with ε̂ = (x_t − √ᾱ_t x̂0)/√(1 − ᾱ_t) (eq. 12 at η = 0).
+    k1, k2 = jax.random.split(jax.random.PRNGKey(t))
+    x0, x = jax.random.normal(k1, SHAPE), jax.random.normal(k2, SHAPE)
+    ddim = sampling.ddim_step(SCHED, k1, x0, x, jnp.int32(t), jnp.int32(s), 0.0)
+    np.testing.assert_allclose(
+        sampling.dpmpp_2m_step(SCHED, x0, x, jnp.int32(t), jnp.int32(s)), ddim, rtol=1e-5, atol=1e-5
+    )
+    # A previous step at an index not above t is no history: still first order.
+    stale = sampling.dpmpp_2m_step(SCHED, x0, x, jnp.int32(t), jnp.int32(s), 5 * x0, jnp.int32(t))
+    np.testing.assert_allclose(stale, ddim, rtol=1e-5, atol=1e-5)
+
+
+def test_dpmpp_second_order_step_golden_and_last_step_is_x0():
+    # D = (1 + 1/(2r)) x̂0 − 1/(2r) x̂0_u with r = (λ_t − λ_u)/h, h = λ_s − λ_t, written out
+    # in float64 from ᾱ.
+    ac = np.asarray(SCHED.alphas_cumprod, np.float64)
+    lam = lambda i: 0.5 * np.log(ac[i] / (1 - ac[i]))
+    u, t, s = 9, 6, 2
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(5), 3)
+    x0, x0_u, x = (jax.random.normal(k, SHAPE) for k in (k1, k2, k3))
+    h = lam(s) - lam(t)
+    r = (lam(t) - lam(u)) / h
+    d = (1 + 0.5 / r) * np.asarray(x0, np.float64) - 0.5 / r * np.asarray(x0_u, np.float64)
+    want = (
+        np.sqrt((1 - ac[s]) / (1 - ac[t])) * np.asarray(x, np.float64)
+        - np.sqrt(ac[s]) * np.expm1(-h) * d
+    )
+    got = sampling.dpmpp_2m_step(SCHED, x0, x, jnp.int32(t), jnp.int32(s), x0_u, jnp.int32(u))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # The last step (s = −1) is first order to σ = 0: the clean plan is x̂0.
+    last = sampling.dpmpp_2m_step(SCHED, x0, x, jnp.int32(1), jnp.int32(-1), x0_u, jnp.int32(4))
+    np.testing.assert_allclose(last, x0, atol=1e-6)
+
+
+def _gaussian_ode_error(solver: str, span: int, k: int) -> float:
+    """Max error at index strided_steps(span, k)[0] of `solver` on N(μ, s²) data against the
+    exact probability-flow ODE (N = 256 cosine schedule, exact τ⁰ oracle).
+
+    For data N(μ, s²): E[x0 | x_t] = μ + α s² (x_t − α μ)/(α² s² + σ²), and the ODE keeps
+    z = (x_t − α_t μ)/√(α_t² s² + σ_t²) fixed along a path. The loop stops before the last
+    jump to the clean plan (x̂0 there is a posterior mean, not the ODE's end).
+    """
+    sched = schedule_lib.cosine_schedule(256)
+    ac = np.asarray(sched.alphas_cumprod, np.float64)
+    mu, sd = 0.3, 0.8
+    z = np.linspace(-2.0, 2.0, 7)
+    exact = lambda i: np.sqrt(ac[i]) * mu + np.sqrt(ac[i] * sd**2 + 1 - ac[i]) * z
+    steps = sampling.strided_steps(span, k)
+    x = jnp.asarray(exact(steps[-1]), jnp.float32)
+    x0_last, t_last = None, -1
+    for r in range(k, 1, -1):
+        t, s = int(steps[r - 1]), int(steps[r - 2])
+        al = np.sqrt(ac[t])
+        x0 = mu + al * sd**2 / (al**2 * sd**2 + 1 - ac[t]) * (np.asarray(x, np.float64) - al * mu)
+        x0 = jnp.asarray(x0, jnp.float32)
+        if solver == "ddim":
+            x = sampling.ddim_step(sched, jax.random.PRNGKey(0), x0, x, t, s, 0.0)
+        else:
+            x = sampling.dpmpp_2m_step(sched, x0, x, t, s, x0_last, t_last)
+            x0_last, t_last = x0, t
+    return float(np.abs(np.asarray(x, np.float64) - exact(int(steps[0]))).max())
+
+
+def test_dpmpp_is_second_order_on_gaussian_data():
+    # Measured (this test's numbers): over the full span at k = 8 / 16 / 32, DDIM's error
+    # is 0.19 / 0.11 / 0.058 and DPM-Solver++(2M)'s 0.016 / 0.0089 / 0.0051. Over a span of
+    # 128 (a repair's), halving the step from k = 32 to 64 divides DDIM's error by 1.95
+    # (first order) and 2M's by 3.2 (second order; its first step, first order at the top
+    # of the table, keeps it from 4 at these k). A wrong λ or r breaks both.
+    for k in (8, 16, 32):
+        assert _gaussian_ode_error("dpmpp", 256, k) < _gaussian_ode_error("ddim", 256, k) / 5
+    ddim_rate = _gaussian_ode_error("ddim", 128, 32) / _gaussian_ode_error("ddim", 128, 64)
+    dpm_rate = _gaussian_ode_error("dpmpp", 128, 32) / _gaussian_ode_error("dpmpp", 128, 64)
+    assert 1.7 < ddim_rate < 2.3, ddim_rate
+    assert dpm_rate > 2.8, dpm_rate
+
+
+def test_denoise_dpmpp_2m_one_step_is_ddim_and_inpaints():
+    dif = _net(False, 1.0)
+    xn = jax.random.normal(jax.random.PRNGKey(4), SHAPE)
+    inpaint = schedule_lib.inpaint_states(2, 6, 3, {0: jnp.ones((2, 3)) * 0.3})
+    steps = sampling.strided_steps(N, 4)
+    got = sampling.denoise_dpmpp_2m(dif, None, xn, steps, inpaint=inpaint)
+    ddim = sampling.denoise_ddim(dif, None, jax.random.PRNGKey(0), xn, steps, inpaint=inpaint)
+    assert int(got.n_forwards) == 4
+    np.testing.assert_array_equal(got.x0[:, 0], inpaint.values[:, 0])
+    assert not np.allclose(got.x0, ddim.x0, atol=1e-3)  # the middle steps are second order
+    one = sampling.denoise_dpmpp_2m(dif, None, xn, [7])  # a single step: x̂0 at index 7
+    np.testing.assert_allclose(
+        one.x0, sampling.denoise_ddim(dif, None, jax.random.PRNGKey(0), xn, [7]).x0, atol=1e-6
+    )
+    with pytest.raises(ValueError, match="steps must"):
+        sampling.denoise_dpmpp_2m(dif, None, xn, [4, 2])
+
+
 # --- The config ---------------------------------------------------------------------------------
 
 
@@ -167,7 +271,7 @@ def test_config_step_counts_and_tables():
 @pytest.mark.parametrize(
     "kw,match",
     [
-        (dict(sampler="ddjm"), r"sampler.*'ddjm'.*ddpm.*ddim"),
+        (dict(sampler="ddjm"), r"sampler.*'ddjm'.*ddpm.*ddim.*dpmpp_2m"),
         (dict(sampler="ddpm", sample_steps=4), r"sample_steps=4 needs sampler='ddim'"),
         (dict(sampler="ddpm", eta=0.5), r"eta=0.5 needs sampler='ddim'"),
         (dict(sampler="ddpm", repair_steps=2), r"repair_steps=2 needs sampler='ddim'"),
@@ -175,6 +279,8 @@ def test_config_step_counts_and_tables():
         (dict(sampler="ddim", sample_steps=-1), r"sample_steps must be an integer >= 0"),
         (dict(sampler="ddim", repair_steps=-2), r"repair_steps must be an integer >= 0"),
         (dict(sampler="ddim", sample_steps=11), r"sample_steps \(S=11\) exceeds n_scratch"),
+        (dict(sampler="dpmpp_2m", eta=0.5), r"eta=0.5 needs sampler='ddim'; .*'dpmpp_2m' draws"),
+        (dict(sampler="dpmpp_2m", sample_steps=11), r"sample_steps \(S=11\) exceeds"),
     ],
 )
 def test_config_rejects_bad_sampler_values(kw, match):
@@ -217,19 +323,22 @@ def _episodes(planner, key=7):
     return jax.tree.map(np.asarray, run(toys.P, keys))
 
 
-def test_oracle_ddim_scratch_plan_is_the_oracle_trajectory():
-    # The oracle's τ⁰ estimate is x* at every step: a DDIM plan of any S lands on x*.
-    planner = toys.make("diffuser", sampler="ddim", sample_steps=3, temperature=1.0, eta=1.0)
+@pytest.mark.parametrize("sampler,eta", [("ddim", 1.0), ("dpmpp_2m", 0.0)])
+def test_oracle_strided_scratch_plan_is_the_oracle_trajectory(sampler, eta):
+    # The oracle's τ⁰ estimate is x* at every step: a strided plan of any S lands on x*
+    # (DPM-Solver++'s D = (1 + 1/(2r)) x* − 1/(2r) x* = x* too).
+    planner = toys.make("diffuser", sampler=sampler, sample_steps=3, temperature=1.0, eta=eta)
     state = planner.init(jax.random.PRNGKey(0))
     _, state, info = jax.jit(planner.step)(toys.P, state, toys.X_STAR[0])
     np.testing.assert_allclose(state.plan, toys.X_STAR, atol=1e-5)
     assert int(info.forwards) == 3
 
 
-def test_planner_ddim_steps_run_and_count_the_strided_forwards():
+@pytest.mark.parametrize("sampler,eta", [("ddim", 0.5), ("dpmpp_2m", 0.0)])
+def test_planner_strided_steps_run_and_count_the_strided_forwards(sampler, eta):
     calls = []
-    planner = _planner("dd", calls, sampler="ddim", sample_steps=4, scratch_interval=3,
-                       future_interval=2, eta=0.5)  # fmt: skip
+    planner = _planner("dd", calls, sampler=sampler, sample_steps=4, scratch_interval=3,
+                       future_interval=2, eta=eta)  # fmt: skip
     assert list(planner.spec.branch_forwards) == [0, 2, 4]  # keep, future ceil(3·4/10), scratch
     state = planner.init(jax.random.PRNGKey(1))
     step = jax.jit(planner.step)
@@ -261,9 +370,18 @@ def test_planner_ddim_all_steps_eta1_equals_ddpm():
         )
 
 
-@pytest.mark.parametrize("method,eta", [("rdm", 0.0), ("rpdm", 1.0), ("dd", 0.5)])
-def test_scheduler_matches_map_under_ddim(method, eta):
-    kw = dict(sampler="ddim", sample_steps=4, eta=eta)
+@pytest.mark.parametrize(
+    "method,sampler,eta",
+    [
+        ("rdm", "ddim", 0.0),
+        ("rpdm", "ddim", 1.0),
+        ("dd", "ddim", 0.5),
+        ("rdm", "dpmpp_2m", 0.0),
+        ("dd", "dpmpp_2m", 0.0),
+    ],
+)
+def test_scheduler_matches_map_under_strided_samplers(method, sampler, eta):
+    kw = dict(sampler=sampler, sample_steps=4, eta=eta)
     if method == "dd":
         kw.update(scratch_interval=4, future_interval=2)
     planner = _planner(method, **kw)
@@ -288,6 +406,34 @@ def test_scheduler_matches_map_under_ddim(method, eta):
                 atol=2e-5,
                 rtol=2e-4,
                 equal_nan=True,
-                err_msg=f"{method} {field} slots={s}",
+                err_msg=f"{method} {sampler} {field} slots={s}",
             )
         assert int(stats.rows_needed) == int(by_map.forwards[alive].sum())
+
+
+def test_dpmpp_update_starts_first_order_whatever_the_history():
+    # An update's first step (r = update_steps) has no previous step: `step_table` pads
+    # past the k entries with the top index, so entry r is not above entry r − 1, and the
+    # step is DDIM's at η = 0 even with a stale estimate in `x0_last`. Later steps read it.
+    planner = _planner("rdm", sampler="dpmpp_2m", sample_steps=4)
+    spec = planner.spec
+    k = spec.config.update_steps(rp.Decision.SCRATCH)
+    table = jnp.asarray(spec.config.step_table(rp.Decision.SCRATCH))
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(2), 3)
+    h, d = spec.horizon, spec.model.config.transition_dim
+    x, x0, stale = (jax.random.normal(kk, (1, h, d)) for kk in (k1, k2, k3))
+    inpaint = schedule_lib.Inpaint(values=jnp.zeros((1, h, d)), mask=jnp.zeros((1, h, d), bool))
+    assert phases.history(spec).shape == (1, h, d)
+    start = ReplanStart(x, jnp.int32(k), inpaint, k1, jnp.int32(0), table, stale)
+    sched = spec.model.diffusion.schedule
+    first = phases.reverse(spec, start, x0, x, jnp.int32(k))
+    want = sampling.ddim_step(sched, k1, x0, x, table[k - 1], table[k - 2], 0.0)
+    np.testing.assert_allclose(first, want, rtol=1e-5, atol=1e-5)
+    second = phases.reverse(spec, start, x0, x, jnp.int32(k - 1))
+    want2 = sampling.dpmpp_2m_step(sched, x0, x, table[k - 2], table[k - 3], stale, table[k - 1])
+    np.testing.assert_allclose(second, want2, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(second, sampling.ddim_step(sched, k1, x0, x, table[k - 2],
+                                                      table[k - 3], 0.0), atol=1e-3)  # fmt: skip
+    # Other samplers carry nothing.
+    for kw in (dict(sampler="ddim", sample_steps=4), {}):
+        assert phases.history(_planner("rdm", **kw).spec).shape == (0,)

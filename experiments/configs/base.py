@@ -105,10 +105,12 @@ def get_config() -> ml_collections.ConfigDict:
     # With late_goal_radius: a late plan's goal this many steps ahead; 0 = H−1.
     c.replan.late_goal_steps = 0
     c.replan.renoise_scale = 1.0  # forward-noise scale when re-noising a plan.
-    # Reverse steps: "ddpm" (ancestral, every step) or "ddim" (strided DDIM, Song et al.).
+    # Reverse steps: "ddpm" (ancestral, every step), "ddim" (strided DDIM, Song et al.) or
+    # "dpmpp_2m" (strided DPM-Solver++(2M), Lu et al.; deterministic).
     c.replan.sampler = "ddpm"
-    c.replan.sample_steps = 0  # ddim: steps S of a plan from scratch (0: all n_scratch).
-    # ddim: steps of a repair over N_f (N_p); 0: the scratch stride, ceil(N_f * S / N_s).
+    c.replan.sample_steps = 0  # ddim / dpmpp_2m: steps S of a scratch plan (0: n_scratch).
+    # ddim / dpmpp_2m: steps of a repair over N_f (N_p); 0: the scratch stride,
+    # ceil(N_f * S / N_s).
     c.replan.repair_steps = 0
     c.replan.eta = 0.0  # ddim: eta in [0, 1] (0: deterministic, 1: respaced ancestral).
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
