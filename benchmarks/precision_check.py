@@ -26,12 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import app, flags
+from plan_fixtures import plan_conditions
 
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import denoiser as denoiser_lib
 from rdm_jax import likelihood, sampling
 from rdm_jax import model as model_lib
-from rdm_jax import schedule as schedule_lib
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Planner checkpoint.", required=True)
 _PLANS = flags.DEFINE_integer("plans", 8, "Plans per comparison (one batch).")
@@ -43,21 +43,6 @@ _JSON = flags.DEFINE_string("json", None, "Write the report to this JSON file.")
 def _stats(a, b) -> dict:
     d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
     return dict(max_abs=float(d.max()), mean_abs=float(d.mean()))
-
-
-def plan_conditions(mc, b: int, k_start: jax.Array, k_goal: jax.Array):
-    """(inpaint, cond, guidance w) of b test plans of a planner with ModelConfig `mc`.
-
-    Start states (and goals for a goal-conditioned planner, at H − 1) uniform in
-    [−0.5, 0.5] of normalized space; a returns planner at 0.9 with w = 1.2, else None.
-    """
-    h = mc.horizon
-    known = {0: jax.random.uniform(k_start, (b, mc.obs_dim), minval=-0.5, maxval=0.5)}
-    if mc.condition == "goal":
-        known[h - 1] = jax.random.uniform(k_goal, (b, mc.obs_dim), minval=-0.5, maxval=0.5)
-    inpaint = schedule_lib.inpaint_states(b, h, mc.transition_dim, known, mc.obs_offset)
-    cond = jnp.full((b, 1), 0.9) if mc.condition == "returns" else None
-    return inpaint, cond, 1.2 if cond is not None else None
 
 
 def compare(checkpoint: str, plans: int, repair_steps: int, temperature: float) -> dict:

@@ -29,7 +29,7 @@ import sys
 import jax
 import numpy as np
 from absl import app, flags
-from precision_check import plan_conditions
+from plan_fixtures import plan_conditions
 
 from rdm_jax import checkpoint as ckpt
 from rdm_jax import model as model_lib
