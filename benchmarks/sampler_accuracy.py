@@ -6,8 +6,8 @@ with guidance w = 1.2) and solves the probability-flow ODE from each:
 
 * the reference: DDIM at η = 0 on every network index (S = N, the finest discretization a
   discrete-time model has);
-* DDIM (η = 0) and DPM-Solver++(2M) at S steps (`sampling.strided_steps(N, S)`), from the
-  same τ^N.
+* DDIM (η = 0) and DPM-Solver++(2M) at S steps, from the same τ^N, on each `--spacing`
+  table (`sampling.strided_steps(N, S)`, `sampling.logsnr_steps(ᾱ, N, S)`).
 
 It reports, in the planner's normalized space, the mean and max |Δ| of each plan against
 the reference (the inpainted entries are exact in all of them), so a solver's error shows
@@ -39,6 +39,9 @@ _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Planner checkpoint.", req
 _PLANS = flags.DEFINE_integer("plans", 64, "Plans (one batch).")
 _STEPS = flags.DEFINE_list("steps", "2,4,8,16", "Strided step counts S to compare.")
 _SEED = flags.DEFINE_integer("seed", 0, "Seed of the start noise, states and goals.")
+_SPACING = flags.DEFINE_list(
+    "spacing", "trailing", "Step tables: trailing (sampling.strided_steps), logsnr (logsnr_steps)."
+)
 _JSON = flags.DEFINE_string("json", None, "Write the report to this JSON file.")
 
 
@@ -47,7 +50,18 @@ def _stats(a, ref) -> dict:
     return dict(mean_abs=float(d.mean()), max_abs=float(d.max()))
 
 
-def compare(checkpoint: str, plans: int, steps: list[int], seed: int) -> dict:
+def table(spacing: str, alphas_cumprod, n: int, s: int):
+    """[s] ascending network indices of an s-step run over N = n (`spacing`'s table)."""
+    if spacing == "trailing":
+        return sampling.strided_steps(n, s)
+    if spacing == "logsnr":
+        return sampling.logsnr_steps(alphas_cumprod, n, s)
+    raise ValueError(f"--spacing {spacing!r}; expected trailing or logsnr.")
+
+
+def compare(
+    checkpoint: str, plans: int, steps: list[int], seed: int, spacings=("trailing",)
+) -> dict:
     """The report (a dict) for one checkpoint; see the module docstring."""
     loaded = ckpt.load_checkpoint(checkpoint)
     mc = loaded.config
@@ -70,13 +84,18 @@ def compare(checkpoint: str, plans: int, steps: list[int], seed: int) -> dict:
 
     solvers = {"ddim": ddim, "dpmpp_2m": dpmpp}  # each loop is one compiled fori_loop
     ref = ddim(np.arange(n))
+    ac = dif.schedule.alphas_cumprod
     rows = []
-    for s in sorted(set(steps) | {n}):
-        table = sampling.strided_steps(n, s)
-        for name, fn in solvers.items():
-            if s == n and name == "ddim":
-                continue  # the reference itself
-            rows.append(dict(solver=name, steps=s, **_stats(fn(table), ref)))
+    for spacing in spacings:
+        for s in sorted(set(steps) | {n}):
+            tab = table(spacing, ac, n, s)
+            for name, fn in solvers.items():
+                if s == n and name == "ddim":
+                    continue  # the reference itself (every index, whatever the spacing)
+                if s == n and spacing != spacings[0]:
+                    continue  # every spacing's S = N table is every index
+                row = dict(solver=name, spacing=spacing, steps=s, **_stats(fn(tab), ref))
+                rows.append(row)
     return dict(
         checkpoint=checkpoint,
         horizon=h,
@@ -92,10 +111,11 @@ def compare(checkpoint: str, plans: int, steps: list[int], seed: int) -> dict:
 
 def main(argv):
     del argv  # Unused.
-    report = compare(_CHECKPOINT.value, _PLANS.value, [int(s) for s in _STEPS.value], _SEED.value)
+    steps = [int(s) for s in _STEPS.value]
+    report = compare(_CHECKPOINT.value, _PLANS.value, steps, _SEED.value, tuple(_SPACING.value))
     for r in report["rows"]:
-        print(f"{r['solver']:9s} S={r['steps']:4d}  mean |Δ| {r['mean_abs']:.4f}  "
-              f"max |Δ| {r['max_abs']:.4f}")  # fmt: skip
+        print(f"{r['solver']:9s} {r['spacing']:8s} S={r['steps']:4d}  mean |Δ| "
+              f"{r['mean_abs']:.4f}  max |Δ| {r['max_abs']:.4f}")  # fmt: skip
     if _JSON.value:
         os.makedirs(os.path.dirname(_JSON.value) or ".", exist_ok=True)
         report["provenance"] = provenance.provenance(sys.argv)

@@ -145,6 +145,17 @@ class Sampler(enum.StrEnum):
         return self == Sampler.DPMPP_2M
 
 
+class StepSpacing(enum.StrEnum):
+    """Where a strided sampler's S steps fall in an update's span (`ReplanConfig.step_spacing`)."""
+
+    # Evenly spaced indices from the top down, t_i = round(n − i·n/S) − 1 (Lin et al. 2024;
+    # `sampling.strided_steps`).
+    TRAILING = "trailing"
+    # Evenly spaced in log-SNR λ = log(α/σ) from the top index to index 0 (DPM-Solver,
+    # Lu et al. 2022; `sampling.logsnr_steps`).
+    LOGSNR = "logsnr"
+
+
 class RunnerMode(enum.StrEnum):
     """How a batch of episodes runs (`config.eval.mode`; `evaluation.evaluate(mode=...)`)."""
 

@@ -40,7 +40,8 @@ def spec_arrays(model: model_lib.DiffusionModel, config: rp.ReplanConfig) -> Spe
     cond = None
     if mc.condition == Condition.RETURNS:
         cond = jnp.full((1, 1), config.target_return, jnp.float32)
-    tables = tuple(jnp.asarray(config.step_table(k)) for k in rp.Decision)
+    ac = np.asarray(model.diffusion.schedule.alphas_cumprod)
+    tables = tuple(jnp.asarray(config.step_table(k, ac)) for k in rp.Decision)
     return SpecArrays(cond, tables, model_lib.condition_mask(mc))
 
 

@@ -44,7 +44,7 @@ import numpy as np
 from flax import struct
 
 from rdm_jax import sampling
-from rdm_jax.enums import GoalTiming, KLContext, Method, RepairDepth, Sampler, parse
+from rdm_jax.enums import GoalTiming, KLContext, Method, RepairDepth, Sampler, StepSpacing, parse
 
 # The smallest valid KL step: β̃_1 = 0 (clamped to 1e-20), so step 1's KL is ~1e20.
 MIN_KL_STEP = 2
@@ -218,6 +218,11 @@ class ReplanConfig:
     # 0 with "ddpm" (its noise is the posterior variance) and with "dpmpp_2m" (an ODE
     # solver: no noise).
     eta: float = 0.0
+    # Strided samplers: where the steps fall (`enums.StepSpacing`). "trailing": evenly
+    # spaced indices from the top (`sampling.strided_steps`; the shipped tables); "logsnr":
+    # evenly spaced in log-SNR from the top index to index 0 (`sampling.logsnr_steps`;
+    # DPM-Solver's spacing). Must be "trailing" with "ddpm".
+    step_spacing: StepSpacing = StepSpacing.TRAILING
     guidance_w: float | None = 1.2  # classifier-free guidance weight (returns models).
     target_return: float = 0.9  # returns condition, in the dataset's scaled units.
 
@@ -258,6 +263,14 @@ class ReplanConfig:
                         f"runs every step (expected {name}=0, or sampler='ddim' with eta=1 "
                         "for the strided ancestral sampler)."
                     )
+        object.__setattr__(
+            self, "step_spacing", parse(StepSpacing, self.step_spacing, "step_spacing")
+        )
+        if self.sampler == Sampler.DDPM and self.step_spacing != StepSpacing.TRAILING:
+            raise ValueError(
+                f"step_spacing={self.step_spacing.value!r} needs a strided sampler ('ddim' or "
+                "'dpmpp_2m'); sampler='ddpm' runs every index (expected 'trailing')."
+            )
         if self.sampler == Sampler.DPMPP_2M and self.eta != 0:
             raise ValueError(
                 f"eta={self.eta!r} needs sampler='ddim'; sampler='dpmpp_2m' draws no noise "
@@ -384,7 +397,7 @@ class ReplanConfig:
         """Length of every update's step table (`step_table`): the longest span."""
         return max(self.n_scratch, self.n_future, self.n_past)
 
-    def step_table(self, decision: Decision) -> np.ndarray:
+    def step_table(self, decision: Decision, alphas_cumprod=None) -> np.ndarray:
         """[table_length] int32: network indices of an update's reverse steps, ascending.
 
         Entry r − 1 is the index of the step run when r steps remain (r = `update_steps`,
@@ -392,8 +405,16 @@ class ReplanConfig:
         and DPM-Solver++ reads entry r as its previous step's index.
         The span is n_scratch (scratch) or N_f / N_p (repairs; with `repair_depth`
         "release" too, as its n steps start at index n − 1). "ddpm": 0, 1, …; strided
-        samplers: `sampling.strided_steps(span, update_steps)`. Entries past `update_steps`
-        repeat the top index (unused, and no history for DPM-Solver++'s first step).
+        samplers: `sampling.strided_steps(span, update_steps)`, or with `step_spacing`
+        "logsnr" `sampling.logsnr_steps(alphas_cumprod, span, update_steps)`. Entries past
+        `update_steps` repeat the top index (unused, and no history for DPM-Solver++'s
+        first step).
+
+        Args:
+          alphas_cumprod: [N] ᾱ of the model's schedule; needed for "logsnr" only.
+
+        Raises:
+          ValueError: "logsnr" without `alphas_cumprod`.
         """
         decision = Decision(decision)
         table = np.arange(self.table_length, dtype=np.int32)
@@ -405,7 +426,15 @@ class ReplanConfig:
             Decision.PAST: self.n_past,
         }[decision]
         k = self.update_steps(decision)
-        table[:k] = sampling.strided_steps(span, k)
+        if self.step_spacing == StepSpacing.LOGSNR:
+            if alphas_cumprod is None:
+                raise ValueError(
+                    "step_spacing='logsnr' places steps by the schedule's log-SNR: pass "
+                    "alphas_cumprod (the model's schedule.alphas_cumprod) to step_table."
+                )
+            table[:k] = sampling.logsnr_steps(alphas_cumprod, span, k)
+        else:
+            table[:k] = sampling.strided_steps(span, k)
         table[k:] = table[k - 1]
         return table
 

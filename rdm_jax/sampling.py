@@ -2,7 +2,7 @@
 
 * `reverse_step` / `ddim_step` / `dpmpp_2m_step`: one step τ^t → τ^{t−1} (or τ^s) from the
   model's τ⁰ estimate (and, for the multistep solver, the previous step's);
-  `strided_steps`: the network indices of a k-step strided run.
+  `strided_steps` / `logsnr_steps`: the network indices of a k-step strided run.
 * `scratch_start` / `repair_start`: the first iterate of a plan from noise or of a repair.
 * `denoise` / `denoise_ddim` / `denoise_dpmpp_2m`: the loops; `sample_from_scratch` /
   `sample_from_trajectory`: a start and a loop.
@@ -83,6 +83,36 @@ def strided_steps(n: int, k: int) -> np.ndarray:
         raise ValueError(f"strided_steps needs 1 <= k <= n; got n={n}, k={k}.")
     i = np.arange(k, dtype=np.int64)
     t = (2 * n * (k - i) + k) // (2 * k) - 1  # round(n (k − i) / k) − 1, halves up
+    return np.asarray(t[::-1], np.int32)
+
+
+def logsnr_steps(alphas_cumprod: np.ndarray, n: int, k: int) -> np.ndarray:
+    """[k] int32 network indices of k reverse steps over [0, n), evenly spaced in log-SNR.
+
+    λ_t = log(√ᾱ_t / √(1 − ᾱ_t)); the targets λ_(i) run evenly from λ_(n−1) (the top index, the
+    level the iterate is at) to λ_0, and each is the index whose λ is nearest. Where two
+    targets share an index (λ changes fastest at the top of a cosine schedule, so the
+    upper targets crowd its last few indices), later ones move down to the next free index,
+    so the k indices are distinct: the top is n − 1 and the last step runs from index 0 (or
+    the lowest left) to the clean plan. The uniform-λ steps of DPM-Solver (Lu et al. 2022,
+    "DPM-Solver: A Fast ODE Solver for Diffusion Probabilistic Model Sampling in Around 10
+    Steps", §3.3; diffusers' `use_lu_lambdas`). k = n gives every index. Ascending.
+
+    Args:
+      alphas_cumprod: [N] ᾱ of the schedule (N >= n).
+    """
+    n, k = int(n), int(k)
+    ac = np.asarray(alphas_cumprod, np.float64)
+    if n < 1 or not 1 <= k <= n or n > ac.shape[0]:
+        raise ValueError(f"logsnr_steps needs 1 <= k <= n <= N = {ac.shape[0]}; got n={n}, k={k}.")
+    lam = 0.5 * (np.log(ac[:n]) - np.log1p(-ac[:n]))  # [n], decreasing in t
+    targets = np.linspace(lam[n - 1], lam[0], k)  # top first
+    t = np.empty(k, np.int64)
+    for i, target in enumerate(targets):
+        nearest = int(np.argmin(np.abs(lam - target)))
+        # Distinct and descending: at most one below the previous, and room for the rest.
+        upper = n - 1 if i == 0 else t[i - 1] - 1
+        t[i] = max(min(nearest, upper), k - 1 - i)
     return np.asarray(t[::-1], np.int32)
 
 

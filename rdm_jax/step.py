@@ -51,7 +51,7 @@ def _no_update(spec: PlannerSpec, ob: Observed) -> ReplanStart:
     """A placeholder update of the right shapes (no steps), before one is prepared."""
     h, d = spec.horizon, spec.model.config.transition_dim
     zeros = jnp.zeros((1, h, d), jnp.float32)
-    table = jnp.zeros_like(jnp.asarray(spec.config.step_table(rp.Decision.SCRATCH)))
+    table = jnp.zeros_like(spec.arrays.tables[int(rp.Decision.SCRATCH)])
     inpaint = schedule_lib.Inpaint(values=zeros, mask=jnp.zeros((1, h, d), bool))
     return ReplanStart(
         zeros, jnp.int32(0), inpaint, ob.plan_key, jnp.int32(0), table, phases.history(spec)

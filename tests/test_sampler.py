@@ -60,6 +60,33 @@ def test_strided_steps_rejects_bad_counts(n, k):
         sampling.strided_steps(n, k)
 
 
+def test_logsnr_steps_are_distinct_and_even_in_log_snr():
+    ac = np.asarray(schedule_lib.cosine_schedule(256).alphas_cumprod, np.float64)
+    lam = 0.5 * np.log(ac / (1 - ac))
+    for n, k in [(256, 16), (256, 64), (80, 10), (20, 5), (7, 7), (10, 1), (10, 2)]:
+        t = sampling.logsnr_steps(ac, n, k)
+        assert t.shape == (k,) and t.dtype == np.int32
+        assert t[-1] == n - 1 and np.all(np.diff(t) > 0) and t[0] >= 0
+        if k >= 2:
+            assert t[0] == 0  # the last step runs from index 0 to the clean plan
+    np.testing.assert_array_equal(sampling.logsnr_steps(ac, 7, 7), np.arange(7))
+    # Below the crowded top, each index is the nearest to its even-λ target: with k = 16
+    # over 256 the targets are λ_255 + i (λ_0 − λ_255)/15.
+    t = sampling.logsnr_steps(ac, 256, 16)[::-1]  # top first
+    targets = np.linspace(lam[255], lam[0], 16)
+    free = t < t.max() - 8  # past the indices the top's targets share
+    assert free.sum() >= 8
+    for ti, target in zip(t[free], targets[free], strict=True):
+        assert ti == np.argmin(np.abs(lam[:256] - target))
+
+
+@pytest.mark.parametrize("n,k", [(10, 0), (10, 11), (0, 1), (300, 4)])
+def test_logsnr_steps_rejects_bad_counts(n, k):
+    ac = np.asarray(schedule_lib.cosine_schedule(256).alphas_cumprod)
+    with pytest.raises(ValueError, match=r"1 <= k <= n <= N = 256"):
+        sampling.logsnr_steps(ac, n, k)
+
+
 # --- The step ---------------------------------------------------------------------------------
 
 
@@ -261,6 +288,18 @@ def test_config_step_counts_and_tables():
     full = dataclasses.replace(cfg, sample_steps=0)
     assert full.update_steps(rp.Decision.SCRATCH) == N
     assert full.update_steps(rp.Decision.FUTURE) == 3
+    # log-SNR spacing: the same counts, tables from the schedule (which it needs).
+    lsnr = dataclasses.replace(cfg, step_spacing="logsnr")
+    ac = np.asarray(SCHED.alphas_cumprod)
+    np.testing.assert_array_equal(
+        lsnr.step_table(rp.Decision.SCRATCH, ac)[:4], sampling.logsnr_steps(ac, N, 4)
+    )
+    np.testing.assert_array_equal(
+        lsnr.step_table(rp.Decision.FUTURE, ac)[:2], sampling.logsnr_steps(ac, 3, 2)
+    )
+    assert lsnr.update_steps(rp.Decision.FUTURE) == 2
+    with pytest.raises(ValueError, match="pass alphas_cumprod"):
+        lsnr.step_table(rp.Decision.SCRATCH)
     # The default sampler: every step, tables 0, 1, ..., counts as before.
     base = toys.BASE_CONFIG
     assert base.sampler == "ddpm"
@@ -280,6 +319,8 @@ def test_config_step_counts_and_tables():
         (dict(sampler="ddim", repair_steps=-2), r"repair_steps must be an integer >= 0"),
         (dict(sampler="ddim", sample_steps=11), r"sample_steps \(S=11\) exceeds n_scratch"),
         (dict(sampler="dpmpp_2m", eta=0.5), r"eta=0.5 needs sampler='ddim'; .*'dpmpp_2m' draws"),
+        (dict(step_spacing="logsnr"), r"step_spacing='logsnr' needs a strided sampler"),
+        (dict(sampler="ddim", step_spacing="even"), r"step_spacing.*'even'.*trailing.*logsnr"),
         (dict(sampler="dpmpp_2m", sample_steps=11), r"sample_steps \(S=11\) exceeds"),
     ],
 )
@@ -339,6 +380,11 @@ def test_planner_strided_steps_run_and_count_the_strided_forwards(sampler, eta):
     calls = []
     planner = _planner("dd", calls, sampler=sampler, sample_steps=4, scratch_interval=3,
                        future_interval=2, eta=eta)  # fmt: skip
+    if sampler == "dpmpp_2m":  # the log-SNR tables too (the same counts)
+        lsnr = _planner("dd", sampler=sampler, sample_steps=4, step_spacing="logsnr")
+        ac = np.asarray(lsnr.spec.model.diffusion.schedule.alphas_cumprod)
+        scratch = np.asarray(lsnr.spec.arrays.tables[int(rp.Decision.SCRATCH)])
+        np.testing.assert_array_equal(scratch[:4], sampling.logsnr_steps(ac, N, 4))
     assert list(planner.spec.branch_forwards) == [0, 2, 4]  # keep, future ceil(3·4/10), scratch
     state = planner.init(jax.random.PRNGKey(1))
     step = jax.jit(planner.step)
@@ -378,10 +424,13 @@ def test_planner_ddim_all_steps_eta1_equals_ddpm():
         ("dd", "ddim", 0.5),
         ("rdm", "dpmpp_2m", 0.0),
         ("dd", "dpmpp_2m", 0.0),
+        ("rdm", "dpmpp_2m_logsnr", 0.0),
     ],
 )
 def test_scheduler_matches_map_under_strided_samplers(method, sampler, eta):
     kw = dict(sampler=sampler, sample_steps=4, eta=eta)
+    if sampler.endswith("_logsnr"):
+        kw.update(sampler=sampler.removesuffix("_logsnr"), step_spacing="logsnr")
     if method == "dd":
         kw.update(scratch_interval=4, future_interval=2)
     planner = _planner(method, **kw)

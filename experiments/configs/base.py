@@ -113,6 +113,9 @@ def get_config() -> ml_collections.ConfigDict:
     # ceil(N_f * S / N_s).
     c.replan.repair_steps = 0
     c.replan.eta = 0.0  # ddim: eta in [0, 1] (0: deterministic, 1: respaced ancestral).
+    # ddim / dpmpp_2m: "trailing" (even indices from the top) or "logsnr" (even log-SNR
+    # from the top index to index 0, DPM-Solver's spacing).
+    c.replan.step_spacing = "trailing"
     c.replan.guidance_w = None  # classifier-free guidance weight (returns planners only).
     c.replan.target_return = 0.9  # returns condition (returns planners only).
 
