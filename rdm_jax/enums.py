@@ -135,11 +135,6 @@ class Sampler(enum.StrEnum):
     DPMPP_2M = "dpmpp_2m"
 
     @property
-    def strided(self) -> bool:
-        """Whether the sampler runs a strided table (`sample_steps`, `repair_steps`)."""
-        return self != Sampler.DDPM
-
-    @property
     def multistep(self) -> bool:
         """Whether a step reads the previous step's τ⁰ estimate (`ReplanStart.x0_last`)."""
         return self == Sampler.DPMPP_2M
